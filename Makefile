@@ -1,0 +1,39 @@
+# The two set-up commands of the README: `make experiment` (main job) and `make test`.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed
+BUILD_STAMP := ros_ws/install/.built
+ENV := . ros_ws/env.sh &&
+CONFIG ?= ros_ws/config/default.yaml
+PYTEST_ARGS ?=
+
+.PHONY: setup build test bench experiment clean
+
+setup: $(STAMP) $(BUILD_STAMP)
+
+$(STAMP): requirements.txt constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --upgrade pip
+	$(VENV)/bin/pip install --quiet -r requirements.txt -c constraints.txt
+	touch $@
+
+$(BUILD_STAMP): $(STAMP) $(wildcard src/*/setup.py src/*/setup.cfg src/*/package.xml)
+	$(ENV) cd ros_ws && colcon build --symlink-install --event-handlers console_cohesion- summary-
+	touch $@
+
+build: $(STAMP)
+	$(ENV) cd ros_ws && colcon build --symlink-install
+	touch $(BUILD_STAMP)
+
+test: setup
+	$(ENV) python -m pytest tests src $(PYTEST_ARGS)
+
+bench: setup
+	$(ENV) python -m bench.run
+
+experiment: setup
+	$(ENV) python -m ceps_node.experiment --config $(CONFIG)
+
+clean:
+	rm -rf ros_ws/build ros_ws/install ros_ws/log

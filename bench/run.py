@@ -1,0 +1,55 @@
+"""`make bench`: run every benchmark section, each with its baseline measured in the same
+run, and write bench/results.json (keys of DESIGN.md section 5).
+
+A section is a module bench/<name>.py with `run() -> dict` (its keys merge into the
+results) and optionally TARGETS = {key: 'human-readable target'}. A section that fails
+records why under each of its keys and the others still run.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import platform
+import sys
+import time
+import traceback
+from pathlib import Path
+
+SECTIONS = ['plant', 'sim_node', 'qops', 'xcsf', 'ceps']
+OUT = Path(__file__).resolve().parent / 'results.json'
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument('sections', nargs='*', default=SECTIONS, help=f'subset of {SECTIONS}')
+    args = ap.parse_args(argv)
+    results = json.loads(OUT.read_text()) if OUT.exists() else {}
+    results['_machine'] = {'python': sys.version.split()[0], 'platform': platform.platform(),
+                           'date': time.strftime('%Y-%m-%d %H:%M:%S')}
+    for name in args.sections:
+        t0 = time.perf_counter()
+        print(f'== bench {name}', flush=True)
+        try:
+            mod = importlib.import_module(f'bench.{name}')
+        except ModuleNotFoundError as e:
+            results[f'_{name}'] = f'not run: {e}'
+            print(f'   skipped: {e}', flush=True)
+            continue
+        try:
+            res = mod.run()
+        except Exception as e:  # a broken section must not hide the others
+            traceback.print_exc()
+            res = {k: f'failed: {e!r}' for k in getattr(mod, 'TARGETS', {name: None})}
+        targets = getattr(mod, 'TARGETS', {})
+        for k, v in res.items():
+            results[k] = v
+            tgt = f'   (target: {targets[k]})' if k in targets else ''
+            print(f'   {k}: {json.dumps(v)}{tgt}', flush=True)
+        print(f'   [{time.perf_counter() - t0:.1f} s]', flush=True)
+        OUT.write_text(json.dumps(results, indent=2, sort_keys=True) + '\n')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,246 @@
+"""The two-joint, six-muscle arm of Marin et al. (2011), Appendix A (DESIGN.md section 4).
+
+Pure, batch-first numpy functions (a planner can linearise them) plus one fused numba
+kernel for the simulator's hot loop. Plant state x = (q1, q2, qdot1, qdot2) [rad, rad/s],
+activations u in [0, 1]^6 in the muscle order of Appendix A:
+shoulder flexor, shoulder extensor, elbow flexor, elbow extensor, bi-articular flexor,
+bi-articular extensor.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from .noise import normal_pair_from_counter
+
+
+def _tup(*rows):
+    return tuple(tuple(float(v) for v in r) for r in rows)
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """Constants of Appendix A, as printed (DESIGN.md section 4, items 1-5)."""
+
+    m1: float = 1.4
+    """Mass of segment 1 [kg] (not used by the printed dynamics)."""
+    m2: float = 1.1
+    """Mass of segment 2 [kg]."""
+    l1: float = 0.30
+    """Length of segment 1 [m]."""
+    l2: float = 0.35
+    """Length of segment 2 [m]."""
+    s1: float = 0.11
+    s2: float = 0.16
+    """Printed 'inertia' column; enters k2 = m2 l1 s2 as the formulas say."""
+    d1: float = 0.025
+    d2: float = 0.045
+    """Printed 'centre of mass distance' column; enters k1 and k3."""
+    kappa: float = 25.0
+    """Softplus ('Heaviside filter') sharpness."""
+    moment_arms: tuple = field(default=_tup(
+        [0.04, 0.0], [-0.04, 0.0], [0.0, 0.025], [0.0, -0.025], [0.028, 0.028], [-0.035, -0.035]))
+    """A, shape (6, 2) [m]; the printed -0.35 is the typo -0.035."""
+    tension: tuple = (700.0, 382.0, 572.0, 445.0, 159.0, 318.0)
+    """T, maximal muscle tension [N]."""
+    damping: tuple = field(default=_tup([0.05, 0.025], [0.025, 0.05]))
+    """B, viscous joint damping [N.m.s/rad]."""
+    dt: float = 0.002
+    """Euler step [s]."""
+    q_min: tuple = (-0.6, -0.2)
+    q_max: tuple = (2.6, 3.0)
+    """Joint bounds [rad]; a joint past a bound is clamped and its velocity zeroed."""
+    q_start: tuple = (0.5, 0.59)
+    """Start posture [rad] (velocity zero)."""
+
+    @property
+    def k1(self) -> float:
+        return self.d1 + self.d2 + self.m2 * self.l1 ** 2
+
+    @property
+    def k2(self) -> float:
+        return self.m2 * self.l1 * self.s2
+
+    @property
+    def k3(self) -> float:
+        return self.d2
+
+    @property
+    def A(self) -> np.ndarray:
+        """Moment arms, (6, 2)."""
+        return np.array(self.moment_arms)
+
+    @property
+    def AT(self) -> np.ndarray:
+        """Torque per unit filtered activation, (6, 2): A scaled by the tensions T."""
+        return np.array(self.moment_arms) * np.array(self.tension)[:, None]
+
+    def as_vector(self) -> np.ndarray:
+        """Flat float64 vector for the numba kernel (layout of _unpack)."""
+        return np.concatenate([
+            [self.k1, self.k2, self.k3, self.kappa, self.dt],
+            np.array(self.damping).ravel(), self.q_min, self.q_max, [self.l1, self.l2],
+            self.AT.ravel()])
+
+
+DEFAULT = ArmParams()
+
+
+def start_state(batch: int, params: ArmParams = DEFAULT) -> np.ndarray:
+    """Start states x0, (batch, 4)."""
+    x = np.zeros((batch, 4))
+    x[:, :2] = params.q_start
+    return x
+
+
+def filter_activation(u: np.ndarray, eps: np.ndarray | float = 0.0,
+                      params: ArmParams = DEFAULT) -> np.ndarray:
+    """u~ = softplus(kappa u (1 + eps)) / kappa, any shape; u clipped to [0, 1]."""
+    z = params.kappa * np.clip(u, 0.0, 1.0) * (1.0 + eps)
+    return np.logaddexp(0.0, z) / params.kappa
+
+
+def mass_matrix(q2: np.ndarray, params: ArmParams = DEFAULT) -> np.ndarray:
+    """M(q2), (..., 2, 2) [kg m^2]."""
+    c2 = np.cos(q2)
+    m12 = params.k3 + params.k2 * c2
+    return np.stack([np.stack([params.k1 + 2 * params.k2 * c2, m12], -1),
+                     np.stack([m12, np.full_like(c2, params.k3)], -1)], -2)
+
+
+def joint_torque(u_filtered: np.ndarray, params: ArmParams = DEFAULT) -> np.ndarray:
+    """tau = A^T (T * u~), (..., 6) -> (..., 2) [N m]."""
+    return u_filtered @ params.AT
+
+
+def acceleration(x: np.ndarray, tau: np.ndarray, params: ArmParams = DEFAULT) -> np.ndarray:
+    """qddot = M^-1 (tau - C - B qdot), (B, 4), (B, 2) -> (B, 2) [rad/s^2]."""
+    q2, qd1, qd2 = x[:, 1], x[:, 2], x[:, 3]
+    s2 = np.sin(q2)
+    k1, k2, k3 = params.k1, params.k2, params.k3
+    D = np.array(params.damping)
+    rhs = tau - np.stack([-qd2 * (2 * qd1 + qd2) * k2 * s2, qd1 ** 2 * k2 * s2], -1) \
+        - x[:, 2:] @ D.T
+    c2 = np.cos(q2)
+    a, b, d = k1 + 2 * k2 * c2, k3 + k2 * c2, k3
+    det = a * d - b * b
+    return np.stack([(d * rhs[:, 0] - b * rhs[:, 1]) / det,
+                     (a * rhs[:, 1] - b * rhs[:, 0]) / det], -1)
+
+
+def step(x: np.ndarray, u: np.ndarray, eps: np.ndarray | float = 0.0,
+         params: ArmParams = DEFAULT, clamp: bool = True) -> np.ndarray:
+    """One semi-implicit Euler step: (B, 4), (B, 6), eps (B, 6) or 0 -> (B, 4).
+
+    Pure and differentiable almost everywhere (clamp=False removes the joint bounds,
+    e.g. for linearisation)."""
+    tau = joint_torque(filter_activation(u, eps, params), params)
+    qd = x[:, 2:] + params.dt * acceleration(x, tau, params)
+    q = x[:, :2] + params.dt * qd
+    if clamp:
+        lo, hi = np.asarray(params.q_min), np.asarray(params.q_max)
+        out = (q < lo) | (q > hi)
+        q = np.clip(q, lo, hi)
+        qd = np.where(out, 0.0, qd)
+    return np.concatenate([q, qd], -1)
+
+
+def forward_kinematics(q: np.ndarray, params: ArmParams = DEFAULT) -> np.ndarray:
+    """End-effector position [m], (..., 2) joint angles -> (..., 2)."""
+    q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
+    return np.stack([params.l1 * np.cos(q1) + params.l2 * np.cos(q12),
+                     params.l1 * np.sin(q1) + params.l2 * np.sin(q12)], -1)
+
+
+def inverse_kinematics(xy: np.ndarray, params: ArmParams = DEFAULT) -> tuple[np.ndarray, np.ndarray]:
+    """Elbow-positive (q2 >= 0) joint angles for Cartesian points, (..., 2) -> (..., 2).
+
+    Returns (q, reachable): reachable is False where the point is out of the annulus or
+    the solution leaves the joint box."""
+    xy = np.asarray(xy, dtype=float)
+    l1, l2 = params.l1, params.l2
+    r2 = np.sum(xy ** 2, -1)
+    c2 = (r2 - l1 ** 2 - l2 ** 2) / (2 * l1 * l2)
+    ok = np.abs(c2) <= 1.0
+    q2 = np.arccos(np.clip(c2, -1.0, 1.0))
+    q1 = np.arctan2(xy[..., 1], xy[..., 0]) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+    q1 = (q1 - params.q_min[0]) % (2 * np.pi) + params.q_min[0]  # first turn above q1_min
+    q = np.stack([q1, q2], -1)
+    ok &= np.all((q >= np.asarray(params.q_min)) & (q <= np.asarray(params.q_max)), -1)
+    return q, ok
+
+
+# ---------------------------------------------------------------- fused simulator kernel
+
+@numba.njit(cache=True, fastmath=True, inline='always')
+def _step_one(x, u, key, t, target, p, noise_std, out_x):
+    """Advance one episode by one step in place; returns (effort ||u||^2, distance)."""
+    k1, k2, k3, kappa, dt = p[0], p[1], p[2], p[3], p[4]
+    tau0 = 0.0
+    tau1 = 0.0
+    effort = 0.0
+    for j in range(3):
+        e0, e1 = normal_pair_from_counter(key, t, j) if noise_std > 0.0 else (0.0, 0.0)
+        for m, e in ((2 * j, e0), (2 * j + 1, e1)):
+            um = min(max(u[m], 0.0), 1.0)
+            effort += um * um
+            z = kappa * um * (1.0 + noise_std * e)
+            uf = (max(z, 0.0) + np.log1p(np.exp(-abs(z)))) / kappa
+            tau0 += p[15 + 2 * m] * uf
+            tau1 += p[16 + 2 * m] * uf
+    q1, q2, qd1, qd2 = x[0], x[1], x[2], x[3]
+    s2 = np.sin(q2)
+    c2 = np.cos(q2)
+    r0 = tau0 + qd2 * (2.0 * qd1 + qd2) * k2 * s2 - (p[5] * qd1 + p[6] * qd2)
+    r1 = tau1 - qd1 * qd1 * k2 * s2 - (p[7] * qd1 + p[8] * qd2)
+    a = k1 + 2.0 * k2 * c2
+    b = k3 + k2 * c2
+    det = a * k3 - b * b
+    qd1 += dt * (k3 * r0 - b * r1) / det
+    qd2 += dt * (a * r1 - b * r0) / det
+    q1 += dt * qd1
+    q2 += dt * qd2
+    if q1 < p[9]:
+        q1, qd1 = p[9], 0.0
+    elif q1 > p[11]:
+        q1, qd1 = p[11], 0.0
+    if q2 < p[10]:
+        q2, qd2 = p[10], 0.0
+    elif q2 > p[12]:
+        q2, qd2 = p[12], 0.0
+    out_x[0], out_x[1], out_x[2], out_x[3] = q1, q2, qd1, qd2
+    c1, s1, c2, s2 = np.cos(q1), np.sin(q1), np.cos(q2), np.sin(q2)
+    ex = p[13] * c1 + p[14] * (c1 * c2 - s1 * s2) - target[0]
+    ey = p[13] * s1 + p[14] * (s1 * c2 + c1 * s2) - target[1]
+    return effort, np.sqrt(ex * ex + ey * ey)
+
+
+@numba.njit(cache=True)
+def _batch_step_serial(x, u, keys, t, targets, p, noise_std, effort, dist):
+    for b in range(x.shape[0]):
+        effort[b], dist[b] = _step_one(x[b], u[b], keys[b], t[b], targets[b], p, noise_std, x[b])
+
+
+@numba.njit(cache=True, parallel=True, fastmath=True)
+def _batch_step_parallel(x, u, keys, t, targets, p, noise_std, effort, dist):
+    for b in numba.prange(x.shape[0]):
+        effort[b], dist[b] = _step_one(x[b], u[b], keys[b], t[b], targets[b], p, noise_std, x[b])
+
+
+PARALLEL_MIN_BATCH = 512
+"""Batches at least this large use the multi-threaded kernel."""
+
+
+def batch_step_inplace(x: np.ndarray, u: np.ndarray, keys: np.ndarray, t: np.ndarray,
+                       targets_xy: np.ndarray, pvec: np.ndarray, noise_std: float,
+                       effort: np.ndarray, dist: np.ndarray) -> None:
+    """Fused noisy step of B episodes, in place.
+
+    x (B, 4) float64 C-contiguous, updated; u (B, 6); keys (B,) uint64 episode noise
+    keys; t (B,) int64 step index of each episode; targets_xy (B, 2) [m];
+    pvec = ArmParams.as_vector(); effort (B,) gets ||clip(u)||^2, dist (B,) the
+    end-effector distance to the target after the step [m]."""
+    kernel = _batch_step_parallel if x.shape[0] >= PARALLEL_MIN_BATCH else _batch_step_serial
+    kernel(x, u, keys, t, targets_xy, pvec, noise_std, effort, dist)

@@ -1,0 +1,1 @@
+"""Cross-Entropy Policy Search (ask/tell) and the distributed episode orchestration."""

@@ -1,0 +1,1 @@
+"""QOPS: batched iLQG planner and feedback controller for the arm, and the demonstrations."""

@@ -1,0 +1,1 @@
+"""XCSF learning classifier system (rotating Gaussian conditions, RLS linear predictions) and the XCSF policy node."""

@@ -1,0 +1,69 @@
+"""Helpers for tests that start node processes and wait on ROS graph events."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def executable(pkg: str, exe: str) -> Path:
+    """The console script colcon installed for `ros2 run pkg exe`."""
+    path = ROOT / 'ros_ws' / 'install' / pkg / 'lib' / pkg / exe
+    if not path.exists():
+        pytest.fail(f"{path} missing: run 'make setup'")
+    return path
+
+
+class NodeProcess:
+    """A node started as its own process (own process group), stopped with SIGINT."""
+
+    def __init__(self, pkg: str, exe: str, *args: str, log: Path):
+        self.log_path = log
+        self._log = open(log, 'wb')
+        self.proc = subprocess.Popen([str(executable(pkg, exe)), *args], stdout=self._log,
+                                     stderr=subprocess.STDOUT, start_new_session=True)
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors='replace')
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout: float = 10.0) -> int:
+        if self.alive():
+            try:
+                os.killpg(self.proc.pid, signal.SIGINT)
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+            except ProcessLookupError:
+                pass
+        self._log.close()
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        """Hard kill (SIGKILL to the group), for fault-injection tests."""
+        if self.alive():
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(5)
+
+
+def wait_for(predicate, timeout: float = 10.0, period: float = 0.02, spin=None) -> bool:
+    """Poll predicate() (spinning `spin(period)` if given) until true or timeout."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        if spin is not None:
+            spin(period)
+        else:
+            time.sleep(period)
+    return bool(predicate())
