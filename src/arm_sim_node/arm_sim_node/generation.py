@@ -1,0 +1,112 @@
+"""One CEPS generation on the wire (ROS-free): mu, sigma and N sample seeds, no thetas.
+
+The CEPS node publishes a generation on `/ceps/generation` (std_msgs/Float64MultiArray,
+TRANSIENT_LOCAL, depth 1); every policy node of every worker rebuilds the samples it
+needs as theta_i = mu + sigma * eps(seed_i) with noise.gaussian_vector (the seed trick
+of Salimans et al. 2017). The policy variant of batch episode id e is v = e // M; a seed
+of -1 means eps = 0 (theta = mu, to evaluate the mean itself).
+
+Flat layout, labelled dims: 'header' (HEADER_FIELDS), 'seeds' (N), 'mu' (D), 'sigma' (D or 1).
+"""
+from __future__ import annotations
+
+import array
+from dataclasses import dataclass
+
+import numpy as np
+
+from .noise import gaussian_vector
+
+VERSION = 1
+HEADER_FIELDS = ('version', 'iteration', 'M', 'N', 'D', 'sigma_size')
+
+
+@dataclass
+class Generation:
+    """mu (D,), sigma (D,) or scalar (1,), seeds (N,) int (-1: the mean), M trials per sample."""
+
+    iteration: int
+    M: int
+    seeds: np.ndarray
+    mu: np.ndarray
+    sigma: np.ndarray
+
+    def __post_init__(self):
+        self.seeds = np.asarray(self.seeds, dtype=np.int64).ravel()
+        self.mu = np.asarray(self.mu, dtype=np.float64).ravel()
+        self.sigma = np.atleast_1d(np.asarray(self.sigma, dtype=np.float64)).ravel()
+        if self.M < 1:
+            raise ValueError(f"M must be >= 1, got {self.M}")
+        if self.sigma.size not in (1, self.mu.size):
+            raise ValueError(f"sigma must have 1 or D={self.mu.size} values, got {self.sigma.size}")
+        if not (np.all(np.isfinite(self.mu)) and np.all(np.isfinite(self.sigma))):
+            raise ValueError("mu and sigma must be finite")
+        if np.any(self.seeds < -1):
+            raise ValueError("seeds must be >= 0 (or -1 for the mean)")
+
+    @property
+    def N(self) -> int:
+        return int(self.seeds.size)
+
+    @property
+    def D(self) -> int:
+        return int(self.mu.size)
+
+    def variant_of(self, episode_ids: np.ndarray) -> np.ndarray:
+        """Sample index v = id // M of batch episodes, (B,) -> (B,) int; raises if v >= N."""
+        v = np.asarray(episode_ids, dtype=np.int64) // self.M
+        if v.size and (v.min() < 0 or v.max() >= self.N):
+            raise ValueError(f"episode ids map to variants outside [0, {self.N})")
+        return v
+
+    def theta(self, v: int) -> np.ndarray:
+        """theta_v = mu + sigma * eps(seed_v), (D,)."""
+        s = int(self.seeds[v])
+        if s < 0:
+            return self.mu.copy()
+        return self.mu + self.sigma * gaussian_vector(s, self.D)
+
+    def thetas(self, variants: np.ndarray) -> np.ndarray:
+        """Samples for the given variant indices, (K,) -> (K, D)."""
+        return np.stack([self.theta(int(v)) for v in variants]) if len(variants) else \
+            np.zeros((0, self.D))
+
+    # -- wire format
+    def to_fields(self) -> tuple[list[tuple[str, int, int]], array.array]:
+        head = np.array([VERSION, self.iteration, self.M, self.N, self.D, self.sigma.size], float)
+        parts = [('header', head), ('seeds', self.seeds.astype(float)), ('mu', self.mu),
+                 ('sigma', self.sigma)]
+        dims = [(name, a.size, a.size) for name, a in parts]
+        return dims, array.array('d', np.concatenate([a for _, a in parts]).tobytes())
+
+    @classmethod
+    def from_fields(cls, dims: list[tuple[str, int, int]], data) -> 'Generation':
+        buf = np.frombuffer(data, dtype=np.float64) if not isinstance(data, np.ndarray) \
+            else np.asarray(data, dtype=np.float64)
+        labels = [d[0] for d in dims]
+        if labels != ['header', 'seeds', 'mu', 'sigma']:
+            raise ValueError(f"not a CEPS generation (dims {labels})")
+        sizes = [int(d[1]) for d in dims]
+        if sum(sizes) != buf.size or sizes[0] != len(HEADER_FIELDS):
+            raise ValueError("generation message sizes do not match its data")
+        head = buf[:sizes[0]]
+        if int(head[0]) != VERSION:
+            raise ValueError(f"generation version {int(head[0])}, expected {VERSION}")
+        _, it, M, N, D, ss = (int(v) for v in head)
+        if (N, D, ss) != tuple(sizes[1:]):
+            raise ValueError("generation header disagrees with its layout")
+        o = np.cumsum([0] + sizes)
+        return cls(it, M, buf[o[1]:o[2]].astype(np.int64), buf[o[2]:o[3]].copy(),
+                   buf[o[3]:o[4]].copy())
+
+    def to_msg(self, msg_type):
+        from std_msgs.msg import MultiArrayDimension
+        dims, data = self.to_fields()
+        m = msg_type()
+        m.layout.dim = [MultiArrayDimension(label=lb, size=s, stride=st) for lb, s, st in dims]
+        m.data = data
+        return m
+
+    @classmethod
+    def from_msg(cls, msg) -> 'Generation':
+        return cls.from_fields([(d.label, d.size, d.stride) for d in msg.layout.dim], msg.data)
