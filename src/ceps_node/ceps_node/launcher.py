@@ -1,0 +1,156 @@
+"""Start and stop node processes as a group: the project's stand-in for `ros2 launch`.
+
+Each node runs as its own process in its own process group (so a Ctrl-C to the launcher
+does not race the nodes' own handlers); `stop_all` sends SIGINT to every group, then
+SIGKILL after a grace period. A node that exits while the launch is up is a failure:
+`check()` raises, and the context manager stops every other process on the way out.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+class NodeDied(RuntimeError):
+    """A launched node exited while the launch was still up."""
+
+
+@dataclass
+class NodeSpec:
+    """One node process: package, executable, namespace, parameter files and overrides."""
+
+    package: str
+    executable: str
+    name: str | None = None
+    namespace: str | None = None
+    params_files: list[str] = field(default_factory=list)
+    parameters: dict = field(default_factory=dict)
+
+    def ros_args(self) -> list[str]:
+        args = ['--ros-args']
+        if self.name:
+            args += ['-r', f'__node:={self.name}']
+        if self.namespace:
+            args += ['-r', f'__ns:={self.namespace}']
+        for f in self.params_files:
+            args += ['--params-file', str(f)]
+        for k, v in self.parameters.items():
+            args += ['-p', f'{k}:={_yaml_scalar(v)}']
+        return args
+
+    @property
+    def label(self) -> str:
+        ns = (self.namespace or '').rstrip('/')
+        return f"{ns}/{self.name or self.executable}"
+
+
+def _yaml_scalar(v) -> str:
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, (list, tuple)):
+        return '[' + ','.join(_yaml_scalar(x) for x in v) + ']'
+    return str(v)
+
+
+def workspace_root() -> Path:
+    """The repository root (holds ros_ws/)."""
+    env = os.environ.get('XCSF_ARM_ROOT')
+    if env:
+        return Path(env)
+    for p in [Path.cwd(), *Path(__file__).resolve().parents]:
+        if (p / 'ros_ws' / 'env.sh').exists():
+            return p
+    raise FileNotFoundError("cannot find the workspace root (ros_ws/env.sh); set XCSF_ARM_ROOT")
+
+
+def executable_path(package: str, executable: str) -> Path:
+    """Where colcon installed `ros2 run package executable`."""
+    p = workspace_root() / 'ros_ws' / 'install' / package / 'lib' / package / executable
+    if not p.exists():
+        raise FileNotFoundError(f"{p} not found: run 'make setup'")
+    return p
+
+
+class Launcher:
+    """Processes of one launch; use as a context manager so every process is stopped."""
+
+    def __init__(self, log_dir: Path | str, echo: bool = False):
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.echo = echo
+        self.procs: dict[str, tuple[NodeSpec, subprocess.Popen, object]] = {}
+
+    def start(self, spec: NodeSpec) -> subprocess.Popen:
+        if spec.label in self.procs:
+            raise ValueError(f"node {spec.label} already launched")
+        log = open(self.log_dir / (spec.label.strip('/').replace('/', '.') + '.log'), 'wb')
+        cmd = [str(executable_path(spec.package, spec.executable)), *spec.ros_args()]
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+        self.procs[spec.label] = (spec, proc, log)
+        if self.echo:
+            print(f"[launch] started {spec.label} (pid {proc.pid})", file=sys.stderr, flush=True)
+        return proc
+
+    def check(self) -> None:
+        """Raise NodeDied if any launched process has exited."""
+        for label, (_, proc, _) in self.procs.items():
+            rc = proc.poll()
+            if rc is not None:
+                raise NodeDied(f"node {label} exited with code {rc}; log: {self.log_path(label)}")
+
+    def log_path(self, label: str) -> Path:
+        return self.log_dir / (label.strip('/').replace('/', '.') + '.log')
+
+    def alive(self) -> list[str]:
+        return [lb for lb, (_, p, _) in self.procs.items() if p.poll() is None]
+
+    def stop(self, label: str, grace_s: float = 5.0) -> int | None:
+        spec, proc, log = self.procs.pop(label)
+        _stop_group(proc, grace_s)
+        log.close()
+        return proc.returncode
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        for _, proc, _ in self.procs.values():
+            _signal_group(proc, signal.SIGINT)
+        end = time.monotonic() + grace_s
+        for _, proc, _ in self.procs.values():
+            try:
+                proc.wait(max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _signal_group(proc, signal.SIGKILL)
+                proc.wait(5)
+        for _, _, log in self.procs.values():
+            log.close()
+        if self.echo and self.procs:
+            print(f"[launch] stopped {len(self.procs)} nodes", file=sys.stderr, flush=True)
+        self.procs.clear()
+
+    def __enter__(self) -> 'Launcher':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop_all()
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            pass
+
+
+def _stop_group(proc: subprocess.Popen, grace_s: float) -> None:
+    _signal_group(proc, signal.SIGINT)
+    try:
+        proc.wait(grace_s)
+    except subprocess.TimeoutExpired:
+        _signal_group(proc, signal.SIGKILL)
+        proc.wait(5)

@@ -1,0 +1,148 @@
+"""The experiment's report: report.json (schema of DESIGN.md section 5) and table1.md.
+
+ROS-free. `build_report` assembles the report from per-target results of the 121 test
+targets; `validate_report` checks the schema (raises ValueError naming the first problem);
+`table1_markdown` renders our Table 1 beside the paper's.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+PAPER_TABLE1 = {
+    'qops': {'full': (25.85, 7.5, 100), 'reduced': (27.27, 1.8, 100)},
+    'xcsf': {'full': (-3.59, 45.8, 12), 'reduced': (26.95, 1.9, 99)},
+    'ceps': {'full': (9.32, 22.0, 32), 'reduced': (24.06, 10.6, 88)},
+}
+"""Paper's Table 1: (mean, sd, %QOPS) per row and set."""
+PAPER_TIMINGS = {'qops_plan_per_trajectory': '~600 s (~10 min)', 'xcsf_per_trajectory': '~2.0 s',
+                 'xcsf_train': 'not reported',
+                 'ceps_total': '~11 days (484,000 trajectories x ~2 s)'}
+ROWS = ('qops', 'xcsf', 'ceps')
+ROW_NAMES = {'qops': 'QOPS', 'xcsf': 'XCSF', 'ceps': '+CEPS'}
+TIMING_KEYS = ('qops_plan_per_trajectory', 'xcsf_train', 'xcsf_per_trajectory', 'ceps_total')
+
+
+def set_stats(J: np.ndarray, reached: np.ndarray) -> dict:
+    """{'mean', 'sd', 'reached'} of per-target J (n,) and reached flags (n,)."""
+    J = np.asarray(J, dtype=float)
+    return {'mean': float(np.mean(J)), 'sd': float(np.std(J)),
+            'reached': float(np.mean(np.asarray(reached, dtype=bool)))}
+
+
+def build_report(config: dict, targets: dict, per_target: dict, timings: dict,
+                 reduced: list[int], extra: dict | None = None) -> dict:
+    """Assemble report.json.
+
+    targets: {'test_xy': (121, 2), 'learning_xy': (100, 2)}; per_target: row ->
+    {'J': (121,), 'reached': (121,)} (rows missing, e.g. before CEPS ran, are left empty);
+    the report lists per-target J under per_target and reached flags under
+    per_target_reached, in test-target order;
+    timings: seconds under TIMING_KEYS; reduced: indices of the reduced set."""
+    red = [int(i) for i in reduced]
+    table1, pt, ptr = {}, {}, {}
+    for row in ROWS:
+        res = per_target.get(row)
+        if not res:
+            table1[row], pt[row], ptr[row] = {}, [], []
+            continue
+        J, reached = np.asarray(res['J'], float), np.asarray(res['reached'], bool)
+        table1[row] = {'full': set_stats(J, reached), 'reduced': set_stats(J[red], reached[red])}
+        pt[row] = [float(j) for j in J]
+        ptr[row] = [bool(r) for r in reached]
+    if table1['qops']:
+        for row in ROWS:
+            for s in ('full', 'reduced'):
+                if table1[row]:
+                    table1[row][s]['pct_qops'] = 100.0 * table1[row][s]['mean'] / table1['qops'][s]['mean']
+    report = {
+        'config': config,
+        'table1': table1,
+        'targets': {'test_xy': np.asarray(targets['test_xy']).tolist(),
+                    'learning_xy': np.asarray(targets['learning_xy']).tolist(), 'reduced': red},
+        'per_target': pt,
+        'per_target_reached': ptr,
+        'timings_s': {k: (float(timings[k]) if timings.get(k) is not None else None)
+                      for k in TIMING_KEYS},
+    }
+    if extra:
+        report.update(extra)
+    return report
+
+
+def validate_report(report: dict) -> None:
+    """Raise ValueError if report does not follow DESIGN.md section 5."""
+    def need(cond, what):
+        if not cond:
+            raise ValueError(f"report.json: {what}")
+    for k in ('config', 'table1', 'targets', 'per_target', 'timings_s'):
+        need(k in report, f"missing key '{k}'")
+    need(isinstance(report['config'], dict), "config must be an object")
+    n = len(report['targets'].get('test_xy', []))
+    need(n > 0, "targets.test_xy is empty")
+    for k in ('test_xy', 'learning_xy', 'reduced'):
+        need(k in report['targets'], f"missing targets.{k}")
+    need(all(len(p) == 2 for p in report['targets']['test_xy']), "test_xy must be [x, y] pairs")
+    need(all(0 <= i < n for i in report['targets']['reduced']), "reduced indices out of range")
+    for row in ROWS:
+        need(row in report['table1'], f"missing table1.{row}")
+        need(row in report['per_target'], f"missing per_target.{row}")
+        if not report['table1'][row]:
+            continue
+        for s in ('full', 'reduced'):
+            st = report['table1'][row].get(s)
+            need(isinstance(st, dict), f"missing table1.{row}.{s}")
+            for k in ('mean', 'sd', 'reached'):
+                need(isinstance(st.get(k), (int, float)) and math.isfinite(st[k]),
+                     f"table1.{row}.{s}.{k} must be a finite number")
+            need(0.0 <= st['reached'] <= 1.0, f"table1.{row}.{s}.reached must be a fraction")
+        need(len(report['per_target'][row]) == n, f"per_target.{row} must list {n} test targets")
+        need(all(isinstance(j, (int, float)) for j in report['per_target'][row]),
+             f"per_target.{row} must list J values")
+    need(report['table1']['qops'] != {}, "table1.qops is empty")
+    for k in TIMING_KEYS:
+        need(k in report['timings_s'], f"missing timings_s.{k}")
+
+
+def _fmt(st: dict | None) -> tuple[str, str, str]:
+    if not st:
+        return 'n/a', 'n/a', 'n/a'
+    pct = f"{st['pct_qops']:.0f}%" if 'pct_qops' in st else 'n/a'
+    return f"{st['mean']:.2f} ± {st['sd']:.1f}", pct, f"{100 * st['reached']:.0f}%"
+
+
+def table1_markdown(report: dict) -> str:
+    """Our Table 1 (full and reduced sets, %QOPS, fraction reached) beside the paper's."""
+    t = report['table1']
+    lines = ['| | full set | %QOPS | reached | reduced set | %QOPS | reached | paper full | '
+             'paper %QOPS | paper reduced | paper %QOPS |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
+    for row in ROWS:
+        f, r = _fmt(t[row].get('full') if t[row] else None), _fmt(t[row].get('reduced') if t[row] else None)
+        pf, pr = PAPER_TABLE1[row]['full'], PAPER_TABLE1[row]['reduced']
+        lines.append(f"| {ROW_NAMES[row]} | {f[0]} | {f[1]} | {f[2]} | {r[0]} | {r[1]} | {r[2]} | "
+                     f"{pf[0]:.2f} ± {pf[1]} | {pf[2]}% | {pr[0]:.2f} ± {pr[1]} | {pr[2]}% |")
+    n_full = len(report['targets']['test_xy'])
+    n_red = len(report['targets']['reduced'])
+    lines += ['', f"Full set: {n_full} test targets; reduced set: {n_red} targets within 0.2 m of "
+              "(-0.059, 0.44). J: discounted performance (higher is better), mean ± sd over targets.",
+              '', '| timing | ours | paper |', '|---|---|---|']
+    for k in TIMING_KEYS:
+        v = report['timings_s'].get(k)
+        lines.append(f"| {k} | {'n/a' if v is None else f'{v:.3g} s'} | {PAPER_TIMINGS[k]} |")
+    return '\n'.join(lines) + '\n'
+
+
+def write_report(report: dict, out_dir: Path | str) -> Path:
+    """Validate and write report.json and table1.md into out_dir; returns report.json's path."""
+    validate_report(report)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / 'report.json.tmp'
+    tmp.write_text(json.dumps(report, indent=1) + '\n')
+    tmp.replace(out / 'report.json')
+    (out / 'table1.md').write_text(table1_markdown(report))
+    return out / 'report.json'
