@@ -1,0 +1,298 @@
+"""Policy-search optimisers with an ask/tell interface (ROS-free): CEPS and separable CMA-ES.
+
+Both draw their samples with the seed trick: theta_i = mu + sigma * eps(seed_i), with
+eps = arm_sim_node.noise.gaussian_vector, so that a worker rebuilds any sample from the
+published `Generation` (mu, sigma, seeds) alone. Both *maximise* J.
+
+    opt = make_optimizer(cfg, theta0)
+    while not opt.stop():
+        gen = opt.ask()                      # Generation: mu, sigma (D,) or (1,), N seeds
+        J = evaluate(gen, opt.noise_seed)    # (N,) estimated performance of each sample
+        opt.tell(J)
+    opt.best_theta, opt.best_J               # best evaluated sample so far and its J
+
+CEPS is Algorithm 1 of Marin et al. (2011). Reading of the variance update
+"sigma^2_{t+1} = std(S_rho) + sigma_bar^2": with the paper's rho N = 1 elite, std(S_rho) = 0,
+so sigma^2 = sigma_bar^2 = 0.01 (sigma = 0.1) at every iteration and mu_{t+1} is the best
+sample. For more elites we implement the general formula per dimension; `elite_spread`
+selects 'std' (as printed: the per-dimension standard deviation of the elites is added to
+sigma_bar^2) or 'var' (the usual noisy cross-entropy update of Szita & Lorincz 2006:
+their variance). The two agree on the paper's preset.
+
+Best policy so far: the evaluated sample with the highest J over all iterations is kept
+with its J (not re-evaluated), so `best_J` never decreases. That J is the estimate of its
+own iteration (M episodes on that iteration's noise): an optimistic estimate, so a final
+evaluation on fresh noise is the honest figure (the experiment does one).
+
+Seeds: iteration t draws its N sample seeds and its episode-noise seed from
+numpy.random.default_rng([seed, t]) (`iteration_seeds`), so a resumed run draws the
+same seeds as an uninterrupted one. Seeds are below 2**53 (exact in the float64 wire
+format).
+
+State: `state_dict()` -> flat dict of numpy arrays (npz-able, no pickle) and
+`load_state(state)`. CEPS stores mu, sigma and the best sample; sep-CMA-ES stores the
+history of J (T x N) and rebuilds the `cma` object by replaying ask/tell, which is exact
+because its samples are functions of (state, seeds) only.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+from arm_sim_node.generation import Generation
+from arm_sim_node.noise import gaussian_vector
+
+OPTIMIZERS = ('ceps', 'sep_cma')
+SEED_LIMIT = 2 ** 53
+"""Sample and noise seeds are drawn in [0, SEED_LIMIT): exact as float64 on the wire."""
+
+
+@dataclass
+class CEPSConfig:
+    """Settings of a policy search; the defaults are the paper's preset (section 3.3)."""
+
+    optimizer: str = 'ceps'
+    """'ceps' (Algorithm 1) or 'sep_cma' (separable CMA-ES of the `cma` library)."""
+    T: int = 40
+    """Number of iterations (the paper: 40)."""
+    N: int = 100
+    """Parameter samples per iteration (the paper: 100)."""
+    M: int = 121
+    """Trials per sample: episodes toward the test targets, one each (the paper: 121)."""
+    rho: float = 0.01
+    """Proportion of elite samples; n_elite = max(1, round(rho N)) (the paper: 0.01 -> 1)."""
+    sigma0_sq: float = 0.01
+    """Initial variance sigma_0^2 of every parameter (the paper: 0.01); sep-CMA-ES: sigma0^2."""
+    sigma_bar_sq: float = 0.01
+    """Additional noise sigma_bar^2 added to the elite spread (the paper: 0.01)."""
+    H: int = 1000
+    """Horizon of an episode [steps] (the paper: 1000)."""
+    noise_std: float = 0.02
+    """Standard deviation of the multiplicative activation noise of the plant."""
+    seed: int = 0
+    """Run seed: sample seeds and episode noise of every iteration derive from it."""
+    elite_spread: str = 'std'
+    """'std' (as printed in Algorithm 1) or 'var' (noisy CE): see the module docstring."""
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError with a clear message on a bad setting."""
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"unknown optimizer {self.optimizer!r}; expected one of {OPTIMIZERS}")
+        for name, lo, hi in (('T', 1, 10_000), ('N', 2, 10_000), ('M', 1, 100_000),
+                             ('H', 1, 1_000_000)):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        if not 0.0 < self.rho <= 1.0:
+            raise ValueError(f"rho must be in (0, 1], got {self.rho}")
+        for name in ('sigma0_sq', 'sigma_bar_sq', 'noise_std'):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        if self.sigma0_sq <= 0:
+            raise ValueError("sigma0_sq must be > 0")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if self.elite_spread not in ('std', 'var'):
+            raise ValueError(f"elite_spread must be 'std' or 'var', got {self.elite_spread!r}")
+
+    @property
+    def n_elite(self) -> int:
+        return max(1, int(round(self.rho * self.N)))
+
+    @property
+    def episodes(self) -> int:
+        """Episode budget of the whole run, T N M."""
+        return self.T * self.N * self.M
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> 'CEPSConfig':
+        d = json.loads(text)
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+def paper() -> CEPSConfig:
+    """The paper's preset: T=40, N=100, M=121, rho=0.01, sigma0^2 = sigma_bar^2 = 0.01, H=1000."""
+    return CEPSConfig()
+
+
+def iteration_seeds(seed: int, t: int, N: int) -> tuple[np.ndarray, int]:
+    """(N sample seeds (N,) int64, episode-noise seed) of iteration t of run `seed`."""
+    rng = np.random.default_rng([int(seed), int(t)])
+    seeds = rng.integers(0, SEED_LIMIT, size=N, dtype=np.int64)
+    return seeds, int(rng.integers(0, SEED_LIMIT))
+
+
+def sample_matrix(gen: Generation) -> np.ndarray:
+    """All samples of a generation, (N, D): theta_i = mu + sigma * eps(seed_i)."""
+    return gen.thetas(np.arange(gen.N))
+
+
+class _SearchBase:
+    """Iteration counter, seeds, best-so-far and history shared by the optimisers."""
+
+    kind = ''
+
+    def __init__(self, cfg: CEPSConfig, theta0: np.ndarray):
+        self.cfg = cfg
+        self.theta0 = np.asarray(theta0, dtype=np.float64).ravel().copy()
+        if self.theta0.size == 0 or not np.all(np.isfinite(self.theta0)):
+            raise ValueError("theta0 must be a non-empty finite vector")
+        self.iteration = 0
+        self.best_theta = self.theta0.copy()
+        self.best_J = -np.inf
+        self.best_iteration = -1
+        self.history_J = np.zeros((0, cfg.N))
+        self._pending: Generation | None = None
+        self.noise_seed = 0
+
+    @property
+    def dim(self) -> int:
+        return self.theta0.size
+
+    def stop(self) -> bool:
+        return self.iteration >= self.cfg.T
+
+    def _mean_sigma(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def ask(self) -> Generation:
+        """The generation of the current iteration (the same object until tell)."""
+        if self.stop():
+            raise RuntimeError("the search is finished (iteration == T)")
+        if self._pending is None:
+            seeds, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, self.cfg.N)
+            mu, sigma = self._mean_sigma()
+            self._pending = Generation(self.iteration, self.cfg.M, seeds, mu, sigma)
+        return self._pending
+
+    def tell(self, J: np.ndarray) -> None:
+        """Performance of each sample of ask()'s generation, (N,), higher is better."""
+        gen = self.ask()
+        J = np.asarray(J, dtype=np.float64).ravel()
+        if J.shape != (gen.N,) or not np.all(np.isfinite(J)):
+            raise ValueError(f"tell needs {gen.N} finite values, got shape {J.shape}")
+        X = sample_matrix(gen)
+        self._update(gen, X, J)
+        b = int(np.argmax(J))
+        if J[b] > self.best_J:
+            self.best_J, self.best_theta, self.best_iteration = float(J[b]), X[b].copy(), gen.iteration
+        self.history_J = np.vstack([self.history_J, J[None]])
+        self.iteration += 1
+        self._pending = None
+
+    def _update(self, gen: Generation, X: np.ndarray, J: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def progress(self) -> dict:
+        """Summary of the last iteration: iteration, best J so far, mean and max J."""
+        last = self.history_J[-1] if len(self.history_J) else np.zeros(0)
+        return {'iteration': self.iteration, 'T': self.cfg.T, 'optimizer': self.kind,
+                'best_J': float(self.best_J) if np.isfinite(self.best_J) else None,
+                'best_iteration': self.best_iteration,
+                'mean_J': float(last.mean()) if last.size else None,
+                'max_J': float(last.max()) if last.size else None}
+
+    # -- state round trip (npz-able arrays only)
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {'kind': np.array(self.kind), 'config': np.array(self.cfg.to_json()),
+                'theta0': self.theta0, 'iteration': np.array(self.iteration),
+                'best_theta': self.best_theta, 'best_J': np.array(self.best_J),
+                'best_iteration': np.array(self.best_iteration), 'history_J': self.history_J}
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        if str(state['kind']) != self.kind:
+            raise ValueError(f"state of a {str(state['kind'])!r} search, not {self.kind!r}")
+        if CEPSConfig.from_json(str(state['config'])) != self.cfg:
+            raise ValueError("state was saved with a different configuration")
+        if not np.array_equal(state['theta0'], self.theta0):
+            raise ValueError("state was saved from a different starting policy theta0")
+        self.iteration = int(state['iteration'])
+        self.best_theta = np.array(state['best_theta'], dtype=np.float64)
+        self.best_J = float(state['best_J'])
+        self.best_iteration = int(state['best_iteration'])
+        self.history_J = np.array(state['history_J'], dtype=np.float64).reshape(-1, self.cfg.N)
+        self._pending = None
+
+
+class CEPS(_SearchBase):
+    """Cross-Entropy Policy Search, Algorithm 1: mu <- mean(S_rho), sigma^2 <- spread + sigma_bar^2."""
+
+    kind = 'ceps'
+
+    def __init__(self, cfg: CEPSConfig, theta0: np.ndarray):
+        super().__init__(cfg, theta0)
+        self.mu = self.theta0.copy()
+        self.sigma = np.array([np.sqrt(cfg.sigma0_sq)])
+
+    def _mean_sigma(self):
+        return self.mu, self.sigma
+
+    def _update(self, gen, X, J):
+        elite = X[np.argsort(-J, kind='stable')[:self.cfg.n_elite]]
+        self.mu = elite.mean(axis=0)
+        if len(elite) == 1:  # std of one sample is 0: sigma^2 = sigma_bar^2, kept scalar
+            self.sigma = np.array([np.sqrt(self.cfg.sigma_bar_sq)])
+        else:
+            spread = elite.std(axis=0)
+            if self.cfg.elite_spread == 'var':
+                spread = spread ** 2
+            self.sigma = np.sqrt(spread + self.cfg.sigma_bar_sq)
+
+    def state_dict(self):
+        return {**super().state_dict(), 'mu': self.mu, 'sigma': self.sigma}
+
+    def load_state(self, state):
+        super().load_state(state)
+        self.mu = np.array(state['mu'], dtype=np.float64)
+        self.sigma = np.array(state['sigma'], dtype=np.float64)
+
+
+class SepCMA(_SearchBase):
+    """Separable CMA-ES (`cma` with CMA_diagonal=True, popsize N), sampled by the seed trick.
+
+    The samples theta_i = m + sigma * sqrt(diag C) * eps(seed_i) are told to `cma` as they
+    are (check_points=False) with f = -J. `cma` insists on an ask() before each tell; its
+    own draws are discarded, so they never influence the search."""
+
+    kind = 'sep_cma'
+
+    def __init__(self, cfg: CEPSConfig, theta0: np.ndarray):
+        super().__init__(cfg, theta0)
+        import cma
+        self.es = cma.CMAEvolutionStrategy(self.theta0, float(np.sqrt(cfg.sigma0_sq)), {
+            'CMA_diagonal': True, 'popsize': cfg.N, 'seed': cfg.seed + 1, 'verbose': -9,
+            'maxiter': cfg.T + 1, 'tolfun': 0, 'tolx': 0, 'tolfunhist': 0,
+            'tolstagnation': 10 ** 9, 'CMA_mirrors': 0})
+
+    def _mean_sigma(self):
+        return np.array(self.es.mean, dtype=np.float64), np.asarray(self.es.stds, dtype=np.float64)
+
+    def _update(self, gen, X, J):
+        state = np.random.get_state()  # cma's ask() draws from numpy's global RNG: leave it as found
+        try:
+            self.es.ask()
+        finally:
+            np.random.set_state(state)
+        self.es.tell(X, -J, check_points=False)
+
+    def load_state(self, state):
+        hist = np.array(state['history_J'], dtype=np.float64).reshape(-1, self.cfg.N)
+        self.__init__(self.cfg, self.theta0)
+        for J in hist:  # replay: the samples are functions of (state, seeds) only
+            super().tell(J)
+        super().load_state(state)
+
+
+def make_optimizer(cfg: CEPSConfig, theta0: np.ndarray) -> CEPS | SepCMA:
+    """The optimiser named by cfg.optimizer, starting from theta0 (D,)."""
+    cfg.validate()
+    return {'ceps': CEPS, 'sep_cma': SepCMA}[cfg.optimizer](cfg, theta0)

@@ -1,0 +1,31 @@
+"""Variant policies for the evaluator (ROS-free): state b acts with parameter vector thetas[v[b]].
+
+`LinearPolicy` is a small real policy (for tests and the optimiser comparison when no
+XCSF population is at hand); `XCSFVariantPolicy` wraps an XCSF population of
+xcsf_policy_node (its theta = all prediction weights).
+"""
+from __future__ import annotations
+
+import numpy as np
+from arm_sim_node.plant import DEFAULT
+
+_Q_LO, _Q_HI = np.asarray(DEFAULT.q_min, float), np.asarray(DEFAULT.q_max, float)
+
+
+def normalise_state(s: np.ndarray) -> np.ndarray:
+    """Policy states (A, 6) = (q*, q, qdot) -> [-1, 1] by the joint box and +-100 rad/s."""
+    lo = np.concatenate([_Q_LO, _Q_LO, [-100.0, -100.0]])
+    hi = np.concatenate([_Q_HI, _Q_HI, [100.0, 100.0]])
+    return 2.0 * (np.asarray(s, dtype=np.float64) - lo) / (hi - lo) - 1.0
+
+
+class LinearPolicy:
+    """u = clip([z, 1] W, 0, 1) with z the normalised state and W (7, 6) = theta.reshape(7, 6)."""
+
+    dim = 42
+
+    def __call__(self, states: np.ndarray, variants: np.ndarray, thetas: np.ndarray
+                 ) -> np.ndarray:
+        z = np.concatenate([normalise_state(states), np.ones((len(states), 1))], 1)
+        W = np.asarray(thetas, dtype=np.float64).reshape(-1, 7, 6)
+        return np.clip(np.einsum('ak,akm->am', z, W[variants]), 0.0, 1.0)

@@ -1,0 +1,198 @@
+"""The search loop, its checkpoints and the in-process evaluator (ROS-free).
+
+An evaluator is `evaluate(gen: Generation, noise_seed: int) -> J (N,)`: it plays the
+N x M episodes of a generation (episode id e = i M + j: sample i, trial j) and returns
+J_i = mean_j J_{i,j}. Every episode's noise key is noise.episode_keys(noise_seed, e), so
+the result does not depend on how the episodes are split across batches or workers.
+`InProcessEvaluator` plays them with ArmBatch in this process; the ceps node's
+distributed evaluator sends the same request table to worker processes.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from arm_sim_node.episodes import ArmBatch
+from arm_sim_node.generation import Generation
+from arm_sim_node.noise import episode_keys
+from arm_sim_node.task import learning_targets, test_targets
+
+from .optimizers import CEPS, CEPSConfig, SepCMA, make_optimizer
+
+Evaluator = Callable[[Generation, int], np.ndarray]
+VariantPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""policy(states (A, 6) = (q*, q, qdot), variants (A,) int, thetas (K, D)) -> activations (A, 6)."""
+
+CHECKPOINT_VERSION = 1
+
+
+def trial_targets(M: int, q_targets: np.ndarray) -> np.ndarray:
+    """Joint targets of the M trials (M, 2): trial j aims at target (j n) // M of the n given.
+
+    M = n plays each target once (the paper: M = 121 test targets); M = 2n twice each;
+    M < n a spread-out subset."""
+    q = np.asarray(q_targets, dtype=np.float64).reshape(-1, 2)
+    return q[(np.arange(M) * len(q)) // M]
+
+
+def target_set(name: str) -> np.ndarray:
+    """Joint targets (n, 2) of a named set: 'test' (121 grid) or 'learning' (100)."""
+    if name == 'test':
+        return test_targets().q
+    if name == 'learning':
+        return learning_targets().q
+    raise ValueError(f"unknown target set {name!r}; expected 'test' or 'learning'")
+
+
+def request_table(gen: Generation, q_trials: np.ndarray, noise_seed: int) -> np.ndarray:
+    """Batch request rows (N M, 4) = (episode id, noise seed, q*1, q*2), id e = i M + j."""
+    N, M = gen.N, gen.M
+    q = np.asarray(q_trials, dtype=np.float64).reshape(M, 2)
+    e = np.arange(N * M)
+    return np.column_stack([e, np.full(N * M, float(noise_seed)), q[e % M]])
+
+
+def sample_means(ids: np.ndarray, J: np.ndarray, N: int, M: int) -> np.ndarray:
+    """J_i = mean over the M trials of sample i, from result rows (ids (E,), J (E,)) -> (N,).
+
+    Raises ValueError unless every episode 0..N M-1 appears exactly once."""
+    ids = np.asarray(ids, dtype=np.int64)
+    if ids.size != N * M or not np.array_equal(np.sort(ids), np.arange(N * M)):
+        raise ValueError(f"results must cover episodes 0..{N * M - 1} exactly once")
+    return np.bincount(ids // M, weights=J, minlength=N) / M
+
+
+class InProcessEvaluator:
+    """Plays a generation's N M episodes in this process: ArmBatch + a variant policy.
+
+    `timings` accumulates seconds spent in the plant ('simulation') and in the policy
+    ('policy'), and counts plant steps ('steps'), for the benchmark."""
+
+    def __init__(self, policy: VariantPolicy, q_trials: np.ndarray, *, horizon: int = 1000,
+                 noise_std: float = 0.02, max_batch: int | None = None):
+        self.policy, self.q_trials = policy, np.asarray(q_trials, dtype=np.float64)
+        self.horizon, self.noise_std, self.max_batch = int(horizon), float(noise_std), max_batch
+        self.timings = {'simulation': 0.0, 'policy': 0.0, 'steps': 0}
+
+    def play(self, rows: np.ndarray, gen: Generation, thetas: np.ndarray | None = None
+             ) -> np.ndarray:
+        """Play request rows (E, 4); returns result rows (E, 5) = (id, J, reached, steps, dist)."""
+        ids = rows[:, 0].astype(np.int64)
+        variants = gen.variant_of(ids)
+        if thetas is None:
+            thetas = gen.thetas(np.arange(gen.N))
+        env = ArmBatch(noise_std=self.noise_std, horizon=self.horizon)
+        keys = np.empty(len(rows), dtype=np.uint64)
+        for seed in np.unique(rows[:, 1]):  # one noise seed per iteration, as a rule
+            sel = rows[:, 1] == seed
+            keys[sel] = episode_keys(int(seed), ids[sel])
+        s = env.reset(rows[:, 2:4], keys)
+        tm = self.timings
+        while not env.done:
+            t0 = time.perf_counter()
+            u = self.policy(s, variants[env.active], thetas)
+            t1 = time.perf_counter()
+            tm['steps'] += len(env.active)
+            env.step(u)
+            s = env.states()
+            tm['policy'] += t1 - t0
+            tm['simulation'] += time.perf_counter() - t1
+        r = env.results()
+        return np.column_stack([ids, r.J, r.reached, r.steps, r.final_distance])
+
+    def __call__(self, gen: Generation, noise_seed: int) -> np.ndarray:
+        rows = request_table(gen, self.q_trials, noise_seed)
+        thetas = gen.thetas(np.arange(gen.N))
+        step = self.max_batch or len(rows)
+        res = np.concatenate([self.play(rows[a:a + step], gen, thetas)
+                              for a in range(0, len(rows), step)])
+        return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
+
+
+# -- checkpoints: one .npz (no pickle), written atomically after every iteration
+def save_checkpoint(path: str | os.PathLike, opt: CEPS | SepCMA) -> None:
+    """Write opt.state_dict() to path atomically (temporary file + os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp.npz', dir=path.parent)
+    try:
+        with os.fdopen(fd, 'wb') as f:
+            np.savez(f, checkpoint_version=np.array(CHECKPOINT_VERSION), **opt.state_dict())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint(path: str | os.PathLike, cfg: CEPSConfig, theta0: np.ndarray
+                    ) -> CEPS | SepCMA:
+    """The optimiser of cfg/theta0 restored from a checkpoint; ValueError if it does not fit."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            state = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"cannot read checkpoint {path}: {e}") from e
+    if int(state.get('checkpoint_version', -1)) != CHECKPOINT_VERSION:
+        raise ValueError(f"{path}: not a CEPS checkpoint of version {CHECKPOINT_VERSION}")
+    opt = make_optimizer(cfg, theta0)
+    try:
+        opt.load_state(state)
+    except KeyError as e:
+        raise ValueError(f"{path}: checkpoint lacks {e}") from e
+    return opt
+
+
+class Cancelled(Exception):
+    """Raised by an evaluator (or the loop) when a run is asked to stop."""
+
+
+def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
+               checkpoint: str | os.PathLike | None = None, resume: bool = True,
+               on_progress: Callable[[dict], None] | None = None,
+               should_stop: Callable[[], bool] | None = None,
+               max_iterations: int | None = None) -> CEPS | SepCMA:
+    """Run (or resume from `checkpoint`) a search to the end; checkpoint after every iteration.
+
+    max_iterations stops early after that many iterations of this call (to simulate an
+    interruption); should_stop() is polled between iterations (raises Cancelled)."""
+    if checkpoint is not None and resume and Path(checkpoint).exists():
+        opt = load_checkpoint(checkpoint, cfg, theta0)
+    else:
+        opt = make_optimizer(cfg, theta0)
+    done = 0
+    while not opt.stop() and (max_iterations is None or done < max_iterations):
+        if should_stop is not None and should_stop():
+            raise Cancelled(f"stopped before iteration {opt.iteration}")
+        t0 = time.perf_counter()
+        gen = opt.ask()
+        J = evaluate(gen, opt.noise_seed)
+        opt.tell(J)
+        if checkpoint is not None:
+            save_checkpoint(checkpoint, opt)
+        done += 1
+        if on_progress is not None:
+            dt = time.perf_counter() - t0
+            on_progress({**opt.progress(), 'seconds': dt,
+                         'episodes_per_s': gen.N * gen.M / dt if dt > 0 else None})
+    return opt
+
+
+def summary(opt: CEPS | SepCMA, **extra) -> dict:
+    """JSON-able summary of a search: config, best J so far, per-iteration mean/max/best J."""
+    h = opt.history_J
+    best = np.maximum.accumulate(h.max(axis=1)) if len(h) else np.zeros(0)
+    return {'config': json.loads(opt.cfg.to_json()), 'optimizer': opt.kind,
+            'iterations': opt.iteration, 'D': opt.dim,
+            'best_J': float(opt.best_J) if np.isfinite(opt.best_J) else None,
+            'best_iteration': opt.best_iteration,
+            'curve': {'mean_J': h.mean(axis=1).tolist(), 'max_J': h.max(axis=1).tolist()
+                      if len(h) else [], 'best_J': best.tolist()},
+            'episodes': int(opt.iteration * opt.cfg.N * opt.cfg.M), **extra}

@@ -1,0 +1,146 @@
+"""CEPS and sep-CMA-ES on toy objectives, the seed trick, checkpoint/resume (no ROS)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from arm_sim_node.generation import Generation
+from arm_sim_node.noise import gaussian_vector
+
+from ceps_node.optimizers import CEPS, CEPSConfig, iteration_seeds, make_optimizer, paper
+from ceps_node.search import (InProcessEvaluator, load_checkpoint, request_table,
+                              run_search, sample_means, save_checkpoint, trial_targets)
+from ceps_node.policies import LinearPolicy
+
+
+def quadratic(target):
+    def evaluate(gen: Generation, noise_seed: int) -> np.ndarray:
+        X = gen.thetas(np.arange(gen.N))
+        return -np.sum((X - target) ** 2, axis=1)
+    return evaluate
+
+
+def test_paper_preset_and_sigma_reading():
+    cfg = paper()
+    assert (cfg.T, cfg.N, cfg.M, cfg.rho, cfg.sigma0_sq, cfg.sigma_bar_sq, cfg.H) == \
+        (40, 100, 121, 0.01, 0.01, 0.01, 1000)
+    assert cfg.n_elite == 1 and cfg.episodes == 484_000
+    opt = CEPS(cfg, np.zeros(5))
+    gen = opt.ask()
+    assert np.allclose(gen.sigma, 0.1) and gen.N == 100 and gen.M == 121
+    J = np.arange(100.0)
+    opt.tell(J)
+    # one elite: the new mean is the best sample, sigma^2 = 0 + sigma_bar^2
+    assert np.allclose(opt.mu, gen.theta(99)) and np.allclose(opt.sigma ** 2, 0.01)
+
+
+def test_general_elite_spread_per_dimension():
+    cfg = CEPSConfig(N=10, rho=0.3, T=2, M=1, sigma_bar_sq=0.04)
+    opt = CEPS(cfg, np.zeros(4))
+    gen = opt.ask()
+    J = np.arange(10.0)
+    opt.tell(J)
+    elite = gen.thetas(np.array([9, 8, 7]))
+    assert np.allclose(opt.mu, elite.mean(0))
+    assert np.allclose(opt.sigma ** 2, elite.std(0) + 0.04)  # as printed: std + sigma_bar^2
+    opt2 = CEPS(CEPSConfig(N=10, rho=0.3, T=2, M=1, sigma_bar_sq=0.04, elite_spread='var'),
+                np.zeros(4))
+    opt2.ask()
+    opt2.tell(J)
+    assert np.allclose(opt2.sigma ** 2, elite.var(0) + 0.04)
+
+
+@pytest.mark.parametrize('name', ['ceps', 'sep_cma'])
+def test_quadratic_converges(name):
+    target = np.linspace(-1, 1, 8)
+    cfg = CEPSConfig(optimizer=name, T=60, N=20, M=1, rho=0.25, sigma0_sq=0.25,
+                     sigma_bar_sq=1e-4, seed=3, elite_spread='var')
+    opt = run_search(cfg, np.zeros(8), quadratic(target))
+    d0 = np.sum(target ** 2)
+    assert -opt.best_J < 0.01 * d0
+    assert np.sum((opt.best_theta - target) ** 2) == pytest.approx(-opt.best_J)
+
+
+@pytest.mark.parametrize('name', ['ceps', 'sep_cma'])
+def test_noisy_objective_best_never_decreases(name):
+    cfg = CEPSConfig(optimizer=name, T=25, N=10, M=1, seed=1)
+    seen = []
+
+    def noisy(gen, noise_seed):
+        X = gen.thetas(np.arange(gen.N))
+        rng = np.random.default_rng(noise_seed)
+        return -np.sum(X ** 2, 1) + rng.normal(0, 1.0, gen.N)
+
+    opt = run_search(cfg, np.ones(6), noisy, on_progress=lambda p: seen.append(p['best_J']))
+    assert len(seen) == 25 and np.all(np.diff(seen) >= 0)
+    assert opt.best_J == max(opt.history_J.max(1))
+
+
+@pytest.mark.parametrize('name', ['ceps', 'sep_cma'])
+def test_seed_trick_worker_rebuilds_optimizer_samples(name):
+    cfg = CEPSConfig(optimizer=name, T=3, N=6, M=2, seed=11)
+    opt = make_optimizer(cfg, np.linspace(0, 1, 50))
+    opt.tell(np.arange(6.0))
+    gen = opt.ask()
+    X = gen.thetas(np.arange(6))
+    # what a worker does: the message only, then theta_i = mu + sigma * eps(seed_i)
+    wire = Generation.from_fields(*gen.to_fields())
+    for i in range(6):
+        assert np.array_equal(wire.theta(i), wire.mu + wire.sigma * gaussian_vector(
+            int(wire.seeds[i]), wire.D))
+        assert np.array_equal(wire.theta(i), X[i])
+    seeds, _ = iteration_seeds(11, 1, 6)
+    assert np.array_equal(wire.seeds, seeds) and wire.seeds.max() < 2 ** 53
+
+
+@pytest.mark.parametrize('name', ['ceps', 'sep_cma'])
+def test_checkpoint_resume_equals_uninterrupted(tmp_path, name):
+    cfg = CEPSConfig(optimizer=name, T=6, N=8, M=1, seed=5)
+    ev = quadratic(np.full(10, 0.5))
+    full = run_search(cfg, np.zeros(10), ev)
+    ck = tmp_path / 'run.npz'
+    part = run_search(cfg, np.zeros(10), ev, checkpoint=ck, max_iterations=2)
+    assert part.iteration == 2 and ck.exists()
+    again = run_search(cfg, np.zeros(10), ev, checkpoint=ck, max_iterations=1)
+    assert again.iteration == 3
+    res = run_search(cfg, np.zeros(10), ev, checkpoint=ck)
+    assert res.iteration == 6
+    assert np.array_equal(res.history_J, full.history_J)
+    assert np.array_equal(res.best_theta, full.best_theta) and res.best_J == full.best_J
+    assert list(tmp_path.iterdir()) == [ck]  # no temporary files left
+    with pytest.raises(ValueError, match='different configuration'):
+        load_checkpoint(ck, CEPSConfig(optimizer=name, T=7, N=8, M=1, seed=5), np.zeros(10))
+    ck.write_bytes(ck.read_bytes()[:100])
+    with pytest.raises(ValueError, match='cannot read checkpoint'):
+        load_checkpoint(ck, cfg, np.zeros(10))
+
+
+def test_bad_settings_are_rejected():
+    for kw, msg in [({'optimizer': 'adam'}, 'unknown optimizer'), ({'N': 1}, 'N must'),
+                    ({'M': 0}, 'M must'), ({'rho': 0.0}, 'rho'), ({'sigma0_sq': -1}, 'sigma0_sq'),
+                    ({'elite_spread': 'x'}, 'elite_spread')]:
+        with pytest.raises(ValueError, match=msg):
+            CEPSConfig(**kw)
+    opt = CEPS(CEPSConfig(N=4, T=1, M=1), np.zeros(3))
+    with pytest.raises(ValueError):
+        opt.tell(np.zeros(3))
+    opt.tell(np.zeros(4))
+    with pytest.raises(RuntimeError):
+        opt.ask()
+
+
+def test_in_process_evaluator_split_invariance():
+    q = trial_targets(3, np.array([[1.0, 1.2], [0.6, 1.8], [1.4, 0.9]]))
+    cfg = CEPSConfig(N=4, M=3, T=1, H=150, seed=2)
+    rng = np.random.default_rng(0)
+    opt = CEPS(cfg, rng.normal(0, 0.3, LinearPolicy.dim))
+    gen = opt.ask()
+    whole = InProcessEvaluator(LinearPolicy(), q, horizon=150)
+    split = InProcessEvaluator(LinearPolicy(), q, horizon=150, max_batch=5)
+    J = whole(gen, opt.noise_seed)
+    assert J.shape == (4,) and np.array_equal(J, split(gen, opt.noise_seed))
+    # a shuffled request table played in two halves gives the same per-episode results
+    rows = request_table(gen, q, opt.noise_seed)[rng.permutation(12)]
+    res = np.concatenate([whole.play(rows[:7], gen), whole.play(rows[7:], gen)])
+    assert np.array_equal(sample_means(res[:, 0], res[:, 1], 4, 3), J)
+    with pytest.raises(ValueError):
+        sample_means(res[1:, 0], res[1:, 1], 4, 3)
