@@ -1,0 +1,296 @@
+"""The arm_sim node: the simulated arm over topics and services (README.md of this package).
+
+Thin: messages and parameters are translated into calls of sim_core (SingleArm,
+BatchSession) and realtime (RealtimeLoop). Topic names are relative, so a namespace
+(`--ros-args -r __ns:=/w0`) moves the whole worker; services are private (~/...).
+"""
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import SetBool, Trigger
+
+from . import batch_protocol as bp
+from .params import PARAMS, declare_all, validate
+from .realtime import RealtimeLoop
+from .sim_core import BatchSession, EpisodeConfig, LatencyStats, SingleArm, validate_command
+
+COUNTERS = ('steps', 'episodes', 'commands', 'rejected_commands', 'clipped_commands',
+            'rejected_goals', 'rejected_params', 'rejected_resets', 'watchdog_trips',
+            'paused_commands', 'batch_requests', 'batch_rejected_requests', 'batch_steps',
+            'batch_ignored_rows', 'batch_clipped_rows', 'batch_rejected_messages', 'loop_errors')
+
+
+class ArmSim(Node):
+    def __init__(self, **kwargs):
+        super().__init__('arm_sim', **kwargs)
+        self.count = dict.fromkeys(COUNTERS, 0)
+        self.p, errors = declare_all(self)
+        for name, err in {**errors, **validate(self.p)}.items():   # bad start-up value: default
+            self.count['rejected_params'] += 1
+            self.get_logger().error(f"parameter {name}: {err}; using the default")
+            for n in name.split(', '):
+                self.p[n] = PARAMS[n].default
+                self.set_parameters([Parameter(n, value=PARAMS[n].default)])
+        self.arm, self.batch, self.last_batch = SingleArm(), None, None
+        self.lock = threading.Lock()
+        self.u_hold, self.last_cmd, self.watchdog_fired = np.zeros(6), time.monotonic(), False
+        self.paused = False
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_js = self.create_publisher(JointState, 'arm/joint_states', 10)
+        self.pub_clock = self.create_publisher(Clock, 'clock', 10)
+        self.pub_ep = self.create_publisher(String, 'arm/episode', 10)
+        self.pub_bs = self.create_publisher(Float64MultiArray, 'arm/batch/states', 10)
+        self.pub_br = self.create_publisher(Float64MultiArray, 'arm/batch/result', 10)
+        self.create_subscription(PointStamped, 'arm/goal', self.on_goal, latched)
+        self.create_subscription(Float64MultiArray, 'arm/muscle_activation', self.on_command, 100)
+        self.create_subscription(Float64MultiArray, 'arm/batch/request', self.on_batch_request, 10)
+        self.create_subscription(Float64MultiArray, 'arm/batch/muscle_activation',
+                                 self.on_batch_command, 100)
+        self.create_service(Trigger, '~/reset', self.srv_reset)
+        self.create_service(SetBool, '~/run', self.srv_run)
+        self.create_service(Trigger, '~/last_episode', self.srv_last_episode)
+        self.create_service(Trigger, '~/stats', self.srv_stats)
+        self.create_service(Trigger, '~/cancel_batch', self.srv_cancel_batch)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.add_post_set_parameters_callback(self.after_set_parameters)
+        if math.isfinite(self.p['goal_x']) and math.isfinite(self.p['goal_y']):
+            self.arm.set_goal(self.p['goal_x'], self.p['goal_y'])   # validated above
+        self.stats = LatencyStats()
+        self.loop = RealtimeLoop(self.realtime_step, self.p['rate_hz'], self.stats,
+                                 on_error=self.on_loop_error)
+        if self.p['mode'] == 'realtime':
+            self.loop.start()
+        self.publish_state()
+        self.get_logger().info(f"arm_sim ready: mode={self.p['mode']}, noise_std="
+                               f"{self.p['noise_std']}, seed={self.p['seed']}")
+
+    # ---------------------------------------------------------------- single arm
+    def cfg(self) -> EpisodeConfig:
+        return EpisodeConfig(int(self.p['seed']), float(self.p['noise_std']), int(self.p['horizon']))
+
+    def publish_state(self) -> None:
+        with self.lock:
+            x, t = self.arm.x[0].copy(), self.arm.sim_time
+        sec = int(t)
+        stamp = rclpy.time.Time(seconds=sec, nanoseconds=int(round((t - sec) * 1e9))).to_msg()
+        js = JointState(name=['shoulder', 'elbow'], position=[x[0], x[1]], velocity=[x[2], x[3]])
+        js.header.stamp, js.header.frame_id = stamp, 'arm_base'
+        self.pub_js.publish(js)
+        self.pub_clock.publish(Clock(clock=stamp))
+
+    def advance(self, u: np.ndarray) -> None:
+        """One step of the live arm (lock held by nobody); publishes state and results."""
+        with self.lock:
+            res = self.arm.step(u)
+            self.count['steps'] += 1
+        self.publish_state()
+        if res is not None:
+            self.count['episodes'] += 1
+            self.pub_ep.publish(String(data=json.dumps(res)))
+            self.get_logger().info(f"episode {res['episode']} ended: J={res['J']:.3f} "
+                                   f"reached={res['reached']} steps={res['steps']}")
+
+    def realtime_step(self) -> None:
+        wd = self.p['watchdog_s']
+        if wd > 0 and not self.watchdog_fired and time.monotonic() - self.last_cmd > wd \
+                and self.count['commands'] > 0:
+            self.watchdog_fired, self.u_hold = True, np.zeros(6)
+            self.count['watchdog_trips'] += 1
+            self.get_logger().warning(f"no command for {wd} s: zero activation until the next one")
+        self.advance(self.u_hold)
+
+    def on_loop_error(self, e: BaseException) -> bool:
+        if not rclpy.ok():
+            return True
+        self.count['loop_errors'] += 1
+        self.get_logger().error(f"realtime step failed: {e!r}", throttle_duration_sec=1.0)
+        return False
+
+    def on_command(self, msg: Float64MultiArray) -> None:
+        try:
+            u, n_clip = validate_command(np.frombuffer(msg.data, dtype=np.float64)
+                                         if len(msg.data) else [])
+        except ValueError as e:
+            self.count['rejected_commands'] += 1
+            self.get_logger().warning(f"arm/muscle_activation rejected: {e}",
+                                      throttle_duration_sec=1.0)
+            return
+        if n_clip:
+            self.count['clipped_commands'] += 1
+            self.get_logger().warning(f"arm/muscle_activation: {n_clip} values outside [0, 1] "
+                                      "clipped", throttle_duration_sec=1.0)
+        self.count['commands'] += 1
+        if self.paused:
+            self.count['paused_commands'] += 1
+            return
+        if self.p['mode'] == 'lockstep':
+            self.advance(u)
+        else:
+            if self.watchdog_fired:
+                self.get_logger().info("commands resumed")
+            self.u_hold, self.last_cmd, self.watchdog_fired = u, time.monotonic(), False
+
+    def on_goal(self, msg: PointStamped) -> None:
+        try:
+            if not math.isfinite(msg.point.z):
+                raise ValueError(f"goal z must be finite, got {msg.point.z}")
+            with self.lock:
+                q = self.arm.set_goal(msg.point.x, msg.point.y)
+        except ValueError as e:
+            self.count['rejected_goals'] += 1
+            self.get_logger().error(f"arm/goal rejected: {e}")
+            return
+        self.get_logger().info(f"goal ({msg.point.x:.4f}, {msg.point.y:.4f}) m, q* = "
+                               f"({q[0]:.4f}, {q[1]:.4f}) rad (used by the next reset)")
+
+    def srv_reset(self, req, resp):
+        try:
+            with self.lock:
+                info = self.arm.reset(self.cfg())
+        except ValueError as e:
+            self.count['rejected_resets'] += 1
+            resp.success, resp.message = False, json.dumps({'error': str(e)})
+            self.get_logger().error(f"reset refused: {e}")
+            return resp
+        self.publish_state()
+        resp.success, resp.message = True, json.dumps(info)
+        return resp
+
+    def srv_run(self, req, resp):
+        self.paused = not req.data
+        if self.loop.alive:
+            self.loop.resume() if req.data else self.loop.pause()
+        resp.success, resp.message = True, json.dumps({'running': bool(req.data)})
+        return resp
+
+    def srv_last_episode(self, req, resp):
+        with self.lock:
+            last = self.arm.last_result
+        resp.success = last is not None
+        resp.message = json.dumps(last if last is not None else {'error': 'no episode has ended yet'})
+        return resp
+
+    def srv_stats(self, req, resp):
+        with self.lock:
+            st = {**self.count, 'mode': self.p['mode'], 'running': not self.paused,
+                  'sim_time': self.arm.sim_time, 'in_episode': self.arm.in_episode,
+                  'episode_t': self.arm.episode_t,
+                  'batch_active': None if self.batch is None else len(self.batch.active_ids)}
+        st['realtime'] = {**self.stats.summary(), 'loop_steps': self.loop.steps,
+                          'dropped': self.loop.dropped}
+        resp.success, resp.message = True, json.dumps(st)
+        return resp
+
+    # ---------------------------------------------------------------- batch mode
+    def on_batch_request(self, msg: Float64MultiArray) -> None:
+        try:
+            if self.batch is not None:
+                raise ValueError(f"a batch of {len(self.batch.ids)} episodes is still running "
+                                 "(call ~/cancel_batch to drop it)")
+            sess = BatchSession(bp.from_msg(msg, bp.REQUEST_FIELDS), self.cfg())
+        except ValueError as e:
+            self.count['batch_rejected_requests'] += 1
+            self.get_logger().error(f"arm/batch/request rejected: {e}")
+            return
+        self.count['batch_requests'] += 1
+        self.batch, self.batch_t0 = sess, time.perf_counter()
+        self.pub_bs.publish(bp.to_msg(Float64MultiArray, sess.states_table()))
+
+    def on_batch_command(self, msg: Float64MultiArray) -> None:
+        try:
+            tab = bp.from_msg(msg, bp.COMMAND_FIELDS)
+        except ValueError as e:
+            self.count['batch_rejected_messages'] += 1
+            self.get_logger().warning(f"arm/batch/muscle_activation rejected: {e}",
+                                      throttle_duration_sec=1.0)
+            return
+        sess = self.batch
+        if sess is None:
+            self.count['batch_ignored_rows'] += len(tab)
+            return
+        _, ignored, clipped = sess.add_commands(tab)
+        self.count['batch_ignored_rows'] += ignored
+        self.count['batch_clipped_rows'] += clipped
+        if not sess.ready:
+            return
+        sess.step()
+        self.count['batch_steps'] += 1
+        if not sess.done:
+            self.pub_bs.publish(bp.to_msg(Float64MultiArray, sess.states_table()))
+            return
+        self.batch = None
+        self.pub_br.publish(bp.to_msg(Float64MultiArray, sess.result_table()))
+        self.last_batch = {**sess.summary(), 'wall_s': time.perf_counter() - self.batch_t0}
+        self.pub_ep.publish(String(data=json.dumps(self.last_batch)))
+
+    def srv_cancel_batch(self, req, resp):
+        sess, self.batch = self.batch, None
+        resp.success = sess is not None
+        resp.message = json.dumps({'cancelled': 0 if sess is None else len(sess.ids)})
+        return resp
+
+    # ---------------------------------------------------------------- parameters
+    def on_set_parameters(self, params) -> SetParametersResult:
+        new = {**self.p, **{p.name: p.value for p in params if p.name in PARAMS}}
+        errors = validate(new, only=[p.name for p in params])
+        if errors:
+            self.count['rejected_params'] += 1
+            reason = '; '.join(f"{k}: {v}" for k, v in errors.items())
+            self.get_logger().error(f"parameters rejected: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def after_set_parameters(self, params) -> None:
+        for p in params:
+            if p.name in PARAMS:
+                self.p[p.name] = p.value
+        names = {p.name for p in params}
+        if 'rate_hz' in names:
+            self.loop.set_rate(self.p['rate_hz'])
+        if 'mode' in names:
+            if self.p['mode'] == 'realtime':
+                self.loop.start()
+            else:
+                self.loop.stop()
+        if names & {'goal_x', 'goal_y'} and math.isfinite(self.p['goal_x']) \
+                and math.isfinite(self.p['goal_y']):
+            with self.lock:
+                self.arm.set_goal(self.p['goal_x'], self.p['goal_y'])
+
+    def destroy_node(self):
+        self.loop.stop()
+        return super().destroy_node()
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ArmSim()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,94 @@
+"""Parameters of the arm_sim node: one table (name, default, range, meaning) and a validator.
+
+`validate` is pure (used by the node's set-parameters callback, at start-up and by
+tests); `declare_all` declares every parameter with a ParameterDescriptor.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .sim_core import validate_goal
+
+MODES = ('realtime', 'lockstep')
+
+
+@dataclass(frozen=True)
+class Spec:
+    default: object
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple = ()
+
+
+PARAMS: dict[str, Spec] = {
+    'mode': Spec('realtime', "clock of the single arm: 'realtime' (rate_hz timer, zero-order "
+                 "hold of the last command) or 'lockstep' (each command advances one step)",
+                 choices=MODES),
+    'noise_std': Spec(0.02, 'standard deviation of the multiplicative activation noise '
+                      '(applies from the next episode)', 0.0, 1.0),
+    'seed': Spec(0, 'noise seed: episode k of the single arm uses episode_keys(seed, k)',
+                 0, 2 ** 31 - 1),
+    'horizon': Spec(1000, 'steps per episode at most (single arm and batches)', 1, 1_000_000),
+    'rate_hz': Spec(500.0, 'real-time stepping rate [Hz] (500 = the 2 ms plant step in '
+                    'real time; the simulated step stays 2 ms)', 1.0, 2000.0),
+    'watchdog_s': Spec(0.25, 'real-time mode: no command for this long [s] -> zero '
+                       'activation, logged once (0 disables)', 0.0, 60.0),
+    'goal_x': Spec(math.nan, 'initial / new Cartesian goal x [m] (NaN: none)'),
+    'goal_y': Spec(math.nan, 'initial / new Cartesian goal y [m] (NaN: none)'),
+}
+
+
+def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
+    """Errors {name: reason} of parameter values (all, or those named in `only`)."""
+    errors: dict[str, str] = {}
+    for name in (only if only is not None else list(PARAMS)):
+        if name not in PARAMS:
+            continue
+        spec, v = PARAMS[name], values.get(name)
+        want = type(spec.default)
+        if want is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if not isinstance(v, want) or isinstance(v, bool):
+            errors[name] = f"must be a {want.__name__}, got {v!r}"
+        elif spec.choices and v not in spec.choices:
+            errors[name] = f"must be one of {spec.choices}, got {v!r}"
+        elif spec.lo is not None and not (spec.lo <= v <= spec.hi):
+            errors[name] = f"must be in [{spec.lo}, {spec.hi}], got {v!r}"
+        elif name.startswith('goal_') and math.isinf(v):
+            errors[name] = f"must be finite or NaN, got {v!r}"
+    gx, gy = values.get('goal_x'), values.get('goal_y')
+    touched = only is None or bool({'goal_x', 'goal_y'} & set(only))
+    if touched and not errors.keys() & {'goal_x', 'goal_y'} and isinstance(gx, float) \
+            and isinstance(gy, float) and math.isfinite(gx) and math.isfinite(gy):
+        try:
+            validate_goal(gx, gy)
+        except ValueError as e:
+            errors['goal_x, goal_y'] = str(e)
+    return errors
+
+
+def declare_all(node) -> tuple[dict, dict[str, str]]:
+    """Declare every parameter on an rclpy node with its descriptor.
+
+    Returns (values, errors): an override (YAML, --ros-args -p) of the wrong type or out of
+    range is ignored (the default is declared) and reported in errors."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    out, errors = {}, {}
+    for name, spec in PARAMS.items():
+        d = ParameterDescriptor(description=spec.description)
+        if spec.choices:
+            d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
+        elif isinstance(spec.default, int) and spec.lo is not None:
+            d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
+        elif spec.lo is not None:
+            d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
+                                                         to_value=float(spec.hi), step=0.0)]
+        try:
+            out[name] = node.declare_parameter(name, spec.default, d).value
+        except Exception as e:  # rclpy's type / range checks of an override
+            errors[name] = f"override ignored ({type(e).__name__}: {e})"
+            out[name] = node.declare_parameter(name, spec.default, d, ignore_override=True).value
+    return out, errors

@@ -1,0 +1,105 @@
+"""A fixed-rate loop in its own thread, scheduled on the monotonic clock (ROS-free).
+
+Step k is due at t0 + k / rate. The loop sleeps until the due time and calls `step()`;
+the lateness (start - due) of every step goes to a LatencyStats window. A step that
+starts more than one period late is counted as missed (its slot passed without a step);
+the loop catches up (sim time keeps pace with wall time) unless it is more than
+`max_catchup` periods behind, where it drops the backlog and re-anchors the schedule.
+Using a dedicated thread rather than an rclpy timer keeps the executor's callbacks
+(commands, services) from delaying the plant.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+from .sim_core import LatencyStats
+
+
+class RealtimeLoop:
+    """Calls step() at rate_hz [Hz] in a daemon thread; pause()/resume()/stop().
+
+    An exception from step() goes to on_error(e), which returns True to end the loop."""
+
+    def __init__(self, step: Callable[[], None], rate_hz: float = 500.0,
+                 stats: LatencyStats | None = None, max_catchup: int = 50,
+                 on_error: Callable[[BaseException], bool] | None = None):
+        self._step, self.rate_hz = step, float(rate_hz)
+        self.stats = stats if stats is not None else LatencyStats()
+        self.max_catchup = max_catchup
+        self._on_error = on_error
+        self._stop = threading.Event()
+        self._running = threading.Event()
+        self._running.set()
+        self._resync = True
+        self._thread: threading.Thread | None = None
+        self.steps = 0
+        self.dropped = 0
+
+    @property
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def running(self) -> bool:
+        return self._running.is_set()
+
+    def start(self) -> None:
+        if self.alive:
+            return
+        self._stop.clear()
+        self._resync = True
+        self._thread = threading.Thread(target=self._run, name='arm_sim_realtime', daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        self._running.set()   # wake a paused loop so it can exit
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def pause(self) -> None:
+        self._running.clear()
+
+    def resume(self) -> None:
+        self._resync = True
+        self._running.set()
+
+    def set_rate(self, rate_hz: float) -> None:
+        self.rate_hz = float(rate_hz)
+        self._resync = True
+
+    def _run(self) -> None:
+        due = period = 0.0
+        while not self._stop.is_set():
+            if not self._running.is_set():
+                self._running.wait()
+                continue
+            if self._resync:
+                self._resync = False
+                period = 1.0 / self.rate_hz
+                due = time.monotonic() + period
+            delay = due - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+                if self._stop.is_set() or not self._running.is_set() or self._resync:
+                    continue
+            late = time.monotonic() - due
+            if late > self.max_catchup * period:   # hopelessly behind: drop the backlog
+                n = int(late / period)
+                self.dropped += n
+                self.stats.missed += n
+                due += n * period
+                late -= n * period
+            self.stats.add(late)
+            if late > period:
+                self.stats.missed += 1
+            try:
+                self._step()
+            except Exception as e:  # report through the owner; it says whether to stop
+                if self._on_error is None or self._on_error(e):
+                    break
+            self.steps += 1
+            due += period
