@@ -1,0 +1,172 @@
+"""SystemDriver: drive the running nodes through their services, parameters and topics.
+
+An importable client in the style of nav2_simple_commander: each method sends a request,
+spins until the answer arrives (or a timeout) and returns the result. Used by the
+experiment pipeline and by tests; it never needs to share a process with a node.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import rclpy
+from rcl_interfaces.srv import SetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool, Trigger
+
+from arm_sim_node import batch_protocol as bp
+
+
+class DriverError(RuntimeError):
+    """A service refused a request, timed out, or a node is not there."""
+
+
+RELIABLE = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
+                      durability=QoSDurabilityPolicy.VOLATILE)
+
+
+class SystemDriver:
+    """Client of the system's nodes (one rclpy node, spun only while waiting)."""
+
+    def __init__(self, name: str = 'experiment_driver'):
+        if not rclpy.ok():
+            rclpy.init()
+        self.node = rclpy.create_node(name)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self._clients: dict = {}
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+
+    def __enter__(self) -> 'SystemDriver':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- waiting
+    def spin_until(self, predicate, timeout: float, what: str, period: float = 0.05,
+                   check=None) -> None:
+        """Spin until predicate() is true; `check()` (e.g. Launcher.check) runs every period."""
+        end = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > end:
+                raise DriverError(f"timed out after {timeout:.0f} s waiting for {what}")
+            if check is not None:
+                check()
+            self.executor.spin_once(timeout_sec=period)
+
+    def _client(self, srv_type, name: str):
+        key = (srv_type, name)
+        if key not in self._clients:
+            self._clients[key] = self.node.create_client(srv_type, name)
+        return self._clients[key]
+
+    def wait_for_service(self, srv_type, name: str, timeout: float = 30.0, check=None):
+        cli = self._client(srv_type, name)
+        self.spin_until(cli.service_is_ready, timeout, f"service {name}", check=check)
+        return cli
+
+    def call(self, srv_type, name: str, request, timeout: float = 60.0, check=None):
+        cli = self.wait_for_service(srv_type, name, min(timeout, 30.0), check)
+        fut = cli.call_async(request)
+        self.spin_until(fut.done, timeout, f"the answer of {name}", check=check)
+        if fut.exception() is not None:
+            raise DriverError(f"{name} failed: {fut.exception()}")
+        return fut.result()
+
+    # -- standard services
+    def trigger(self, name: str, timeout: float = 60.0, check=None) -> dict:
+        """Call a Trigger service; returns its JSON message (or {'message': text})."""
+        res = self.call(Trigger, name, Trigger.Request(), timeout, check)
+        data = _json_or_text(res.message)
+        if not res.success:
+            raise DriverError(f"{name} refused: {res.message}")
+        return data
+
+    def set_bool(self, name: str, value: bool, timeout: float = 30.0) -> dict:
+        res = self.call(SetBool, name, SetBool.Request(data=bool(value)), timeout)
+        if not res.success:
+            raise DriverError(f"{name}({value}) refused: {res.message}")
+        return _json_or_text(res.message)
+
+    def set_parameters(self, node_name: str, params: dict, timeout: float = 30.0) -> None:
+        """Set parameters of a running node (fully qualified name, e.g. '/w0/arm_sim')."""
+        req = SetParameters.Request(
+            parameters=[Parameter(k, value=_param_value(v)).to_parameter_msg() for k, v in params.items()])
+        res = self.call(SetParameters, f"{node_name}/set_parameters", req, timeout)
+        bad = [(k, r.reason) for k, r in zip(params, res.results) if not r.successful]
+        if bad:
+            raise DriverError(f"{node_name} rejected parameters: {bad}")
+
+    # -- batch episodes through the simulator's topics
+    def run_batch(self, namespace: str, q_targets: np.ndarray, seed: int,
+                  episode_ids: np.ndarray | None = None, record: int = 0,
+                  timeout: float = 600.0, check=None) -> tuple[np.ndarray, dict]:
+        """Play episodes toward q_targets (B, 2) on the worker at `namespace` with whatever
+        controller is active there; returns (result table (B, 5) in request order,
+        {episode id: (steps+1, 8) recorded state rows} for the first `record` episodes)."""
+        ns = namespace.rstrip('/')
+        ids = np.arange(len(q_targets)) if episode_ids is None else np.asarray(episode_ids)
+        req = np.column_stack([ids, np.full(len(ids), seed), np.asarray(q_targets, float)])
+        results: list[np.ndarray] = []
+        rec_ids = set(int(i) for i in ids[:record])
+        recorded: dict[int, list[np.ndarray]] = {i: [] for i in rec_ids}
+
+        def on_result(msg):
+            results.append(bp.from_msg(msg, bp.RESULT_FIELDS).copy())
+
+        def on_states(msg):
+            t = bp.from_msg(msg, bp.STATE_FIELDS)
+            for row in t[np.isin(t[:, 0], list(rec_ids))]:
+                recorded[int(row[0])].append(row.copy())
+
+        pub = self.node.create_publisher(Float64MultiArray, f"{ns}/arm/batch/request", RELIABLE)
+        sub_r = self.node.create_subscription(Float64MultiArray, f"{ns}/arm/batch/result", on_result, RELIABLE)
+        sub_s = self.node.create_subscription(Float64MultiArray, f"{ns}/arm/batch/states", on_states,
+                                              RELIABLE) if rec_ids else None
+        try:
+            self.spin_until(lambda: pub.get_subscription_count() > 0, 30.0,
+                            f"the simulator on {ns}/arm/batch/request", check=check)
+            self.executor.spin_once(timeout_sec=0.2)  # let the result/state subscriptions match
+            pub.publish(bp.to_msg(Float64MultiArray, req))
+            want = set(int(i) for i in ids)
+            got: dict[int, np.ndarray] = {}
+
+            def complete():
+                while results:
+                    for row in results.pop():
+                        got[int(row[0])] = row
+                return want.issubset(got)
+            self.spin_until(complete, timeout, f"batch results from {ns}", check=check)
+        finally:
+            self.node.destroy_publisher(pub)
+            self.node.destroy_subscription(sub_r)
+            if sub_s is not None:
+                self.node.destroy_subscription(sub_s)
+        table = np.stack([got[int(i)] for i in ids])
+        return table, {i: np.stack(r) for i, r in recorded.items() if r}
+
+
+def _json_or_text(text: str) -> dict:
+    try:
+        data = json.loads(text)
+        return data if isinstance(data, dict) else {'value': data}
+    except (json.JSONDecodeError, TypeError):
+        return {'message': text}
+
+
+def _param_value(v):
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if isinstance(v, (list, tuple)) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                 for x in v) and any(isinstance(x, float) for x in v):
+        return [float(x) for x in v]
+    return v

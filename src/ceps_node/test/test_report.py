@@ -1,0 +1,58 @@
+"""report.json schema, Table 1 and figures, from a real (short) batch of plant episodes."""
+import json
+
+import numpy as np
+import pytest
+
+from arm_sim_node import episodes, task
+from ceps_node import figures, report
+
+
+@pytest.fixture(scope='module')
+def sample_report():
+    tt, lt = task.test_targets(), task.learning_targets()
+    weak = episodes.run_episodes(lambda s, i: np.full((len(s), 6), 0.05), tt.q, horizon=50)
+    strong = episodes.EpisodeResults(weak.J + 25.0, np.ones(121, bool), weak.steps, weak.final_distance)
+    per_target = {'qops': {'J': strong.J, 'reached': strong.reached},
+                  'xcsf': {'J': weak.J, 'reached': weak.reached}}
+    traj = [{'xy': [[0.4, 0.4], [0.3, 0.3]], 'target': tt.xy[0].tolist(), 'reached': True}]
+    return report.build_report({'name': 'unit'}, {'test_xy': tt.xy, 'learning_xy': lt.xy}, per_target,
+                               {'qops_plan_per_trajectory': 0.3}, task.reduced_indices(tt).tolist(),
+                               extra={'trajectories': {'qops_test': traj},
+                                      'ceps_history': [{'best_J': 1.0, 'mean_J': 0.5}]})
+
+
+def test_report_follows_schema_and_percentages(sample_report, tmp_path):
+    path = report.write_report(sample_report, tmp_path)
+    back = json.loads(path.read_text())
+    report.validate_report(back)
+    q, x = back['table1']['qops']['full'], back['table1']['xcsf']['full']
+    assert q['reached'] == 1.0 and q['pct_qops'] == pytest.approx(100.0)
+    assert x['pct_qops'] == pytest.approx(100 * x['mean'] / q['mean'])
+    assert len(back['per_target']['qops']) == 121 and back['per_target']['ceps'] == []
+    assert len(back['targets']['reduced']) == 13
+    md = (tmp_path / 'table1.md').read_text()
+    assert '| QOPS |' in md and '25.85 ± 7.5' in md and f"{q['mean']:.2f}" in md
+
+
+@pytest.mark.parametrize('breakage', ['no_table1', 'short_per_target', 'nan_mean', 'bad_reduced'])
+def test_validate_rejects_broken_reports(sample_report, breakage):
+    bad = json.loads(json.dumps(sample_report))
+    if breakage == 'no_table1':
+        del bad['table1']
+    elif breakage == 'short_per_target':
+        bad['per_target']['qops'] = bad['per_target']['qops'][:10]
+    elif breakage == 'nan_mean':
+        bad['table1']['xcsf']['full']['mean'] = float('nan')
+    else:
+        bad['targets']['reduced'] = [500]
+    with pytest.raises(ValueError, match='report.json'):
+        report.validate_report(bad)
+
+
+def test_figures_are_drawn_from_a_report(sample_report, tmp_path):
+    paths = figures.draw_all(sample_report, tmp_path)
+    names = {p.name for p in paths}
+    assert names == {'fig4_workspace.png', 'fig5_trajectories.png', 'fig6_performance.png', 'ceps_curve.png'}
+    for p in paths:
+        assert p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and p.stat().st_size > 10_000

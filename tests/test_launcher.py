@@ -1,0 +1,38 @@
+"""The launcher starts real node processes and leaves none behind, also when one crashes."""
+import os
+import signal
+import time
+
+import pytest
+
+from ceps_node.launcher import Launcher, NodeDied, NodeSpec
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_start_and_stop_all(tmp_path):
+    with Launcher(tmp_path) as launch:
+        p1 = launch.start(NodeSpec('arm_sim_node', 'arm_sim', namespace='/lt0'))
+        p2 = launch.start(NodeSpec('arm_sim_node', 'arm_sim', namespace='/lt1', parameters={'mode': 'lockstep'}))
+        time.sleep(2.0)
+        launch.check()
+        assert sorted(launch.alive()) == ['/lt0/arm_sim', '/lt1/arm_sim']
+    assert _gone(p1.pid) and _gone(p2.pid)
+
+
+def test_a_crashed_node_fails_the_launch_and_the_rest_is_stopped(tmp_path):
+    with pytest.raises(NodeDied, match='/lt2/arm_sim'):
+        with Launcher(tmp_path) as launch:
+            victim = launch.start(NodeSpec('arm_sim_node', 'arm_sim', namespace='/lt2'))
+            other = launch.start(NodeSpec('arm_sim_node', 'arm_sim', namespace='/lt3'))
+            time.sleep(1.5)
+            os.killpg(victim.pid, signal.SIGKILL)
+            victim.wait(5)
+            launch.check()
+    assert _gone(other.pid)
