@@ -49,7 +49,7 @@ class ArmSim(Node):
         self.arm, self.batch, self.last_batch = SingleArm(), None, None
         self.lock = threading.Lock()
         self.u_hold, self.last_cmd, self.watchdog_fired = np.zeros(6), time.monotonic(), False
-        self.paused = False
+        self.paused, self._warned = False, {}
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              reliability=ReliabilityPolicy.RELIABLE)
         self.pub_js = self.create_publisher(JointState, 'arm/joint_states', 10)
@@ -81,6 +81,13 @@ class ArmSim(Node):
                                f"{self.p['noise_std']}, seed={self.p['seed']}")
 
     # ---------------------------------------------------------------- single arm
+    def warn(self, kind: str, text: str, period_s: float = 1.0) -> None:
+        """Log a bad input; the same kind at most once per period_s (inputs may flood)."""
+        now = time.monotonic()
+        if now - self._warned.get(kind, -math.inf) >= period_s:
+            self._warned[kind] = now
+            self.get_logger().warning(text)
+
     def cfg(self) -> EpisodeConfig:
         return EpisodeConfig(int(self.p['seed']), float(self.p['noise_std']), int(self.p['horizon']))
 
@@ -128,13 +135,11 @@ class ArmSim(Node):
                                          if len(msg.data) else [])
         except ValueError as e:
             self.count['rejected_commands'] += 1
-            self.get_logger().warning(f"arm/muscle_activation rejected: {e}",
-                                      throttle_duration_sec=1.0)
+            self.warn(str(e).split(':')[0], f"arm/muscle_activation rejected: {e}")
             return
         if n_clip:
             self.count['clipped_commands'] += 1
-            self.get_logger().warning(f"arm/muscle_activation: {n_clip} values outside [0, 1] "
-                                      "clipped", throttle_duration_sec=1.0)
+            self.warn('clip', f"arm/muscle_activation: {n_clip} values outside [0, 1] clipped")
         self.count['commands'] += 1
         if self.paused:
             self.count['paused_commands'] += 1
@@ -217,8 +222,7 @@ class ArmSim(Node):
             tab = bp.from_msg(msg, bp.COMMAND_FIELDS)
         except ValueError as e:
             self.count['batch_rejected_messages'] += 1
-            self.get_logger().warning(f"arm/batch/muscle_activation rejected: {e}",
-                                      throttle_duration_sec=1.0)
+            self.warn(str(e)[:20], f"arm/batch/muscle_activation rejected: {e}")
             return
         sess = self.batch
         if sess is None:
