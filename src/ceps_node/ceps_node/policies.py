@@ -29,3 +29,36 @@ class LinearPolicy:
         z = np.concatenate([normalise_state(states), np.ones((len(states), 1))], 1)
         W = np.asarray(thetas, dtype=np.float64).reshape(-1, 7, 6)
         return np.clip(np.einsum('ak,akm->am', z, W[variants]), 0.0, 1.0)
+
+
+class XCSFVariantPolicy:
+    """Variant policy of an XCSF population (xcsf_policy_node): theta = its prediction weights.
+
+    Wraps xcsf_policy_node.policy.XCSFPolicy (input normalisation, per-target candidate
+    lists, outputs clipped to [0, 1]); `thetas` (K, D) are handed over per call."""
+
+    def __init__(self, model):
+        from xcsf_policy_node.policy import XCSFPolicy
+        self.model = model
+        self.dim = int(model.n_theta)
+        self._policy = XCSFPolicy(model, np.zeros((1, self.dim)), lambda e: e)
+
+    def __call__(self, states: np.ndarray, variants: np.ndarray, thetas: np.ndarray
+                 ) -> np.ndarray:
+        if self._policy.thetas is not thetas:
+            self._policy.thetas = np.ascontiguousarray(thetas, dtype=np.float64)
+        return self._policy.actions(states, np.asarray(variants, dtype=np.int64))
+
+
+def load_population(path: str):
+    """(model, theta0 (D,)) of an XCSF population file; FileNotFoundError / ValueError."""
+    from xcsf_policy_node import population_file
+    model = population_file.load(path)
+    return model, model.get_theta()
+
+
+def save_population(model, theta: np.ndarray, path: str) -> str:
+    """Write the population with its prediction weights replaced by theta; returns the path."""
+    from xcsf_policy_node import population_file
+    model.set_theta(np.asarray(theta, dtype=np.float64))
+    return str(population_file.save(model, path))

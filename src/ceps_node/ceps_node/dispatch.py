@@ -1,0 +1,126 @@
+"""Share bookkeeping of one iteration across workers (ROS-free, thread-safe).
+
+The request table of an iteration (E rows: episode id, noise seed, q*) is split into
+shares; a worker holds at most one share at a time (its sim plays it as one batch). A
+worker that fails (dies, or does not answer within `timeout_s` of the send) gets its
+unanswered rows put back; the next idle worker takes them. Results are keyed by episode
+id, and an episode's result does not depend on who played it (noise keys come from the
+noise seed and the id), so re-queuing never changes the outcome; a late answer of a
+failed worker for a row still missing is accepted (it is the same value).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+
+
+class AllWorkersFailed(RuntimeError):
+    """No live worker is left while episodes are still unplayed."""
+
+
+class Dispatcher:
+    """Rows (E, 4) of one iteration -> shares for workers -> results (E, 5) by episode id."""
+
+    def __init__(self, rows: np.ndarray, workers: list[str], timeout_s: float,
+                 clock: Callable[[], float] = time.monotonic):
+        self.rows = np.asarray(rows, dtype=np.float64)
+        self.ids = self.rows[:, 0].astype(np.int64)
+        self._pos = {int(e): k for k, e in enumerate(self.ids)}
+        if len(self._pos) != len(self.ids):
+            raise ValueError("episode ids of a request table must be unique")
+        self.timeout_s, self.clock = float(timeout_s), clock
+        self.results = np.full((len(self.rows), 5), np.nan)
+        self.done = np.zeros(len(self.rows), dtype=bool)
+        self.queued = np.ones(len(self.rows), dtype=bool)  # not held by any live worker
+        self.live = list(dict.fromkeys(workers))
+        if not self.live:
+            raise ValueError("no worker to dispatch to")
+        self.live_index = {w: k for k, w in enumerate(self.live)}
+        self.owner = np.zeros(len(self.rows), dtype=np.int64)  # initial split; -1: anyone
+        for k, part in enumerate(np.array_split(np.arange(len(self.rows)), len(self.live))):
+            self.owner[part] = k
+        self.failed: dict[str, str] = {}
+        self.held: dict[str, tuple[np.ndarray, float]] = {}  # worker -> (row positions, sent at)
+        self.requeued = 0
+        self.lock = threading.Lock()
+
+    @property
+    def finished(self) -> bool:
+        return bool(self.done.all())
+
+    def idle(self) -> list[str]:
+        return [w for w in self.live if w not in self.held]
+
+    def assign(self, ready: set[str] | None = None) -> list[tuple[str, np.ndarray]]:
+        """Hand out shares to the idle (and ready) workers: first its own part of the even
+        initial split, else an equal part of the orphaned rows (re-queued from failed
+        workers). Returns [(worker, rows (R, 4))] to send."""
+        out = []
+        with self.lock:
+            takers = [w for w in self.idle() if ready is None or w in ready]
+            free = self.queued & ~self.done
+            now = self.clock()
+            hungry = []
+            for w in takers:
+                pos = np.flatnonzero(free & (self.owner == self.live_index[w]))
+                if pos.size:
+                    out.append((w, self._hand(w, pos, now)))
+                else:
+                    hungry.append(w)
+            orphans = np.flatnonzero(free & (self.owner < 0))
+            if orphans.size and hungry:
+                hungry = hungry[:orphans.size]
+                for w, pos in zip(hungry, np.array_split(orphans, len(hungry))):
+                    out.append((w, self._hand(w, pos, now)))
+        return out
+
+    def _hand(self, w: str, pos: np.ndarray, now: float) -> np.ndarray:
+        self.queued[pos] = False
+        self.held[w] = (pos, now)
+        return self.rows[pos]
+
+    def on_result(self, worker: str, table: np.ndarray) -> int:
+        """Record result rows (R, 5) from a worker; returns how many were new."""
+        with self.lock:
+            pos = np.array([self._pos.get(int(e), -1) for e in table[:, 0]], dtype=np.int64)
+            ok = pos >= 0
+            fresh = ok.copy()
+            fresh[ok] = ~self.done[pos[ok]]
+            self.results[pos[fresh]] = table[fresh]
+            self.done[pos[fresh]] = True
+            if worker in self.held and self.done[self.held[worker][0]].all():
+                del self.held[worker]
+            return int(fresh.sum())
+
+    def fail(self, worker: str, reason: str) -> int:
+        """Take a worker out; its unanswered rows go back to the queue. Returns their number."""
+        with self.lock:
+            if worker not in self.live:
+                return 0
+            self.live.remove(worker)
+            self.failed[worker] = reason
+            pos, _ = self.held.pop(worker, (np.zeros(0, dtype=np.int64), 0.0))
+            back = np.union1d(pos[~self.done[pos]], np.flatnonzero(
+                (self.owner == self.live_index[worker]) & ~self.done))
+            self.queued[back] = True
+            self.owner[back] = -1
+            self.requeued += int(back.size)
+            if not self.live and not self.done.all():
+                raise AllWorkersFailed(f"every worker failed ({self.failed}); "
+                                       f"{int((~self.done).sum())} episodes unplayed")
+            return int(back.size)
+
+    def overdue(self) -> list[str]:
+        """Workers whose share has been out longer than timeout_s."""
+        now = self.clock()
+        with self.lock:
+            return [w for w, (_, t) in self.held.items() if now - t > self.timeout_s]
+
+    def table(self) -> np.ndarray:
+        """All result rows (E, 5) in request order; raises unless finished."""
+        if not self.finished:
+            raise RuntimeError(f"{int((~self.done).sum())} episodes have no result yet")
+        return self.results

@@ -1,0 +1,203 @@
+"""The `ceps` node: runs a policy search whose episodes are played by worker processes.
+
+Services: ~/start (Trigger: validate, then run in a thread), ~/stop (Trigger),
+~/status (Trigger, JSON), ~/summary (Trigger, JSON of the finished run). Topics:
+/ceps/generation (out, TRANSIENT_LOCAL), ceps/progress (std_msgs/String JSON); per worker
+see workers.py. Parameters: params.PARAMS. Outputs in output_dir: population_ceps.npz
+(the best policy as an xcsf_policy_node population file), summary.json, checkpoint.npz.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import rclpy
+from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import SetParameters
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from .params import PARAMS, checkpoint_path, declare_all, search_config, validate, worker_list
+from .policies import load_population, save_population
+from .search import Cancelled, run_search, summary, target_set, trial_targets
+from .workers import DistributedEvaluator, ns_join
+
+
+class CepsNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__('ceps', **kwargs)
+        self.p, errors = declare_all(self)
+        for name, err in {**errors, **validate(self.p)}.items():
+            self.get_logger().error(f"parameter {name}: {err}; using the default")
+            self.p[name] = PARAMS[name].default
+        self.group = ReentrantCallbackGroup()
+        self.pub_progress = self.create_publisher(String, 'ceps/progress', 10)
+        for srv, cb in (('start', self.srv_start), ('stop', self.srv_stop),
+                        ('status', self.srv_status), ('summary', self.srv_summary)):
+            self.create_service(Trigger, f'~/{srv}', cb, callback_group=self.group)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.add_post_set_parameters_callback(
+            lambda ps: self.p.update({q.name: q.value for q in ps if q.name in PARAMS}))
+        self.thread: threading.Thread | None = None
+        self.stop_event = threading.Event()
+        self.state = {'state': 'idle', 'error': None, 'progress': None}
+        self.result: dict | None = None
+        self.evaluator: DistributedEvaluator | None = None
+
+    def on_set_parameters(self, params) -> SetParametersResult:
+        if self.running:
+            return SetParametersResult(successful=False, reason='a run is in progress')
+        errors = validate({**self.p, **{q.name: q.value for q in params}},
+                          only=[q.name for q in params])
+        if errors:
+            reason = '; '.join(f"{k}: {v}" for k, v in errors.items())
+            self.get_logger().error(f"parameters rejected: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    @property
+    def running(self) -> bool:
+        return self.thread is not None and self.thread.is_alive()
+
+    # ---------------------------------------------------------------- services
+    def srv_start(self, req, resp):
+        try:
+            if self.running:
+                raise ValueError('a run is already in progress')
+            job = self.prepare()
+        except (ValueError, OSError) as e:
+            self.get_logger().error(f"start refused: {e}")
+            resp.success, resp.message = False, json.dumps({'error': str(e)})
+            return resp
+        self.stop_event.clear()
+        self.state = {'state': 'running', 'error': None, 'progress': None,
+                      'workers': job['workers']}
+        self.thread = threading.Thread(target=self.run, args=(job,), daemon=True)
+        self.thread.start()
+        resp.success = True
+        resp.message = json.dumps({'started': True, 'D': int(job['theta0'].size),
+                                   'workers': job['workers'], 'config': job['cfg'].to_json()})
+        return resp
+
+    def srv_stop(self, req, resp):
+        self.stop_event.set()
+        resp.success, resp.message = self.running, json.dumps({'stopping': self.running})
+        return resp
+
+    def srv_status(self, req, resp):
+        ev = self.evaluator
+        resp.success = True
+        resp.message = json.dumps({**self.state, 'stats': ev.stats if ev else None})
+        return resp
+
+    def srv_summary(self, req, resp):
+        resp.success = self.result is not None
+        resp.message = json.dumps(self.result if self.result else {'error': 'no finished run'})
+        return resp
+
+    # ---------------------------------------------------------------- the run
+    def prepare(self) -> dict:
+        """Everything checked before work starts; ValueError with a clear reason."""
+        cfg = search_config(self.p)
+        if not self.p['population_file']:
+            raise ValueError('parameter population_file is empty')
+        try:
+            model, theta0 = load_population(self.p['population_file'])
+        except FileNotFoundError as e:
+            raise ValueError(f"population file missing: {e}") from e
+        q = trial_targets(cfg.M, target_set(self.p['targets']))
+        if self.evaluator is not None:
+            self.evaluator.close()
+        self.evaluator = DistributedEvaluator(
+            self, q, worker_list(self.p), self.p['timeout_s'], self.p['ready_timeout_s'],
+            self.stop_event.is_set, self.group)
+        live = self.evaluator.wait_for_workers(5.0)
+        if not live:
+            named = worker_list(self.p)
+            raise ValueError(f"no worker: none of {named} is up" if named else
+                             'no worker: no namespace has both an arm_sim and an xcsf_policy node')
+        return {'cfg': cfg, 'model': model, 'theta0': theta0,
+                'workers': [lk.ns for lk in live], 'out': Path(self.p['output_dir']),
+                'checkpoint': checkpoint_path(self.p), 'resume': self.p['resume']}
+
+    def configure_workers(self, cfg, workers: list[str]) -> None:
+        """Set horizon and noise_std on every worker's arm_sim (ValueError if refused)."""
+        for ns in workers:
+            cli = self.create_client(SetParameters, ns_join(ns, 'arm_sim/set_parameters'),
+                                     callback_group=self.group)
+            try:
+                if not cli.wait_for_service(timeout_sec=5.0):
+                    raise ValueError(f"{ns}/arm_sim parameter service not available")
+                req = SetParameters.Request(parameters=[
+                    Parameter('horizon', value=int(cfg.H)).to_parameter_msg(),
+                    Parameter('noise_std', value=float(cfg.noise_std)).to_parameter_msg()])
+                fut = cli.call_async(req)
+                end = time.monotonic() + 5.0
+                while not fut.done() and time.monotonic() < end:
+                    time.sleep(0.01)
+                if not fut.done() or not all(r.successful for r in fut.result().results):
+                    raise ValueError(f"{ns}/arm_sim refused horizon/noise_std: "
+                                     f"{fut.result().results if fut.done() else 'timeout'}")
+            finally:
+                self.destroy_client(cli)
+
+    def progress(self, pr: dict) -> None:
+        ev = self.evaluator
+        pr = {**pr, 'workers': ev.stats['workers'] if ev else [],
+              'requeued_episodes': ev.stats['requeued_episodes'] if ev else 0}
+        self.state['progress'] = pr
+        self.pub_progress.publish(String(data=json.dumps(pr)))
+        self.get_logger().info(
+            f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, mean J "
+            f"{pr['mean_J']:.3f}, {pr['episodes_per_s']:.0f} episodes/s on "
+            f"{len(pr['workers'])} worker(s)")
+
+    def run(self, job: dict) -> None:
+        cfg, t0 = job['cfg'], time.perf_counter()
+        try:
+            if self.p['configure_workers']:
+                self.configure_workers(cfg, job['workers'])
+            opt = run_search(cfg, job['theta0'], self.evaluator, checkpoint=job['checkpoint'],
+                             resume=job['resume'], on_progress=self.progress,
+                             should_stop=self.stop_event.is_set)
+            out = job['out']
+            out.mkdir(parents=True, exist_ok=True)
+            pop = save_population(job['model'], opt.best_theta, out / 'population_ceps.npz')
+            self.result = summary(opt, population_file=pop, seconds=time.perf_counter() - t0,
+                                  workers=self.evaluator.stats)
+            (out / 'summary.json').write_text(json.dumps(self.result, indent=1))
+            self.state.update(state='done')
+            self.get_logger().info(f"CEPS done: best J {opt.best_J:.3f}, policy saved to {pop}")
+        except Cancelled as e:
+            self.state.update(state='stopped', error=str(e))
+            self.get_logger().warning(f"run stopped: {e} (checkpoint kept)")
+        except Exception as e:  # the node keeps serving; the checkpoint allows a resume
+            self.state.update(state='failed', error=f"{type(e).__name__}: {e}")
+            self.get_logger().error(f"run failed: {type(e).__name__}: {e}")
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = CepsNode()
+        ex = MultiThreadedExecutor(num_threads=2)
+        ex.add_node(node)
+        ex.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.stop_event.set()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,113 @@
+"""Parameters of the ceps node: one table (default, range, meaning) and a pure validator."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from .optimizers import OPTIMIZERS, CEPSConfig
+
+
+@dataclass(frozen=True)
+class Spec:
+    default: object
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple = ()
+
+
+PARAMS: dict[str, Spec] = {
+    'optimizer': Spec('ceps', "'ceps' (Algorithm 1) or 'sep_cma' (separable CMA-ES)",
+                      choices=OPTIMIZERS),
+    'T': Spec(40, 'iterations', 1, 10_000),
+    'N': Spec(100, 'parameter samples per iteration', 2, 10_000),
+    'M': Spec(121, 'trials per sample: trial j aims at target (j n) // M of the target set',
+              1, 100_000),
+    'rho': Spec(0.01, 'proportion of elite samples (n_elite = max(1, round(rho N)))', 1e-9, 1.0),
+    'sigma0_sq': Spec(0.01, 'initial variance sigma_0^2 of every parameter', 1e-12, 1e6),
+    'sigma_bar_sq': Spec(0.01, 'additional noise sigma_bar^2 added to the elite spread',
+                         0.0, 1e6),
+    'elite_spread': Spec('std', "'std' (as printed in Algorithm 1) or 'var' (noisy CE)",
+                         choices=('std', 'var')),
+    'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
+              1, 1_000_000),
+    'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),
+    'seed': Spec(0, 'run seed (sample seeds and episode noise of every iteration)',
+                 0, 2 ** 31 - 1),
+    'targets': Spec('test', "target set of the trials: 'test' (121) or 'learning' (100)",
+                    choices=('test', 'learning')),
+    'population_file': Spec('', 'XCSF population file to start from (the workers load the '
+                            'same one)'),
+    'output_dir': Spec('results/ceps', 'directory of the final population, summary and '
+                       'checkpoint'),
+    'checkpoint': Spec('', "checkpoint file ('' = <output_dir>/checkpoint.npz)"),
+    'resume': Spec(True, 'resume from the checkpoint if it exists (same config, same start)'),
+    'workers': Spec([''], "worker namespaces (e.g. ['/w0', '/w1']); empty = discover every "
+                    'namespace with an arm_sim and an xcsf_policy node'),
+    'timeout_s': Spec(600.0, "a worker's share not answered within this time is re-queued "
+                      'to the others [s]', 0.1, 86_400.0),
+    'ready_timeout_s': Spec(30.0, 'time for a worker to load a generation [s]', 0.1, 3600.0),
+    'configure_workers': Spec(True, "set H and noise_std on the workers' arm_sim nodes "
+                              'before a run'),
+}
+
+
+def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
+    """Errors {name: reason} of parameter values (all, or those named in `only`)."""
+    errors: dict[str, str] = {}
+    for name in (only if only is not None else list(PARAMS)):
+        if name not in PARAMS:
+            continue
+        spec, v = PARAMS[name], values.get(name)
+        want = type(spec.default)
+        if want is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if want is list:
+            if not isinstance(v, (list, tuple)) or not all(isinstance(s, str) for s in v):
+                errors[name] = f"must be a list of strings, got {v!r}"
+            continue
+        if not isinstance(v, want) or (isinstance(v, bool) and want is not bool):
+            errors[name] = f"must be a {want.__name__}, got {v!r}"
+        elif spec.choices and v not in spec.choices:
+            errors[name] = f"must be one of {spec.choices}, got {v!r}"
+        elif spec.lo is not None and not (spec.lo <= v <= spec.hi):
+            errors[name] = f"must be in [{spec.lo}, {spec.hi}], got {v!r}"
+    return errors
+
+
+def search_config(p: dict) -> CEPSConfig:
+    """CEPSConfig of validated parameter values (raises ValueError)."""
+    return CEPSConfig(optimizer=p['optimizer'], T=p['T'], N=p['N'], M=p['M'], rho=p['rho'],
+                      sigma0_sq=p['sigma0_sq'], sigma_bar_sq=p['sigma_bar_sq'], H=p['H'],
+                      noise_std=p['noise_std'], seed=p['seed'], elite_spread=p['elite_spread'])
+
+
+def worker_list(p: dict) -> list[str]:
+    return ['/' + w.strip('/') for w in p['workers'] if w.strip()]
+
+
+def checkpoint_path(p: dict) -> Path:
+    return Path(p['checkpoint']) if p['checkpoint'] else Path(p['output_dir']) / 'checkpoint.npz'
+
+
+def declare_all(node) -> tuple[dict, dict[str, str]]:
+    """Declare every parameter with its descriptor; returns (values, start-up errors)."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    out, errors = {}, {}
+    for name, spec in PARAMS.items():
+        d = ParameterDescriptor(description=spec.description)
+        if spec.choices:
+            d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
+        elif isinstance(spec.default, int) and spec.lo is not None:
+            d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi),
+                                            step=1)]
+        elif spec.lo is not None:
+            d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
+                                                         to_value=float(spec.hi), step=0.0)]
+        try:
+            out[name] = node.declare_parameter(name, spec.default, d).value
+        except Exception as e:  # rclpy's type / range checks of an override: keep the default
+            errors[name] = f"override ignored ({type(e).__name__}: {e})"
+            out[name] = node.declare_parameter(name, spec.default, d, ignore_override=True).value
+    return out, errors

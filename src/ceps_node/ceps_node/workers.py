@@ -1,0 +1,201 @@
+"""Evaluation workers over ROS 2 and the distributed evaluator of the ceps node.
+
+A worker is an arm_sim node and an xcsf_policy node (use_generation:=true) in one
+namespace <ns>. For each iteration the evaluator
+1. publishes the Generation on /ceps/generation (TRANSIENT_LOCAL, depth 1),
+2. waits for <ns>/xcsf_policy/generation_ready (std_msgs/Int64) == iteration per worker,
+3. sends each ready worker a share of the request table on <ns>/arm/batch/request
+   (rows: episode id e = i M + j, noise seed, q*), one share per worker at a time,
+4. collects <ns>/arm/batch/result and re-queues the unanswered rows of a worker that
+   disappears from the graph or does not answer within timeout_s (dispatch.Dispatcher).
+The sim and the policy play the share between themselves on <ns>/arm/batch/states and
+<ns>/arm/batch/muscle_activation.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from arm_sim_node import batch_protocol as bp
+from arm_sim_node.generation import Generation
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray, Int64
+from std_srvs.srv import Trigger
+
+from .dispatch import Dispatcher
+from .search import Cancelled, request_table, sample_means
+
+LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     reliability=ReliabilityPolicy.RELIABLE)
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+GENERATION_TOPIC = '/ceps/generation'
+
+
+def ns_join(ns: str, name: str) -> str:
+    ns = '/' + ns.strip('/')
+    return (ns.rstrip('/') + '/' + name) if ns != '/' else '/' + name
+
+
+def discover_workers(node: Node) -> list[str]:
+    """Namespaces that hold both an arm_sim and an xcsf_policy node, sorted."""
+    by_ns: dict[str, set[str]] = {}
+    for name, ns in node.get_node_names_and_namespaces():
+        by_ns.setdefault(ns, set()).add(name)
+    return sorted(ns for ns, names in by_ns.items() if {'arm_sim', 'xcsf_policy'} <= names)
+
+
+class WorkerLink:
+    """Publishers/subscriptions of one worker namespace; results go to a callback."""
+
+    def __init__(self, node: Node, ns: str, on_result, on_ready, group=None):
+        self.node, self.ns = node, ns
+        self.request_topic = ns_join(ns, 'arm/batch/request')
+        self.result_topic = ns_join(ns, 'arm/batch/result')
+        self.ready_topic = ns_join(ns, 'xcsf_policy/generation_ready')
+        self.ready_iteration = -1
+        self.pub = node.create_publisher(Float64MultiArray, self.request_topic, RELIABLE)
+        self.sub_res = node.create_subscription(
+            Float64MultiArray, self.result_topic, lambda m: on_result(self, m), RELIABLE,
+            callback_group=group)
+        self.sub_ready = node.create_subscription(
+            Int64, self.ready_topic, lambda m: on_ready(self, m), LATCHED, callback_group=group)
+        self.cancel = node.create_client(Trigger, ns_join(ns, 'arm_sim/cancel_batch'),
+                                         callback_group=group)
+
+    def alive(self) -> bool:
+        """Both processes on the graph: the sim listens for requests, the policy is ready."""
+        return self.pub.get_subscription_count() > 0 and self.sub_ready.get_publisher_count() > 0
+
+    def send(self, rows: np.ndarray) -> None:
+        self.pub.publish(bp.to_msg(Float64MultiArray, rows))
+
+    def cancel_batch(self) -> None:
+        """Ask the sim to drop a batch still running (fire and forget)."""
+        if self.cancel.service_is_ready():
+            self.cancel.call_async(Trigger.Request())
+
+    def destroy(self) -> None:
+        self.node.destroy_publisher(self.pub)
+        self.node.destroy_subscription(self.sub_res)
+        self.node.destroy_subscription(self.sub_ready)
+        self.node.destroy_client(self.cancel)
+
+
+class DistributedEvaluator:
+    """evaluate(gen, noise_seed) -> J (N,) over the worker processes (see module docstring).
+
+    Called from the node's run thread; subscription callbacks (executor thread) hand
+    results over through a condition variable."""
+
+    def __init__(self, node: Node, q_trials: np.ndarray, workers: list[str] | None,
+                 timeout_s: float, ready_timeout_s: float = 30.0, should_stop=None, group=None):
+        self.node, self.q_trials = node, np.asarray(q_trials, dtype=np.float64)
+        self.fixed = list(workers) if workers else None
+        self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
+        self.should_stop = should_stop or (lambda: False)
+        self.group = group
+        self.pub_gen = node.create_publisher(Float64MultiArray, GENERATION_TOPIC, LATCHED)
+        self.links: dict[str, WorkerLink] = {}
+        self.cv = threading.Condition()
+        self.disp: Dispatcher | None = None
+        self.stats = {'requeued_episodes': 0, 'failed_workers': [], 'rejected_results': 0,
+                      'shares_sent': 0, 'workers': []}
+        self.log = node.get_logger()
+
+    # -- callbacks (executor thread)
+    def _on_result(self, link: WorkerLink, msg) -> None:
+        try:
+            tab = bp.from_msg(msg, bp.RESULT_FIELDS)
+        except ValueError as e:
+            self.stats['rejected_results'] += 1
+            self.log.error(f"{link.result_topic}: bad result table rejected: {e}")
+            return
+        with self.cv:
+            if self.disp is not None:
+                self.disp.on_result(link.ns, tab)
+            self.cv.notify_all()
+
+    def _on_ready(self, link: WorkerLink, msg) -> None:
+        with self.cv:
+            link.ready_iteration = int(msg.data)
+            self.cv.notify_all()
+
+    # -- workers
+    def worker_names(self) -> list[str]:
+        return list(self.fixed) if self.fixed is not None else discover_workers(self.node)
+
+    def refresh(self) -> list[WorkerLink]:
+        """Links of the live workers now (creating links to new ones)."""
+        for ns in self.worker_names():
+            if ns not in self.links:
+                self.links[ns] = WorkerLink(self.node, ns, self._on_result, self._on_ready,
+                                            self.group)
+        return [lk for lk in self.links.values() if lk.alive()]
+
+    def wait_for_workers(self, timeout: float) -> list[WorkerLink]:
+        end = time.monotonic() + timeout
+        while True:
+            live = self.refresh()
+            if live or time.monotonic() > end:
+                return live
+            time.sleep(0.1)
+
+    # -- one generation
+    def __call__(self, gen: Generation, noise_seed: int) -> np.ndarray:
+        live = self.wait_for_workers(5.0)
+        if not live:
+            raise RuntimeError("no live worker (arm_sim + xcsf_policy pair) to evaluate on")
+        self.stats['workers'] = [lk.ns for lk in live]
+        rows = request_table(gen, self.q_trials, noise_seed)
+        disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s)
+        with self.cv:
+            self.disp = disp
+        self.pub_gen.publish(gen.to_msg(Float64MultiArray))
+        t_gen = time.monotonic()
+        try:
+            self._drive(disp, gen, t_gen)
+        finally:
+            with self.cv:
+                self.disp = None
+        self.stats['requeued_episodes'] += disp.requeued
+        res = disp.table()
+        return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
+
+    def _fail(self, disp: Dispatcher, ns: str, why: str) -> None:
+        n = disp.fail(ns, why)
+        self.stats['failed_workers'].append({'worker': ns, 'reason': why})
+        self.log.warning(f"worker {ns} failed ({why}): {n} episodes re-queued to "
+                         f"{disp.live}")
+
+    def _drive(self, disp: Dispatcher, gen: Generation, t_gen: float) -> None:
+        last_check = 0.0
+        while not disp.finished:
+            if self.should_stop():
+                raise Cancelled(f"stopped during iteration {gen.iteration}")
+            with self.cv:
+                ready = {ns for ns in disp.live if self.links[ns].ready_iteration == gen.iteration}
+            for ns, share in disp.assign(ready):
+                self.links[ns].send(share)
+                self.stats['shares_sent'] += 1
+            now = time.monotonic()
+            if now - last_check > 0.25:
+                last_check = now
+                for ns in list(disp.live):
+                    if not self.links[ns].alive():
+                        self._fail(disp, ns, 'left the ROS graph')
+                    elif ns not in ready and now - t_gen > self.ready_timeout_s:
+                        self._fail(disp, ns, f'not ready for iteration {gen.iteration} '
+                                   f'within {self.ready_timeout_s} s')
+                for ns in disp.overdue():
+                    self._fail(disp, ns, f'no result within timeout_s = {self.timeout_s}')
+                    self.links[ns].cancel_batch()
+            with self.cv:
+                if not disp.finished:
+                    self.cv.wait(0.05)
+
+    def close(self) -> None:
+        for lk in self.links.values():
+            lk.destroy()
+        self.links.clear()

@@ -1,0 +1,108 @@
+"""Share bookkeeping: a failed worker's rows are re-queued and the result is unchanged (no ROS)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ceps_node.dispatch import AllWorkersFailed, Dispatcher
+from ceps_node.optimizers import CEPS, CEPSConfig
+from ceps_node.policies import LinearPolicy
+from ceps_node.search import InProcessEvaluator, request_table, sample_means, trial_targets
+
+
+class Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def setup(N=5, M=4):
+    q = trial_targets(M, np.array([[1.0, 1.2], [0.6, 1.8], [1.4, 0.9], [0.3, 2.2]]))
+    opt = CEPS(CEPSConfig(N=N, M=M, T=1, H=120, seed=4), np.random.default_rng(1).normal(
+        0, 0.3, LinearPolicy.dim))
+    gen = opt.ask()
+    ev = InProcessEvaluator(LinearPolicy(), q, horizon=120)
+    return gen, ev, request_table(gen, q, opt.noise_seed), ev(gen, opt.noise_seed)
+
+
+def test_shares_cover_all_rows_once():
+    gen, ev, rows, J = setup()
+    d = Dispatcher(rows, ['/w0', '/w1', '/w2'], timeout_s=10)
+    first = d.assign(ready={'/w1'})  # a worker ready first takes only its own part
+    assert [w for w, _ in first] == ['/w1'] and len(first[0][1]) in (6, 7)
+    sent = sorted(first + d.assign())
+    assert [w for w, _ in sent] == ['/w0', '/w1', '/w2']
+    assert sorted(np.concatenate([s[:, 0] for _, s in sent])) == list(range(20))
+    assert d.assign() == []  # every worker holds a share
+    for w, share in sent:
+        d.on_result(w, ev.play(share, gen))
+    assert d.finished and d.idle() == ['/w0', '/w1', '/w2']
+    res = d.table()
+    assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
+
+
+def test_dead_worker_share_requeued_same_result():
+    gen, ev, rows, J = setup()
+    clock = Clock()
+    d = Dispatcher(rows, ['/w0', '/w1'], timeout_s=5, clock=clock)
+    (w0, s0), (w1, s1) = d.assign()
+    d.on_result(w0, ev.play(s0, gen))
+    # w1 answers part of its share, then dies: only the missing rows go back
+    d.on_result(w1, ev.play(s1[:3], gen))
+    assert d.fail(w1, 'killed') == len(s1) - 3
+    (w, s), = d.assign()
+    assert w == w0 and len(s) == len(s1) - 3
+    d.on_result(w0, ev.play(s, gen))
+    res = d.table()
+    assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
+    assert d.requeued == len(s1) - 3 and d.failed == {'/w1': 'killed'}
+
+
+def test_worker_failing_before_ready_loses_its_part():
+    gen, ev, rows, J = setup()
+    d = Dispatcher(rows, ['/w0', '/w1', '/w2'], timeout_s=5)
+    got = dict(d.assign(ready={'/w0', '/w2'}))
+    assert d.fail('/w1', 'never ready') == 20 - sum(len(s) for s in got.values())
+    for w, s in got.items():
+        d.on_result(w, ev.play(s, gen))
+    for w, s in d.assign(ready={'/w0', '/w2'}):  # the orphans, split between the two
+        assert 0 < len(s) < 7
+        d.on_result(w, ev.play(s, gen))
+    res = d.table()
+    assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
+
+
+def test_timeout_and_late_answer():
+    gen, ev, rows, J = setup()
+    clock = Clock()
+    d = Dispatcher(rows, ['/w0', '/w1'], timeout_s=5, clock=clock)
+    (w0, s0), (w1, s1) = d.assign()
+    d.on_result(w0, ev.play(s0, gen))
+    clock.t = 6.0
+    assert d.overdue() == ['/w1']
+    d.fail('/w1', 'timeout')
+    (w, s), = d.assign()
+    late = ev.play(s1, gen)
+    assert d.on_result('/w1', late) == len(s1)  # a late, identical answer is accepted
+    assert d.on_result(w, ev.play(s, gen)) == 0  # and the re-queued copy adds nothing
+    res = d.table()
+    assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
+
+
+def test_all_workers_failed_and_bad_tables():
+    gen, ev, rows, J = setup()
+    d = Dispatcher(rows, ['/w0'], timeout_s=5)
+    d.assign()
+    with pytest.raises(AllWorkersFailed, match='every worker failed'):
+        d.fail('/w0', 'gone')
+    with pytest.raises(ValueError, match='unique'):
+        Dispatcher(np.vstack([rows, rows[:1]]), ['/w0'], 5)
+    d2 = Dispatcher(rows, ['/w0'], 5)
+    (w, s), = d2.assign()
+    foreign = ev.play(s, gen)
+    foreign[:, 0] += 1000  # ids outside this iteration are ignored
+    assert d2.on_result(w, foreign) == 0 and not d2.finished
+    with pytest.raises(RuntimeError):
+        d2.table()
