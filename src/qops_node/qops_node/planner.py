@@ -29,7 +29,7 @@ class PlannerSettings:
 
     durations: tuple = (40, 50, 60, 70, 80, 90, 100, 115, 130, 150, 175, 200, 240, 300)
     """Candidate movement durations [steps of dt]; the best per target is kept."""
-    replan_durations: tuple = (10, 20, 35, 60, 100)
+    replan_durations: tuple = (10, 20, 40, 70, 110, 160, 250)
     """Durations tried when a plan ends unreached during execution [steps]."""
     w_pos: float = 1e5
     """Terminal weight on (distance - aim_radius)^2 [1/m^2]."""
