@@ -1,0 +1,176 @@
+"""The ceps node as its own process, with real worker processes (arm_sim + xcsf_policy)."""
+from __future__ import annotations
+
+import json
+import signal
+import os
+
+import numpy as np
+import pytest
+import rclpy
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray, Int64
+from std_srvs.srv import Trigger
+
+from ceps_node.optimizers import CEPSConfig
+from ceps_node.policies import XCSFVariantPolicy, load_population
+from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
+from ceps_node.workers import LATCHED
+from tests.support import wait_for
+
+SMALL = dict(T=2, N=4, M=3, H=150)
+
+
+def tiny_population(path) -> str:
+    """A small trained XCSF population (40 classifiers) on a smooth synthetic mapping."""
+    from xcsf_policy_node import population_file
+    from xcsf_policy_node.config import XCSFConfig
+    from xcsf_policy_node.xcsf import XCSF
+    rng = np.random.default_rng(0)
+    Z = rng.uniform(-1, 1, (2000, 6))
+    Y = np.clip(0.5 + 0.3 * np.tanh(Z - Z[:, [2, 3, 0, 1, 4, 5]]), 0, 1)
+    model = XCSF(6, 6, XCSFConfig(max_size=40)).fit(Z, Y, iterations=3000, rng=1)
+    return str(population_file.save(model, path))
+
+
+@pytest.fixture(scope='module')
+def population(tmp_path_factory):
+    return tiny_population(tmp_path_factory.mktemp('pop') / 'tiny.npz')
+
+
+@pytest.fixture
+def client():
+    if not rclpy.ok():
+        rclpy.init()
+    node = rclpy.create_node('ceps_test_client')
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def call(node, srv_type, name, req, timeout=20.0):
+    cli = node.create_client(srv_type, name)
+    try:
+        assert cli.wait_for_service(timeout_sec=timeout), f"{name} not available"
+        fut = cli.call_async(req)
+        rclpy.spin_until_future_complete(node, fut, timeout_sec=timeout)
+        assert fut.done(), f"{name} did not answer"
+        return fut.result()
+    finally:
+        node.destroy_client(cli)
+
+
+def trigger(node, name, timeout=20.0):
+    r = call(node, Trigger, name, Trigger.Request(), timeout)
+    return r.success, json.loads(r.message)
+
+
+def set_params(node, target, **kw):
+    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                            for k, v in kw.items()])
+    return call(node, SetParameters, f'{target}/set_parameters', req).results
+
+
+def ceps_args(population, out, workers, **kw):
+    p = {**SMALL, 'population_file': population, 'output_dir': str(out), **kw}
+    args = ['--ros-args']
+    for k, v in p.items():
+        args += ['-p', f"{k}:={json.dumps(v) if isinstance(v, list) else v}"]
+    args += ['-p', f"workers:={json.dumps(workers)}"]
+    return args
+
+
+def start_worker(start_node, ns, population):
+    sim = start_node('arm_sim_node', 'arm_sim', '--ros-args', '-r', f'__ns:={ns}',
+                     '-p', 'mode:=lockstep')
+    pol = start_node('xcsf_policy_node', 'xcsf_policy', '--ros-args', '-r', f'__ns:={ns}',
+                     '-p', 'use_generation:=true', '-p', f'population_file:={population}')
+    return sim, pol
+
+
+def expected(population, **kw):
+    cfg = CEPSConfig(**{**SMALL, **kw})
+    model, theta0 = load_population(population)
+    ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(cfg.M, target_set('test')),
+                            horizon=cfg.H, noise_std=cfg.noise_std)
+    return run_search(cfg, theta0, ev)
+
+
+def wait_done(client, timeout=120.0):
+    st = {}
+
+    def done():
+        nonlocal st
+        _, st = trigger(client, '/ceps/status')
+        return st['state'] in ('done', 'failed', 'stopped')
+    assert wait_for(done, timeout, period=0.3), st
+    return st
+
+
+def test_bad_input_is_refused_before_work(start_node, client, population, tmp_path):
+    ceps = start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/nobody']))
+    for kw in ({'optimizer': 'adam'}, {'N': 1}, {'M': 0}, {'rho': 2.0}):
+        (res,) = set_params(client, '/ceps', **kw)
+        assert not res.successful and res.reason, kw
+    ok, msg = trigger(client, '/ceps/start')
+    assert not ok and 'no worker' in msg['error']
+    (res,) = set_params(client, '/ceps', population_file=str(tmp_path / 'missing.npz'))
+    assert res.successful
+    ok, msg = trigger(client, '/ceps/start')
+    assert not ok and 'population file missing' in msg['error']
+    (tmp_path / 'bad.npz').write_bytes(b'not a population')
+    set_params(client, '/ceps', population_file=str(tmp_path / 'bad.npz'))
+    ok, msg = trigger(client, '/ceps/start')
+    assert not ok and 'bad.npz' in msg['error']
+    ok, st = trigger(client, '/ceps/status')
+    assert ok and st['state'] == 'idle' and ceps.alive()
+
+
+def test_small_run_through_processes_equals_in_process(start_node, client, population,
+                                                       tmp_path):
+    for ns in ('/w0', '/w1'):
+        start_worker(start_node, ns, population)
+    start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0', '/w1']))
+    progress = []
+    client.create_subscription(__import__('std_msgs.msg').msg.String, '/ceps/progress',
+                               lambda m: progress.append(json.loads(m.data)), 10)
+    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request()).success,
+                    30, period=1.0)
+    st = wait_done(client)
+    assert st['state'] == 'done', st
+    ok, summ = trigger(client, '/ceps/summary')
+    ref = expected(population)
+    assert ok and summ['iterations'] == 2
+    assert np.allclose(summ['curve']['mean_J'], ref.history_J.mean(1), rtol=0, atol=1e-9)
+    assert summ['best_J'] == pytest.approx(ref.best_J, abs=1e-9)
+    assert (tmp_path / 'summary.json').exists() and (tmp_path / 'checkpoint.npz').exists()
+    model, theta = load_population(summ['population_file'])
+    assert np.allclose(theta, ref.best_theta)
+    wait_for(lambda: len(progress) >= 2, 5, spin=lambda t: rclpy.spin_once(client, timeout_sec=t))
+    assert [p['iteration'] for p in progress] == [1, 2]
+    assert progress[1]['best_J'] >= progress[0]['best_J']
+
+
+def test_worker_killed_mid_iteration_same_result(start_node, client, population, tmp_path):
+    w0 = start_worker(start_node, '/w0', population)
+    sim1, pol1 = start_worker(start_node, '/w1', population)
+    kw = dict(T=2, N=4, M=3, H=400)
+    start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0', '/w1'],
+                                               timeout_s=4.0, **kw))
+    ready = []
+    client.create_subscription(Int64, '/w1/xcsf_policy/generation_ready',
+                               lambda m: ready.append(m.data), LATCHED)
+    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request()).success,
+                    30, period=1.0)
+    # iteration 1: w1 has the generation, its share is on the way: kill its sim
+    assert wait_for(lambda: 1 in ready, 60, spin=lambda t: rclpy.spin_once(client, timeout_sec=t))
+    sim1.kill()
+    st = wait_done(client)
+    assert st['state'] == 'done', st
+    assert st['stats']['requeued_episodes'] > 0
+    assert [f['worker'] for f in st['stats']['failed_workers']] == ['/w1']
+    ok, summ = trigger(client, '/ceps/summary')
+    ref = expected(population, **kw)
+    assert np.allclose(summ['curve']['mean_J'], ref.history_J.mean(1), rtol=0, atol=1e-9)
+    assert summ['best_J'] == pytest.approx(ref.best_J, abs=1e-9)
