@@ -1,9 +1,8 @@
 """The ceps node as its own process, with real worker processes (arm_sim + xcsf_policy)."""
 from __future__ import annotations
 
+import importlib.util
 import json
-import signal
-import os
 
 import numpy as np
 import pytest
@@ -20,6 +19,9 @@ from ceps_node.workers import LATCHED
 from tests.support import wait_for
 
 SMALL = dict(T=2, N=4, M=3, H=150)
+needs_policy_node = pytest.mark.skipif(
+    importlib.util.find_spec('xcsf_policy_node.node') is None,
+    reason='the xcsf_policy node (issue 4) has not landed yet')
 
 
 def tiny_population(path) -> str:
@@ -127,6 +129,7 @@ def test_bad_input_is_refused_before_work(start_node, client, population, tmp_pa
     assert ok and st['state'] == 'idle' and ceps.alive()
 
 
+@needs_policy_node
 def test_small_run_through_processes_equals_in_process(start_node, client, population,
                                                        tmp_path):
     for ns in ('/w0', '/w1'):
@@ -152,6 +155,7 @@ def test_small_run_through_processes_equals_in_process(start_node, client, popul
     assert progress[1]['best_J'] >= progress[0]['best_J']
 
 
+@needs_policy_node
 def test_worker_killed_mid_iteration_same_result(start_node, client, population, tmp_path):
     w0 = start_worker(start_node, '/w0', population)
     sim1, pol1 = start_worker(start_node, '/w1', population)
