@@ -12,7 +12,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .conditions import sq_distance
 
 
 @njit(parallel=True, cache=True)
@@ -63,7 +62,15 @@ def _one(X, b, k, off, idx, g, center, inv, hw, fit, Wtab, x0, out):
             if abs(X[b, j] - center[i, j]) > hw[i, j]:
                 ok = False
                 break
-        if not ok or sq_distance(X[b], center[i], inv[i]) >= 1.0:
+        if not ok:
+            continue
+        d2 = 0.0
+        for r in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += inv[i, r, j] * (X[b, j] - center[i, j])
+            d2 += acc * acc
+        if d2 >= 1.0:
             continue
         f = fit[i]
         fsum += f
@@ -94,3 +101,49 @@ def predict_serial(X, group, variant, off, idx, center, inv, hw, fit, Wtab, x0, 
     for b in range(X.shape[0]):
         covered[b] = _one(X, b, variant[b], off, idx, group[b], center, inv, hw, fit, Wtab,
                           x0, out)
+
+
+@njit(cache=True)
+def _cell_range(c, h, lo, w, cells):
+    a = int(np.floor((c - h - lo) / w))
+    b = int(np.floor((c + h - lo) / w))
+    return min(max(a, 0), cells - 1), min(max(b, 0), cells - 1)
+
+
+@njit(cache=True)
+def grid_index(center, hw, size, g, cells, lo, hi):
+    """Uniform grid over the first g (1 or 2) inputs, cells^g cells over [lo, hi]: CSR lists
+    (offsets (cells^g + 1,), indices) of the classifiers whose box overlaps each cell."""
+    w = (hi - lo) / cells
+    ncell = cells ** g
+    counts = np.zeros(ncell + 1, np.int64)
+    for i in range(size):
+        a0, b0 = _cell_range(center[i, 0], hw[i, 0], lo, w, cells)
+        a1, b1 = (0, 0) if g == 1 else _cell_range(center[i, 1], hw[i, 1], lo, w, cells)
+        for u in range(a0, b0 + 1):
+            for v in range(a1, b1 + 1):
+                counts[u * (cells if g == 2 else 1) + v + 1] += 1
+    off = np.cumsum(counts)
+    fill = off[:-1].copy()
+    idx = np.empty(off[-1], np.int64)
+    for i in range(size):
+        a0, b0 = _cell_range(center[i, 0], hw[i, 0], lo, w, cells)
+        a1, b1 = (0, 0) if g == 1 else _cell_range(center[i, 1], hw[i, 1], lo, w, cells)
+        for u in range(a0, b0 + 1):
+            for v in range(a1, b1 + 1):
+                c = u * (cells if g == 2 else 1) + v
+                idx[fill[c]] = i
+                fill[c] += 1
+    return off, idx
+
+
+@njit(cache=True)
+def grid_cells(X, g, cells, lo, hi):
+    """Grid cell of each state X (B, n) (clipped to the grid), (B,) int."""
+    w = (hi - lo) / cells
+    out = np.empty(X.shape[0], np.int64)
+    for b in range(X.shape[0]):
+        u = min(max(int(np.floor((X[b, 0] - lo) / w)), 0), cells - 1)
+        v = 0 if g == 1 else min(max(int(np.floor((X[b, 1] - lo) / w)), 0), cells - 1)
+        out[b] = u * (cells if g == 2 else 1) + v
+    return out

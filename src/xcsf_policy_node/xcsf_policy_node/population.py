@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .conditions import contains, matches, n_angles
+from .conditions import contains, n_angles
 from .config import H_DELTA, H_EPS0, H_N, H_THDEL, H_THSUB
 
 FLOAT_FIELDS = ('center', 'stretch', 'angles', 'inv', 'fwd', 'hw', 'W', 'P', 'err', 'fit',
@@ -99,9 +99,23 @@ class Population:
 def match_set(pop, x, out) -> int:
     """Indices of the classifiers matching x (n,) into out; returns their count."""
     center, inv, hw, meta = pop[0], pop[3], pop[5], pop[14]
+    n = x.size
     k = 0
-    for i in range(meta[0]):
-        if matches(x, center[i], inv[i], hw[i]):
+    for i in range(meta[0]):  # indexed in place: views per classifier cost more than the test
+        inside = True
+        for j in range(n):
+            if abs(x[j] - center[i, j]) > hw[i, j]:
+                inside = False
+                break
+        if not inside:
+            continue
+        d2 = 0.0
+        for r in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += inv[i, r, j] * (x[j] - center[i, j])
+            d2 += acc * acc
+        if d2 < 1.0:
             out[k] = i
             k += 1
     return k

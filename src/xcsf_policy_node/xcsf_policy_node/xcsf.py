@@ -19,6 +19,8 @@ from .predictions import extend, predict, reset_gain, rls_update
 
 SERIAL_BELOW = 64
 """Batches smaller than this are predicted on one thread."""
+GRID_CELLS = 32
+"""Cells per axis of the grid index over the first (up to 2) inputs used by predict."""
 
 
 @dataclass(frozen=True)
@@ -155,12 +157,16 @@ class XCSF:
         return bp.candidates(G, self.pop.center, self.pop.hw, self.pop.size)
 
     def _groups(self, X, groups):
+        """Explicit groups, or the grid index over the first inputs (rebuilt after learning)."""
         if groups is not None:
             return groups
-        if self._all is None or self._all[0] != self.pop.size:
-            off = np.array([0, self.pop.size], np.int64)
-            self._all = (self.pop.size, off, np.arange(self.pop.size, dtype=np.int64))
-        return np.zeros(len(X), np.int64), self._all[1], self._all[2]
+        key = (self.pop.time, self.pop.size)
+        g = min(self.n_in, 2)
+        lo, hi = self.config.input_low, self.config.input_high
+        if self._all is None or self._all[0] != key:
+            self._all = (key,) + bp.grid_index(self.pop.center, self.pop.hw, self.pop.size, g,
+                                               GRID_CELLS, lo, hi)
+        return bp.grid_cells(X, g, GRID_CELLS, lo, hi), self._all[1], self._all[2]
 
     def predict_with(self, X: np.ndarray, Wtab: np.ndarray, variant: np.ndarray,
                      groups: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:

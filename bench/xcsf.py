@@ -1,0 +1,184 @@
+"""bench xcsf: our XCSF beside Preen's `xcsf` (PyPI 1.5.0) on the same data and budget.
+
+Both: 100,000 iterations, N = 6,400, tournament selection 0.4, RLS linear predictions,
+one thread for Preen (omp_num_threads=1). Preen's hyperellipsoids are axis-aligned, ours
+rotate. Functions: crossed ridge on [-1, 1]^2, sine-in-sine on [0, 1]^2 (mapped to
+[-1, 1]^2 for both), and the QOPS demonstrations (if /work/notes/demos_*.npz or
+results/demos exist). Also: 10,000-state batched prediction, single-state p99 latency, and
+the time of one CEPS batch step (12,100 states x 100 theta variants).
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ITER, N = 100_000, 6400
+PREEN = 'xcsf==1.5.0'
+DEMOS = [Path(os.environ.get('XCSF_DEMOS_DIR', '/work/notes')), Path('results/demos')]
+
+TARGETS = {
+    'xcsf_train_s': 'no slower than xcsf_train_s_preen (100k iterations, N = 6400)',
+    'xcsf_predict_10k_s': '>= 10x faster than xcsf_predict_10k_s_preen',
+    'xcsf_rmse': '<= 1.1 x xcsf_rmse_preen on each function',
+    'xcsf_predict_p99_ms': '< 0.2 ms (single state)',
+    'xcsf_ceps_step_s': 'time per step of 12,100 states x 100 theta variants',
+}
+
+
+def crossed_ridge(rng, n):
+    X = rng.uniform(-1, 1, (n, 2))
+    u, v = X[:, 0], X[:, 1]
+    y = np.maximum(np.maximum(np.exp(-10 * u ** 2), np.exp(-50 * v ** 2)),
+                   1.25 * np.exp(-5 * (u ** 2 + v ** 2)))
+    return X, y[:, None]
+
+
+def sine_in_sine(rng, n):
+    P = rng.uniform(0, 1, (n, 2))
+    y = np.sin(4 * np.pi * (P[:, 0] + np.sin(np.pi * P[:, 1])))
+    return 2 * P - 1, y[:, None]
+
+
+def demonstrations():
+    """(X_train, Y_train, X_test, Y_test) normalised states -> activations, or None."""
+    from xcsf_policy_node.policy import normalise_states
+    for d in DEMOS:
+        lf, tf = d / 'demos_learning.npz', d / 'demos_test.npz'
+        if lf.is_file() and tf.is_file():
+            from qops_node.dataset import load
+            L, T = load(lf), load(tf)
+            return (normalise_states(L.states), L.actions, normalise_states(T.states), T.actions)
+    return None
+
+
+def ensure_preen():
+    try:
+        import xcsf  # noqa: F401
+    except ImportError:
+        subprocess.run([sys.executable, '-m', 'pip', 'install', '--quiet', PREEN], check=True)
+
+
+def preen_model(x_dim, y_dim, seed):
+    import xcsf
+    return xcsf.XCS(
+        x_dim=x_dim, y_dim=y_dim, n_actions=1, omp_num_threads=1, random_state=seed,
+        pop_size=N, max_trials=ITER, perf_trials=ITER, loss_func='mae', e0=0.01, alpha=1.0,
+        nu=5.0, beta=0.1, delta=0.1, theta_del=20, init_fitness=0.01, init_error=0.0,
+        set_subsumption=False, theta_sub=20, compaction=False, pop_init=False,
+        ea={'select_type': 'tournament', 'select_size': 0.4, 'theta_ea': 50, 'lambda': 2,
+            'p_crossover': 1.0, 'err_reduc': 1.0, 'fit_reduc': 0.1, 'subsumption': True,
+            'pred_reset': False},
+        condition={'type': 'hyperellipsoid',
+                   'args': {'min': -1.0, 'max': 1.0, 'spread_min': 0.02, 'eta': 0.0}},
+        prediction={'type': 'rls_linear',
+                    'args': {'x0': 1.0, 'lambda': 1.0, 'scale_factor': 1000.0}})
+
+
+def rmse(a, b):
+    return float(np.sqrt(np.mean((a - b) ** 2)))
+
+
+def run_pair(Xtr, Ytr, Xte, Yte, seed=1):
+    from xcsf_policy_node.config import XCSFConfig
+    from xcsf_policy_node.xcsf import XCSF
+    ours = XCSF(Xtr.shape[1], Ytr.shape[1], XCSFConfig(max_size=N, iterations=ITER))
+    t0 = time.perf_counter()
+    ours.fit(Xtr, Ytr, rng=seed)
+    t_ours = time.perf_counter() - t0
+    pre = preen_model(Xtr.shape[1], Ytr.shape[1], seed)
+    t0 = time.perf_counter()
+    pre.fit(Xtr, Ytr, shuffle=True, verbose=False)
+    t_pre = time.perf_counter() - t0
+    return ours, pre, {'train': t_ours, 'train_preen': t_pre,
+                       'rmse': rmse(ours.predict(Xte)[0], Yte),
+                       'rmse_preen': rmse(pre.predict(Xte), Yte)}
+
+
+def run() -> dict:
+    ensure_preen()
+    from xcsf_policy_node.xcsf import XCSF
+    warm = XCSF(2, 1)
+    rng = np.random.default_rng(0)
+    warm.fit(*crossed_ridge(rng, 100), iterations=10, rng=0)   # numba compile, not timed
+    warm.predict(rng.uniform(-1, 1, (100, 2)))
+    res = {'xcsf_rmse': {}, 'xcsf_rmse_preen': {}, 'xcsf_train_s_per_function': {},
+           'xcsf_train_s_preen_per_function': {}}
+    models = {}
+    for name, fn in (('crossed_ridge', crossed_ridge), ('sine_in_sine', sine_in_sine)):
+        rng = np.random.default_rng(7)
+        Xtr, Ytr = fn(rng, 20_000)
+        Xte, Yte = fn(rng, 10_000)
+        ours, pre, r = run_pair(Xtr, Ytr, Xte, Yte)
+        models[name] = (ours, pre, Xte)
+        res['xcsf_rmse'][name], res['xcsf_rmse_preen'][name] = r['rmse'], r['rmse_preen']
+        res['xcsf_train_s_per_function'][name] = r['train']
+        res['xcsf_train_s_preen_per_function'][name] = r['train_preen']
+    demos = demonstrations()
+    if demos is None:
+        res['xcsf_rmse']['demonstrations'] = res['xcsf_rmse_preen']['demonstrations'] = \
+            'not run: no demos_learning.npz / demos_test.npz yet'
+    else:
+        _, _, r = run_pair(*demos)
+        res['xcsf_rmse']['demonstrations'] = r['rmse']
+        res['xcsf_rmse_preen']['demonstrations'] = r['rmse_preen']
+        res['xcsf_train_s_per_function']['demonstrations'] = r['train']
+        res['xcsf_train_s_preen_per_function']['demonstrations'] = r['train_preen']
+    res['xcsf_train_s'] = res['xcsf_train_s_per_function']['crossed_ridge']
+    res['xcsf_train_s_preen'] = res['xcsf_train_s_preen_per_function']['crossed_ridge']
+    # batched prediction of 10,000 states (crossed-ridge populations)
+    ours, pre, Xte = models['crossed_ridge']
+    ours.predict(Xte)
+    t0 = time.perf_counter()
+    ours.predict(Xte)
+    res['xcsf_predict_10k_s'] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pre.predict(Xte)
+    res['xcsf_predict_10k_s_preen'] = time.perf_counter() - t0
+    res.update(policy_figures())
+    return res
+
+
+def policy_figures() -> dict:
+    """Single-state latency and one CEPS batch step on a 6-D population (demonstrations if
+    available, else a synthetic 6-D smooth map), N = 6400."""
+    from xcsf_policy_node.config import XCSFConfig
+    from xcsf_policy_node.policy import XCSFPolicy
+    from xcsf_policy_node.xcsf import XCSF
+    from arm_sim_node.task import test_targets
+    rng = np.random.default_rng(3)
+    demos = demonstrations()
+    if demos is not None:
+        X, Y = demos[0], demos[1]
+    else:
+        X = rng.uniform(-1, 1, (20_000, 6))
+        Y = 0.5 + 0.4 * np.sin(X @ rng.normal(size=(6, 6)))
+    model = XCSF(6, 6, XCSFConfig(max_size=N)).fit(X, Y, rng=0)
+    pol = XCSFPolicy(model)
+    s = np.concatenate([[1.0, 1.0], [0.5, 0.59, 0.0, 0.0]])[None]
+    lat = []
+    for _ in range(2000):
+        t0 = time.perf_counter()
+        pol.actions(s)
+        lat.append(time.perf_counter() - t0)
+    q = test_targets().q
+    B, K = 12_100, 100
+    S = np.concatenate([np.repeat(q, K, 0), np.tile([0.5, 0.59, 0.0, 0.0], (B, 1))], 1)
+    S[:, 2:4] += rng.normal(0, 0.3, (B, 2))
+    S[:, 4:6] = rng.normal(0, 3.0, (B, 2))
+    thetas = model.get_theta() + 0.01 * rng.standard_normal((K, model.n_theta))
+    variant = np.arange(B) % K
+    vpol = XCSFPolicy(model, thetas, lambda e: variant[e])
+    vpol(S, np.arange(B))
+    t0 = time.perf_counter()
+    reps = 5
+    for _ in range(reps):
+        vpol(S, np.arange(B))
+    step = (time.perf_counter() - t0) / reps
+    return {'xcsf_predict_p99_ms': float(np.percentile(lat, 99) * 1e3),
+            'xcsf_ceps_step_s': step, 'xcsf_policy_population': model.pop.size,
+            'xcsf_policy_data': 'demonstrations' if demos is not None else 'synthetic 6-D'}

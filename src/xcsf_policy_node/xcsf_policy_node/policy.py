@@ -1,0 +1,85 @@
+"""The XCSF policy: state normalisation (DESIGN.md 4.12) and the policy callable of
+arm_sim_node.episodes.run_episodes.
+
+Policy state s = (q*, q, qdot) (B, 6) [rad, rad/s]; the XCSF input is
+z = (2 (q* - q_min) / (q_max - q_min) - 1, same for q, qdot / 100) in [-1, 1]^6; the output
+is the 6 muscle activations, clipped to [0, 1] (zeros where nothing matches: the default
+action of the paper).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from arm_sim_node.plant import DEFAULT, ArmParams
+
+from .xcsf import XCSF
+
+VELOCITY_BOUND = 100.0
+"""Velocities are normalised by [-100, 100] rad/s."""
+
+
+def normalise_states(S: np.ndarray, params: ArmParams = DEFAULT) -> np.ndarray:
+    """(B, 6) policy states -> (B, 6) XCSF inputs in [-1, 1] (velocities beyond the bound
+    map outside)."""
+    S = np.atleast_2d(np.asarray(S, dtype=np.float64))
+    if S.shape[1] != 6:
+        raise ValueError(f"policy states must be (B, 6), got {S.shape}")
+    lo, hi = np.asarray(params.q_min), np.asarray(params.q_max)
+    Z = np.empty_like(S)
+    Z[:, 0:2] = 2.0 * (S[:, 0:2] - lo) / (hi - lo) - 1.0
+    Z[:, 2:4] = 2.0 * (S[:, 2:4] - lo) / (hi - lo) - 1.0
+    Z[:, 4:6] = S[:, 4:6] / VELOCITY_BOUND
+    return Z
+
+
+class XCSFPolicy:
+    """policy(states (A, 6), episode_indices (A,)) -> activations (A, 6) in [0, 1].
+
+    thetas (K, D) with variant_of(episode_indices) -> (A,) rows: per-episode theta variants
+    (CEPS); without them the population's own weights. Matching is pruned per target q*
+    (constant during an episode): candidate lists are computed once per distinct target."""
+
+    def __init__(self, model: XCSF, thetas: np.ndarray | None = None,
+                 variant_of: Callable[[np.ndarray], np.ndarray] | None = None,
+                 params: ArmParams = DEFAULT):
+        if (thetas is None) != (variant_of is None):
+            raise ValueError("give both thetas and variant_of, or neither")
+        self.model, self.params, self.variant_of = model, params, variant_of
+        self.thetas = None if thetas is None else np.ascontiguousarray(np.atleast_2d(thetas))
+        if self.thetas is not None and self.thetas.shape[1] != model.n_theta:
+            raise ValueError(f"thetas have D = {self.thetas.shape[1]}, model {model.n_theta}")
+        self._cache: dict[bytes, int] = {}
+        self._G = np.zeros((0, 2))
+        self._cand = None
+
+    def _groups(self, Z: np.ndarray) -> tuple:
+        """(group (A,), offsets, indices) over the distinct targets in Z[:, :2]."""
+        G, inv = np.unique(Z[:, :2], axis=0, return_inverse=True)
+        keys = [g.tobytes() for g in G]
+        new = [k for k in keys if k not in self._cache]
+        if new or self._cand is None:
+            for k in new:
+                self._cache[k] = len(self._cache)
+            allG = np.zeros((len(self._cache), 2))
+            for k, j in self._cache.items():
+                allG[j] = np.frombuffer(k, dtype=np.float64)
+            self._G = allG
+            self._cand = self.model.candidates(allG)
+        ids = np.array([self._cache[k] for k in keys], np.int64)
+        return ids[inv.ravel()], self._cand[0], self._cand[1]
+
+    def actions(self, states: np.ndarray, variant: np.ndarray | None = None) -> np.ndarray:
+        """Activations (A, 6) for policy states (A, 6); variant (A,) rows of thetas."""
+        Z = normalise_states(states, self.params)
+        groups = self._groups(Z)
+        if variant is None:
+            Y, _ = self.model.predict(Z, groups)
+        else:
+            Y = self.model.predict_variants(Z, variant, self.thetas, groups)
+        return np.clip(Y, 0.0, 1.0)
+
+    def __call__(self, states: np.ndarray, episode_indices: np.ndarray) -> np.ndarray:
+        v = None if self.variant_of is None else self.variant_of(np.asarray(episode_indices))
+        return self.actions(states, v)
