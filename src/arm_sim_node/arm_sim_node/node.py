@@ -73,7 +73,7 @@ class ArmSim(Node):
             self.arm.set_goal(self.p['goal_x'], self.p['goal_y'])   # validated above
         self.stats = LatencyStats()
         self.loop = RealtimeLoop(self.realtime_step, self.p['rate_hz'], self.stats,
-                                 on_error=self.on_loop_error)
+                                 on_error=self.on_loop_error, priority=self.p['rt_priority'])
         if self.p['mode'] == 'realtime':
             self.loop.start()
         self.publish_state()
@@ -198,7 +198,8 @@ class ArmSim(Node):
                   'episode_t': self.arm.episode_t,
                   'batch_active': None if self.batch is None else len(self.batch.active_ids)}
         st['realtime'] = {**self.stats.summary(), 'loop_steps': self.loop.steps,
-                          'dropped': self.loop.dropped}
+                          'dropped': self.loop.dropped, 'rt_priority': self.loop.priority,
+                          'priority_error': self.loop.priority_error}
         resp.success, resp.message = True, json.dumps(st)
         return resp
 
@@ -267,6 +268,8 @@ class ArmSim(Node):
         names = {p.name for p in params}
         if 'rate_hz' in names:
             self.loop.set_rate(self.p['rate_hz'])
+        if 'rt_priority' in names:
+            self.loop.priority = self.p['rt_priority']   # applies when the loop (re)starts
         if 'mode' in names:
             if self.p['mode'] == 'realtime':
                 self.loop.start()

@@ -35,6 +35,9 @@ PARAMS: dict[str, Spec] = {
                     'real time; the simulated step stays 2 ms)', 1.0, 2000.0),
     'watchdog_s': Spec(0.25, 'real-time mode: no command for this long [s] -> zero '
                        'activation, logged once (0 disables)', 0.0, 60.0),
+    'rt_priority': Spec(20, 'real-time mode: SCHED_FIFO priority of the stepping thread '
+                        '(1-99; 0 = normal scheduling; falls back to normal if not permitted)',
+                        0, 99),
     'goal_x': Spec(math.nan, 'initial / new Cartesian goal x [m] (NaN: none)'),
     'goal_y': Spec(math.nan, 'initial / new Cartesian goal y [m] (NaN: none)'),
 }

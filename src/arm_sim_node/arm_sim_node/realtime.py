@@ -6,10 +6,14 @@ starts more than one period late is counted as missed (its slot passed without a
 the loop catches up (sim time keeps pace with wall time) unless it is more than
 `max_catchup` periods behind, where it drops the backlog and re-anchors the schedule.
 Using a dedicated thread rather than an rclpy timer keeps the executor's callbacks
-(commands, services) from delaying the plant.
+(commands, services) from delaying the plant. With `priority` > 0 the thread asks for
+SCHED_FIFO at that priority (Linux; needs CAP_SYS_NICE or root, else it stays at normal
+priority and `priority_error` says why): on a loaded machine this is what keeps the
+lateness under a millisecond.
 """
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Callable
@@ -24,7 +28,7 @@ class RealtimeLoop:
 
     def __init__(self, step: Callable[[], None], rate_hz: float = 500.0,
                  stats: LatencyStats | None = None, max_catchup: int = 50,
-                 on_error: Callable[[BaseException], bool] | None = None):
+                 on_error: Callable[[BaseException], bool] | None = None, priority: int = 0):
         self._step, self.rate_hz = step, float(rate_hz)
         self.stats = stats if stats is not None else LatencyStats()
         self.max_catchup = max_catchup
@@ -36,6 +40,8 @@ class RealtimeLoop:
         self._thread: threading.Thread | None = None
         self.steps = 0
         self.dropped = 0
+        self.priority = int(priority)
+        self.priority_error: str | None = None
 
     @property
     def alive(self) -> bool:
@@ -71,7 +77,16 @@ class RealtimeLoop:
         self.rate_hz = float(rate_hz)
         self._resync = True
 
+    def _set_priority(self) -> None:
+        if self.priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+        except (OSError, AttributeError) as e:   # not permitted / not Linux: normal priority
+            self.priority_error = f"SCHED_FIFO {self.priority} refused: {e}"
+
     def _run(self) -> None:
+        self._set_priority()
         due = period = 0.0
         while not self._stop.is_set():
             if not self._running.is_set():
