@@ -150,7 +150,7 @@ def contains(c_gen, inv_gen, c_spec, fwd_spec) -> bool:
         for sign in (-1.0, 1.0):
             for r in range(n):
                 p[r] = c_spec[r] + sign * fwd_spec[r, k]
-            if sq_distance(p, c_gen, inv_gen) > 1.0:
+            if sq_distance(p, c_gen, inv_gen) > 1.0 + 1e-9:  # identical shapes contain
                 return False
     return True
 
