@@ -7,6 +7,7 @@
   <maintainer email="xcsf-arm@example.org">xcsf-arm developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>arm_sim_node</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>

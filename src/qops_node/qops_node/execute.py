@@ -54,21 +54,33 @@ class FeedbackPolicy:
     def __call__(self, states: np.ndarray, idx: np.ndarray) -> np.ndarray:
         t = self.t
         self.t += 1
+        return self.command(states, idx, t)
+
+    def needs_replan(self, idx: np.ndarray, t: int) -> bool:
+        """True if some episode of idx (A,) is past the end of its plan at step t."""
+        return bool(np.any(self.end[idx] <= t))
+
+    def command(self, states: np.ndarray, idx: np.ndarray, t: int) -> np.ndarray:
+        """Activations (A, 6) of episodes idx (A,) in states (A, 6) at step t (re-plans
+        the episodes whose plan has ended; beyond the horizon the last command is held)."""
         x = states[:, 2:]
+        t = min(int(t), self.U.shape[1] - 1)
         late = self.end[idx] <= t
         if late.any():
-            if self.replan and t < self.U.shape[1]:
+            if self.replan:
                 rows = idx[late]
                 p = plan(self.targets_xy[rows], x[late], self.settings,
                          durations=self.settings.replan_durations, params=self.params,
                          task=self.task)
                 self._write(rows, t, p)
                 self.replans[rows] += 1
-            else:  # hold the last reference state
+            else:  # hold the last command and gains around the final reference state
                 rows = idx[late]
-                self.U[rows, t:] = self.U[rows, max(t - 1, 0)][:, None]
-                self.X[rows, t:] = self.X[rows, t][:, None]
-                self.K[rows, t:] = self.K[rows, max(t - 1, 0)][:, None]
+                e = self.end[rows]
+                last = np.maximum(e - 1, 0)
+                self.U[rows, t:] = self.U[rows, last][:, None]
+                self.K[rows, t:] = self.K[rows, last][:, None]
+                self.X[rows, t:] = self.X[rows, e][:, None]
                 self.end[rows] = self.U.shape[1]
         return feedback_command(self.U[idx, t], self.K[idx, t], self.X[idx, t], x)
 

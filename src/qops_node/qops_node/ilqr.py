@@ -435,7 +435,7 @@ def _solve_one(x0, target, N, U, p, c, X, K):
     return cost, it, status
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def solve_batch(x0, targets, N, U, p, c, X, K, cost, iters, status):
     """Solve P problems in parallel. x0 (P, 4) start states, targets (P, 2) [m],
     N (P,) durations [steps], U (P, Hmax, 6) initial controls -> plans (in place),

@@ -1,0 +1,189 @@
+"""ROS-free logic of the qops node: single-arm controller, batch controller, batch recorder.
+
+`ArmController` turns (goal, measured state, stamp) into a command, or asks for a plan:
+plans are indexed by simulated time since the state they start from, so the same code
+runs in real time and in lock-step. `BatchController` answers batch-state tables with
+command tables (batch_protocol.py) from one plan per episode id. `Recorder` collects the
+(state, action) rows of a batch and its results into a `Dataset`.
+"""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from arm_sim_node.batch_protocol import COMMAND_FIELDS, RESULT_FIELDS, STATE_FIELDS
+from arm_sim_node.plant import DEFAULT, ArmParams, forward_kinematics
+from arm_sim_node.task import TASK, TargetSet, TaskParams, targets_from_xy
+
+from .dataset import Dataset
+from .execute import FeedbackPolicy, feedback_command
+from .planner import Plans, PlannerSettings
+
+assert STATE_FIELDS[:2] == ('episode', 't') and COMMAND_FIELDS[:2] == ('episode', 't')
+assert RESULT_FIELDS == ('episode', 'J', 'reached', 'steps', 'final_distance')
+
+
+class ArmController:
+    """One arm, one goal. `update(x, stamp)` returns ('command', u (6,)), ('plan', reason)
+    when a (re)plan from x is needed, or ('idle', reason)."""
+
+    def __init__(self, replan_deviation: float = 0.3, jump: float = 0.05,
+                 params: ArmParams = DEFAULT, task: TaskParams = TASK):
+        self.replan_deviation, self.jump = float(replan_deviation), float(jump)
+        self.params, self.task = params, task
+        self.goal_xy: np.ndarray | None = None
+        self.plan: Plans | None = None
+        self.t0 = 0.0
+        self.reached = False
+        self.last_x: np.ndarray | None = None
+        self.last_stamp = 0.0
+
+    def set_goal(self, x: float, y: float) -> np.ndarray:
+        """New goal [m] (validated reachable in the joint box); returns its q* (2,)."""
+        q = targets_from_xy([[x, y]], self.params).q[0]
+        self.goal_xy, self.plan, self.reached = np.array([x, y], float), None, False
+        return q
+
+    def set_plan(self, plan: Plans, stamp: float) -> None:
+        """Plan (of one target) that starts from the state measured at `stamp` [s]."""
+        self.plan, self.t0 = plan, float(stamp)
+
+    def distance(self, x: np.ndarray) -> float:
+        return float(np.linalg.norm(forward_kinematics(x[:2], self.params) - self.goal_xy))
+
+    def update(self, x: np.ndarray, stamp: float) -> tuple[str, object]:
+        x = np.asarray(x, dtype=float)
+        jumped = False
+        if self.last_x is not None:   # farther than the last velocity could carry it
+            pred = self.last_x[:2] + (stamp - self.last_stamp) * self.last_x[2:]
+            jumped = bool(np.max(np.abs(x[:2] - pred)) > self.jump)
+        self.last_x, self.last_stamp = x, float(stamp)
+        if self.goal_xy is None:
+            return 'idle', 'no goal'
+        if jumped:   # the arm was reset or moved by someone else: start over from here
+            self.reached, self.plan = False, None
+        if self.reached:
+            return 'idle', 'goal reached'
+        if self.distance(x) <= self.task.reach_radius:
+            self.reached = True
+            return 'idle', 'goal reached'
+        if self.plan is None:
+            return 'plan', 'new goal or reset'
+        t = int(round((stamp - self.t0) / self.params.dt))
+        if t < 0:
+            return 'plan', 'state older than the plan'
+        if t >= int(self.plan.N[0]):
+            return 'plan', 'plan ended before reaching'
+        ref = self.plan.X[0, t]
+        if np.max(np.abs(x[:2] - ref[:2])) > self.replan_deviation:
+            return 'plan', f'deviation from the plan > {self.replan_deviation} rad'
+        u = feedback_command(self.plan.U[0, t][None], self.plan.K[0, t][None], ref[None], x[None])
+        return 'command', u[0]
+
+
+class BatchController:
+    """Commands for batch episodes: episode id -> its plan (groups of ids planned together)."""
+
+    def __init__(self, settings: PlannerSettings, horizon: int = TASK.horizon):
+        self.settings, self.horizon = settings, int(horizon)
+        self.groups: list[list] = []   # [sorted ids (B,), FeedbackPolicy, alive (B,) bool]
+
+    def add(self, ids: np.ndarray, plans: Plans) -> None:
+        """Plans for episode ids (B,) (plans[i] for ids[i]); replaces older plans of these ids."""
+        ids = np.asarray(ids, dtype=np.int64)
+        self.forget(ids)
+        order = np.argsort(ids)
+        sub = Plans(plans.targets_xy[order], plans.x0[order], plans.N[order], plans.U[order],
+                    plans.X[order], plans.K[order], plans.J[order], plans.reach_step[order],
+                    plans.reached[order], [plans.reasons[i] for i in order])
+        self.groups.append([ids[order], FeedbackPolicy(sub, self.horizon, self.settings),
+                            np.ones(len(ids), dtype=bool)])
+
+    def forget(self, ids: np.ndarray) -> None:
+        """Drop the plans of finished episodes (a group goes once all its ids are gone)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        for g in self.groups:
+            g[2] &= ~np.isin(g[0], ids)
+        self.groups = [g for g in self.groups if g[2].any()]
+
+    def _locate(self, ids: np.ndarray):
+        """[(rows of ids, indices in the group's policy, policy)], mask of known ids."""
+        out = []
+        known = np.zeros(len(ids), dtype=bool)
+        for gids, pol, alive in self.groups:
+            pos = np.minimum(np.searchsorted(gids, ids), len(gids) - 1)
+            hit = (gids[pos] == ids) & alive[pos] & ~known
+            if hit.any():
+                out.append((np.flatnonzero(hit), pos[hit], pol))
+                known |= hit
+        return out, known
+
+    def unknown(self, ids: np.ndarray) -> np.ndarray:
+        """Mask of the episode ids (A,) without a plan."""
+        return ~self._locate(np.asarray(ids, dtype=np.int64))[1]
+
+    def needs_replan(self, table: np.ndarray) -> bool:
+        """True if answering this states table re-plans some episode (slow: off-thread)."""
+        ids, t = table[:, 0].astype(np.int64), int(table[0, 1]) if len(table) else 0
+        return any(pol.needs_replan(idx, t) for _, idx, pol in self._locate(ids)[0])
+
+    def command(self, table: np.ndarray) -> np.ndarray:
+        """States table (A, 8) (STATE_FIELDS) -> command table (A', 8) (COMMAND_FIELDS)
+        for the rows with a plan (rows without one are left out)."""
+        ids = table[:, 0].astype(np.int64)
+        parts = []
+        for rows, idx, pol in self._locate(ids)[0]:
+            t = int(table[rows[0], 1])
+            u = pol.command(table[rows, 2:8], idx, t)
+            parts.append(np.column_stack([table[rows, :2], u]))
+        return np.concatenate(parts) if parts else np.zeros((0, len(COMMAND_FIELDS)))
+
+
+class Recorder:
+    """Collects one batch (episode ids 0..E-1 of a target set) into a Dataset."""
+
+    def __init__(self, targets: TargetSet, seed: int, meta: dict, horizon: int = TASK.horizon):
+        E, H = len(targets), int(horizon)
+        self.targets, self.seed, self.meta = targets, int(seed), dict(meta)
+        self.S = np.full((E, H, 6), np.nan)
+        self.A = np.full((E, H, 6), np.nan)
+        self.result = np.full((E, len(RESULT_FIELDS)), np.nan)
+        self.steps_seen = 0
+        self.event = threading.Event()
+        """Set (by the caller) once every episode has its result."""
+
+    @property
+    def n_done(self) -> int:
+        return int(np.isfinite(self.result[:, 0]).sum())
+
+    @property
+    def done(self) -> bool:
+        return self.n_done == len(self.targets)
+
+    def add_step(self, states: np.ndarray, commands: np.ndarray) -> None:
+        """A states table (A, 8) and the command table (A, 8) sent for it."""
+        e, t = states[:, 0].astype(np.int64), states[:, 1].astype(np.int64)
+        ok = (e < len(self.targets)) & (t < self.S.shape[1])
+        self.S[e[ok], t[ok]] = states[ok, 2:8]
+        ce, ct = commands[:, 0].astype(np.int64), commands[:, 1].astype(np.int64)
+        ok = (ce < len(self.targets)) & (ct < self.A.shape[1])
+        self.A[ce[ok], ct[ok]] = commands[ok, 2:8]
+        self.steps_seen += 1
+
+    def add_result(self, table: np.ndarray) -> None:
+        e = table[:, 0].astype(np.int64)
+        ok = e < len(self.targets)
+        self.result[e[ok]] = table[ok]
+
+    def dataset(self, task: TaskParams = TASK) -> Dataset:
+        if not self.done:
+            raise ValueError(f"batch incomplete: {self.n_done}/{len(self.targets)} results")
+        steps = self.result[:, 3].astype(np.int64)
+        valid = np.arange(self.S.shape[1])[None, :] < steps[:, None]
+        if not (np.all(np.isfinite(self.S[valid])) and np.all(np.isfinite(self.A[valid]))):
+            raise ValueError("some steps of the batch were not recorded (lost messages?)")
+        return Dataset.from_padded(self.S, self.A, steps, self.targets.q, self.targets.xy,
+                                   self.result[:, 1], self.result[:, 2] > 0.5, self.result[:, 4],
+                                   {**self.meta, 'target_set': self.targets.name,
+                                    'seed': self.seed}, task)

@@ -1,0 +1,377 @@
+"""The qops node: QOPS as a controller on the arm topics, batch answers, demonstrations.
+
+Thin: planning is planner.plan (in worker threads, never on the executor's topic thread),
+control is controller.ArmController / BatchController, recording is controller.Recorder +
+dataset.save (+ bag.write_bag). Topic names are relative (namespace = worker); services
+are private (~/active, ~/plan_targets, ~/record_demonstrations, ~/stats). README.md lists
+parameters, topics and services.
+"""
+from __future__ import annotations
+
+import array
+import json
+import threading
+import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PointStamped
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool, Trigger
+
+from arm_sim_node import batch_protocol as bp
+from arm_sim_node.plant import forward_kinematics, start_state
+from arm_sim_node.task import TargetSet, learning_targets, targets_from_xy, test_targets
+
+from .bag import write_bag
+from .controller import ArmController, BatchController, Recorder
+from .dataset import save
+from .params import PARAMS, settings_from, validate
+from .planner import plan, save_plans
+
+COUNTERS = ('commands', 'plans', 'plan_failures', 'rejected_states', 'rejected_goals',
+            'rejected_params', 'batch_answers', 'batch_rejected', 'batch_planned_episodes')
+
+
+class Qops(Node):
+    def __init__(self, **kwargs):
+        super().__init__('qops', **kwargs)
+        self.count = dict.fromkeys(COUNTERS, 0)
+        self.p = self._declare()
+        self.settings = settings_from(self.p)
+        self.active = bool(self.p['start_active'])
+        self.arm = ArmController(self.p['replan_deviation'])
+        self.batch = BatchController(self.settings, self.p['horizon'])
+        self.lock, self.batch_lock, self.record_lock = (threading.Lock(), threading.Lock(),
+                                                        threading.Lock())
+        self.arm_pool, self.batch_pool = ThreadPoolExecutor(1), ThreadPoolExecutor(1)
+        self.planning, self.latest, self.recorder = False, None, None
+        self.pending = np.zeros(0, dtype=np.int64)   # batch ids with a plan job queued
+        self.latency = deque(maxlen=20000)   # state in -> command out [s]
+        topics, self.services_cb = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_u = self.create_publisher(Float64MultiArray, 'arm/muscle_activation', 10)
+        self.pub_bu = self.create_publisher(Float64MultiArray, 'arm/batch/muscle_activation', 10)
+        self.pub_req = self.create_publisher(Float64MultiArray, 'arm/batch/request', 10)
+        sub = lambda t, m, cb, q=10: self.create_subscription(m, t, cb, q, callback_group=topics)  # noqa
+        sub('arm/goal', PointStamped, self.on_goal, latched)
+        sub('arm/joint_states', JointState, self.on_state)
+        sub('arm/batch/request', Float64MultiArray, self.on_batch_request)
+        sub('arm/batch/states', Float64MultiArray, self.on_batch_states, 100)
+        sub('arm/batch/result', Float64MultiArray, self.on_batch_result)
+        for name, typ, cb in (('~/active', SetBool, self.srv_active),
+                              ('~/plan_targets', Trigger, self.srv_plan_targets),
+                              ('~/record_demonstrations', Trigger, self.srv_record),
+                              ('~/stats', Trigger, self.srv_stats)):
+            self.create_service(typ, name, cb, callback_group=self.services_cb)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.get_logger().info(f"qops ready (active={self.active}, durations="
+                               f"{list(self.settings.durations)})")
+
+    def _declare(self) -> dict:
+        values = {}
+        for name, s in PARAMS.items():
+            d = ParameterDescriptor(description=s.description + (f" {s.choices}" if s.choices else ''))
+            if isinstance(s.default, bool) or s.lo is None or isinstance(s.default, list):
+                pass
+            elif isinstance(s.default, int):
+                d.integer_range = [IntegerRange(from_value=int(s.lo), to_value=int(s.hi), step=1)]
+            else:
+                d.floating_point_range = [FloatingPointRange(from_value=float(s.lo),
+                                                             to_value=float(s.hi))]
+            values[name] = self.declare_parameter(name, s.default, d).value
+        for name, err in validate(values).items():   # bad start-up values: defaults
+            self.count['rejected_params'] += 1
+            self.get_logger().error(f"parameter {name}: {err}; using defaults")
+            values = {n: s.default for n, s in PARAMS.items()}
+        return values
+
+    def on_set_parameters(self, params) -> SetParametersResult:
+        new = {**self.p, **{p.name: p.value for p in params if p.name in PARAMS}}
+        errors = validate(new, only=[p.name for p in params])
+        if errors:
+            self.count['rejected_params'] += 1
+            reason = '; '.join(f"{k}: {v}" for k, v in errors.items())
+            self.get_logger().error(f"parameters rejected: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        self.p = new
+        self.settings = settings_from(new)
+        self.arm.replan_deviation = float(new['replan_deviation'])
+        self.batch.settings, self.batch.horizon = self.settings, int(new['horizon'])
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------ single arm
+    def on_goal(self, msg: PointStamped) -> None:
+        try:
+            with self.lock:
+                self.arm.set_goal(msg.point.x, msg.point.y)
+        except ValueError as e:
+            self.count['rejected_goals'] += 1
+            self.get_logger().error(f"arm/goal rejected: {e}")
+            return
+        self.get_logger().info(f"goal ({msg.point.x:.4f}, {msg.point.y:.4f}) m")
+        if self.latest is not None and self.active:
+            self.control(*self.latest)
+
+    def on_state(self, msg: JointState) -> None:
+        t_in = time.perf_counter()
+        x = np.array([*msg.position[:2], *msg.velocity[:2]], dtype=float)
+        if x.size != 4 or not np.all(np.isfinite(x)):
+            self.count['rejected_states'] += 1
+            self.get_logger().warning(f"arm/joint_states rejected: need 2 finite positions and "
+                                      f"velocities, got {list(msg.position)}, {list(msg.velocity)}",
+                                      throttle_duration_sec=1.0)
+            return
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self.latest = (x, stamp)
+        if self.active:
+            self.control(x, stamp, t_in)
+
+    def control(self, x: np.ndarray, stamp: float, t_in: float | None = None) -> None:
+        with self.lock:
+            kind, val = self.arm.update(x, stamp)
+            if kind == 'plan' and not self.planning:
+                self.planning = True
+                self.arm_pool.submit(self._plan_arm, x, stamp, val)
+        if kind == 'command':
+            m = Float64MultiArray()
+            m.data = array.array('d', val.tobytes())
+            self.pub_u.publish(m)
+            self.count['commands'] += 1
+            if t_in is not None:
+                self.latency.append(time.perf_counter() - t_in)
+
+    def _plan_arm(self, x: np.ndarray, stamp: float, why: str) -> None:
+        try:
+            goal = self.arm.goal_xy
+            t0 = time.perf_counter()
+            p = plan(goal[None], x[None], self.settings)
+            self.count['plans'] += 1
+            msg = f"planned ({why}): N={int(p.N[0])} steps in {time.perf_counter() - t0:.2f} s"
+            if not p.reached[0]:
+                self.count['plan_failures'] += 1
+                self.get_logger().warning(f"{msg}; the plan does not reach: {p.reasons[0]}")
+            else:
+                self.get_logger().info(f"{msg}, predicted J={p.J[0]:.2f}")
+            with self.lock:   # time 0 of the plan = now (real time: the arm moved meanwhile)
+                if self.arm.goal_xy is goal:
+                    self.arm.set_plan(p, self.latest[1] if self.latest else stamp)
+        except Exception as e:  # a failed plan must not kill the worker
+            self.count['plan_failures'] += 1
+            self.get_logger().error(f"planning failed: {e!r}")
+        finally:
+            self.planning = False
+        if self.latest is not None and self.active:   # lock-step: the arm waits for us
+            self.control(*self.latest)
+
+    # ------------------------------------------------------------ batch mode
+    def _table(self, msg, fields, topic):
+        try:
+            return bp.from_msg(msg, fields)
+        except ValueError as e:
+            self.count['batch_rejected'] += 1
+            self.get_logger().error(f"{topic} rejected: {e}", throttle_duration_sec=1.0)
+            return None
+
+    def on_batch_request(self, msg: Float64MultiArray) -> None:
+        tab = self._table(msg, bp.REQUEST_FIELDS, 'arm/batch/request')
+        if tab is not None and self.active:
+            with self.batch_lock:
+                new = self._to_plan(tab[:, 0])
+            if new.any():   # plan early, from the start posture
+                self.batch_pool.submit(self._plan_batch, tab[new, 0], tab[new, 2:4],
+                                       start_state(int(new.sum())))
+
+    def _to_plan(self, ids) -> np.ndarray:
+        """Mask of ids with neither a plan nor a plan job; marks them pending (lock held)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        new = self.batch.unknown(ids) & ~np.isin(ids, self.pending)
+        self.pending = np.union1d(self.pending, ids[new])
+        return new
+
+    def _plan_batch(self, ids, q_targets, x0) -> None:
+        try:
+            t0 = time.perf_counter()
+            p = plan(forward_kinematics(np.asarray(q_targets)), x0, self.settings)
+            with self.batch_lock:
+                self.batch.add(np.asarray(ids, dtype=np.int64), p)
+                self.pending = np.setdiff1d(self.pending, ids)
+            self.count['batch_planned_episodes'] += len(ids)
+            bad = int((~p.reached).sum())
+            self.get_logger().info(f"planned {len(ids)} batch episodes in "
+                                   f"{time.perf_counter() - t0:.1f} s ({bad} not reaching)")
+        except Exception as e:
+            self.get_logger().error(f"batch planning failed: {e!r}")
+
+    def on_batch_states(self, msg: Float64MultiArray) -> None:
+        tab = self._table(msg, bp.STATE_FIELDS, 'arm/batch/states')
+        if tab is None or not self.active or len(tab) == 0:
+            return
+        with self.batch_lock:
+            unknown = self.batch.unknown(tab[:, 0].astype(np.int64))
+            if not unknown.any() and not self.batch.needs_replan(tab):
+                self._answer(tab)   # the fast path: a few microseconds per episode
+                return
+            unknown = self._to_plan(tab[:, 0])
+        if unknown.any():
+            self.batch_pool.submit(self._plan_batch, tab[unknown, 0], tab[unknown, 2:4],
+                                   tab[unknown, 4:8])
+        self.batch_pool.submit(self._answer_locked, tab)
+
+    def _answer_locked(self, tab) -> None:
+        try:
+            with self.batch_lock:
+                self._answer(tab)
+        except Exception as e:
+            self.get_logger().error(f"batch answer failed: {e!r}")
+
+    def _answer(self, tab) -> None:
+        cmd = self.batch.command(tab)
+        if len(cmd) == 0:
+            return
+        self.pub_bu.publish(bp.to_msg(Float64MultiArray, cmd))
+        self.count['batch_answers'] += 1
+        if self.recorder is not None:
+            self.recorder.add_step(tab, cmd)
+
+    def on_batch_result(self, msg: Float64MultiArray) -> None:
+        tab = self._table(msg, bp.RESULT_FIELDS, 'arm/batch/result')
+        if tab is None:
+            return
+        with self.batch_lock:
+            self.batch.forget(tab[:, 0].astype(np.int64))
+            rec = self.recorder
+            if rec is not None:
+                rec.add_result(tab)
+                if rec.done:
+                    rec.event.set()
+
+    # ------------------------------------------------------------ services
+    def srv_active(self, req, resp):
+        self.active = bool(req.data)
+        resp.success, resp.message = True, json.dumps({'active': self.active})
+        self.get_logger().info(f"{'active' if self.active else 'inactive'}")
+        if self.active and self.latest is not None:   # lock-step: the arm waits for a command
+            self.control(*self.latest)
+        return resp
+
+    def targets(self) -> TargetSet:
+        name = self.p['target_set']
+        if name == 'test':
+            return test_targets()
+        if name == 'learning':
+            return learning_targets(int(self.p['learning_seed']))
+        return targets_from_xy(np.reshape(self.p['targets_xy'], (-1, 2)))
+
+    def srv_plan_targets(self, req, resp):
+        try:
+            ts, t0 = self.targets(), time.perf_counter()
+            p = plan(ts.xy, settings=self.settings)
+            wall = time.perf_counter() - t0
+            path = save_plans(self.p['plans_file'], p, self.settings,
+                              {'target_set': ts.name, 'plan_s': wall})
+            info = {'file': str(path), 'targets': len(ts), 'reached': int(p.reached.sum()),
+                    'J_mean': float(np.nanmean(p.J)) if p.reached.any() else None,
+                    'plan_s': round(wall, 3), 'failures': [r for r in p.reasons if r]}
+            resp.success = bool(p.reached.all())
+        except (ValueError, OSError) as e:
+            info, resp.success = {'error': str(e)}, False
+        resp.message = json.dumps(info)
+        return resp
+
+    def srv_record(self, req, resp):
+        try:
+            if not self.record_lock.acquire(blocking=False):
+                raise ValueError("a recording is already running")
+            try:
+                info = self.record()
+            finally:
+                self.recorder = None
+                self.record_lock.release()
+            resp.success = True
+        except (ValueError, OSError, TimeoutError) as e:
+            self.get_logger().error(f"recording failed: {e}")
+            info, resp.success = {'error': str(e)}, False
+        resp.message = json.dumps(info)
+        return resp
+
+    def record(self) -> dict:
+        ts, t0 = self.targets(), time.perf_counter()
+        ids = np.arange(len(ts))
+        p = plan(ts.xy, settings=self.settings)
+        self.get_logger().info(f"recording {len(ts)} '{ts.name}' targets: planned in "
+                               f"{time.perf_counter() - t0:.1f} s")
+        rec = Recorder(ts, self.p['record_seed'], {
+            'noise_keys': 'episode_keys(record_seed, episode id = target index)',
+            'planner': self.settings.as_dict(), 'plan_durations': p.N.tolist(),
+            'created_by': 'qops node ~/record_demonstrations (arm_sim batch topics)'},
+            self.p['horizon'])
+        with self.batch_lock:
+            self.batch.add(ids, p)
+            self.recorder = rec
+        end = time.monotonic() + float(self.p['record_timeout_s'])
+        while self.pub_req.get_subscription_count() == 0:
+            if time.monotonic() > end:
+                raise TimeoutError("no simulator subscribes to arm/batch/request")
+            time.sleep(0.05)
+        req = np.column_stack([ids, np.full(len(ids), self.p['record_seed']), ts.q])
+        self.pub_req.publish(bp.to_msg(Float64MultiArray, req))
+        while not rec.event.wait(2.0):
+            if time.monotonic() > end:
+                raise TimeoutError(f"recording timed out: {rec.n_done}/{len(ts)} episodes done")
+            self.get_logger().info(f"recording: step {rec.steps_seen}, {rec.n_done}/{len(ts)} "
+                                   "episodes done")
+        ds = rec.dataset()
+        path = save(self.p['dataset_file'] or f"demos_{ts.name}.npz", ds)
+        info = {'file': str(path), 'episodes': ds.n_episodes, 'steps': ds.n_steps,
+                **ds.summary(), 'wall_s': round(time.perf_counter() - t0, 2)}
+        if self.p['bag_dir']:
+            info['bag'] = str(write_bag(self.p['bag_dir'], ds))
+        self.get_logger().info(f"recorded: {json.dumps(info)}")
+        return info
+
+    def srv_stats(self, req, resp):
+        lat = np.array(self.latency) * 1e3
+        st = {**self.count, 'active': self.active, 'planning': self.planning,
+              'goal': None if self.arm.goal_xy is None else self.arm.goal_xy.tolist(),
+              'reached': self.arm.reached, 'batch_groups': len(self.batch.groups),
+              'step_ms': {'n': int(lat.size),
+                          'p50': float(np.percentile(lat, 50)) if lat.size else None,
+                          'p99': float(np.percentile(lat, 99)) if lat.size else None}}
+        resp.success, resp.message = True, json.dumps(st)
+        return resp
+
+    def destroy_node(self):
+        self.arm_pool.shutdown(wait=False, cancel_futures=True)
+        self.batch_pool.shutdown(wait=False, cancel_futures=True)
+        return super().destroy_node()
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = Qops()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
