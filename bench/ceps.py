@@ -1,0 +1,232 @@
+"""CEPS through the processes: paper-protocol time, plant steps/s, time split, scaling.
+
+Every figure runs the real processes (one ceps node, k workers = arm_sim + xcsf_policy
+pairs in /w0.. /w{k-1}) on an XCSF population: $CEPS_BENCH_POPULATION if set, else one
+trained here (paper preset: 100,000 iterations, N = 6,400, on QOPS demonstrations of the
+100 learning targets planned in-process; 'population' in the results says which). The
+baseline of the time split is the same episodes played in this process (ArmBatch + the
+same XCSF policy), timed per part: simulation, policy prediction; messaging = the rest.
+
+Sizes (environment, to fit the machine): CEPS_BENCH_PROBE_N samples of a paper iteration
+(M = 121, H = 1000; default 2) are played through the processes, and the paper protocol
+time is extrapolated from them (x 100/N x 40) unless CEPS_BENCH_FULL=1 runs it whole.
+Scaling and linearity use H = CEPS_BENCH_H (default 300) to stay short.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+TARGETS = {
+    'ceps_paper_protocol_s': '<= 1200 s (T=40, N=100, M=121, H=1000 through the processes)',
+    'ceps_plant_steps_per_s': 'paper protocol needs >= 4e5 steps/s to fit 1200 s',
+    'ceps_scaling_throughput_ratio': '1, 2, 4 worker pairs: throughput ratio to 1 pair',
+    'ceps_iteration_linearity': 'per-iteration time ~ N M (ratio ~2 when N or M doubles)',
+    'ceps_vs_sep_cma': 'CEPS and sep-CMA-ES at equal episode budget (in-process)',
+}
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _population(work: Path) -> tuple[str, str]:
+    given = os.environ.get('CEPS_BENCH_POPULATION')
+    if given:
+        return given, f'given: {given}'
+    from arm_sim_node.task import learning_targets
+    from qops_node.dataset import generate_demonstrations
+    from xcsf_policy_node import population_file
+    from xcsf_policy_node.config import paper
+    from xcsf_policy_node.policy import normalise_states
+    from xcsf_policy_node.xcsf import XCSF
+    t0 = time.perf_counter()
+    ds = generate_demonstrations(learning_targets(), seed=0)
+    t1 = time.perf_counter()
+    model = XCSF(6, 6, paper()).fit(normalise_states(ds.states), ds.actions, rng=0)
+    path = population_file.save(model, work / 'population.npz')
+    return str(path), (f'trained in the bench: QOPS demonstrations of the 100 learning '
+                       f'targets ({t1 - t0:.0f} s), XCSF paper preset ({time.perf_counter() - t1:.0f}'
+                       f' s), {model.pop.size} classifiers, D = {model.n_theta}')
+
+
+class Cluster:
+    """k worker pairs + one ceps node as processes, driven through their services."""
+
+    def __init__(self, population: str, work: Path):
+        from ceps_node.driver import SystemDriver
+        self.population, self.work = population, work
+        self.procs: dict[str, list] = {}
+        self.ceps = None
+        self.driver = SystemDriver('ceps_bench')
+        self.n_logs = 0
+
+    def _start(self, pkg, exe, *args):
+        from tests.support import NodeProcess
+        self.n_logs += 1
+        return NodeProcess(pkg, exe, *args, log=self.work / f'{exe}-{self.n_logs}.log')
+
+    def workers(self, k: int) -> list[str]:
+        for ns in [f'/w{i}' for i in range(k)]:
+            if ns not in self.procs:
+                self.procs[ns] = [
+                    self._start('arm_sim_node', 'arm_sim', '--ros-args', '-r', f'__ns:={ns}',
+                                '-p', 'mode:=lockstep'),
+                    self._start('xcsf_policy_node', 'xcsf_policy', '--ros-args', '-r',
+                                f'__ns:={ns}', '-p', 'use_generation:=true',
+                                '-p', f'population_file:={self.population}')]
+        for ns in [n for n in self.procs if int(n[2:]) >= k]:
+            for p in self.procs.pop(ns):
+                p.stop()
+        return [f'/w{i}' for i in range(k)]
+
+    def run(self, k: int, **params) -> dict:
+        """One CEPS run on k workers; returns the summary (with 'seconds')."""
+        names = self.workers(k)
+        if self.ceps is None:
+            self.ceps = self._start('ceps_node', 'ceps', '--ros-args', '-p',
+                                    f'population_file:={self.population}')
+        out = self.work / f"run{self.n_logs}"
+        self.driver.set_parameters('/ceps', {**params, 'workers': names, 'output_dir': str(out),
+                                             'resume': False})
+        end = time.monotonic() + 120
+        while True:  # the workers need a moment to load their population
+            try:
+                self.driver.trigger('/ceps/start')
+                break
+            except Exception:
+                if time.monotonic() > end:
+                    raise
+                time.sleep(1.0)
+        st = {}
+        while st.get('state') not in ('done', 'failed', 'stopped'):
+            time.sleep(0.5)
+            st = self.driver.trigger('/ceps/status')
+        if st['state'] != 'done':
+            raise RuntimeError(f"CEPS run {st['state']}: {st.get('error')}")
+        return self.driver.trigger('/ceps/summary')
+
+    def close(self):
+        for ps in self.procs.values():
+            for p in ps:
+                p.stop()
+        if self.ceps is not None:
+            self.ceps.stop()
+        self.driver.close()
+
+
+def _in_process(population: str, N: int, M: int, H: int, seed: int = 0) -> dict:
+    from ceps_node.optimizers import CEPS, CEPSConfig
+    from ceps_node.policies import XCSFVariantPolicy, load_population
+    from ceps_node.search import InProcessEvaluator, request_table, target_set, trial_targets
+    model, theta0 = load_population(population)
+    opt = CEPS(CEPSConfig(T=1, N=N, M=M, H=H, seed=seed), theta0)
+    ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(M, target_set('test')),
+                            horizon=H)
+    gen = opt.ask()
+    ev.play(request_table(gen, ev.q_trials, opt.noise_seed)[:1], gen)  # compile the kernels
+    ev.timings = {'simulation': 0.0, 'policy': 0.0, 'steps': 0}
+    t0 = time.perf_counter()
+    J = ev(gen, opt.noise_seed)
+    return {**ev.timings, 'wall': time.perf_counter() - t0, 'mean_J': float(J.mean())}
+
+
+def evaluate_theta(policy, theta, M: int, H: int, noise_seed: int) -> float:
+    """Mean J of one parameter vector over the M trials on the given episode noise."""
+    from arm_sim_node.generation import Generation
+    from ceps_node.search import InProcessEvaluator, target_set, trial_targets
+    ev = InProcessEvaluator(policy, trial_targets(M, target_set('test')), horizon=H)
+    return float(ev(Generation(0, M, [-1], theta, [0.0]), noise_seed)[0])
+
+
+def compare_optimizers(work: Path, T: int, N: int, M: int = 121, H: int = 1000) -> dict:
+    """CEPS vs sep-CMA-ES at equal episode budget (T N M), in-process, on a small XCSF
+    population (<= 300 classifiers, 30,000 iterations on the QOPS demonstrations), and
+    both final policies re-evaluated on fresh episode noise beside the start policy."""
+    from arm_sim_node.task import learning_targets
+    from ceps_node.optimizers import CEPSConfig
+    from ceps_node.policies import XCSFVariantPolicy
+    from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
+    from qops_node.dataset import generate_demonstrations
+    from xcsf_policy_node.config import paper
+    from xcsf_policy_node.policy import normalise_states
+    from xcsf_policy_node.xcsf import XCSF
+    ds = generate_demonstrations(learning_targets(), seed=0)
+    model = XCSF(6, 6, paper().replace(max_size=300)).fit(
+        normalise_states(ds.states), ds.actions, iterations=30_000, rng=0)
+    policy = XCSFVariantPolicy(model)
+    theta0 = model.get_theta()
+    fresh = 2 ** 40 + 7  # a noise seed no iteration draws
+    out = {'budget_episodes': T * N * M, 'T': T, 'N': N, 'M': M, 'H': H, 'D': int(theta0.size),
+           'start_J_fresh_noise': evaluate_theta(policy, theta0, M, H, fresh)}
+    for name in ('ceps', 'sep_cma'):
+        cfg = CEPSConfig(optimizer=name, T=T, N=N, M=M, H=H, seed=0)
+        ev = InProcessEvaluator(policy, trial_targets(M, target_set('test')), horizon=H)
+        t0 = time.perf_counter()
+        opt = run_search(cfg, theta0, ev)
+        out[name] = {'best_J': opt.best_J, 'seconds': time.perf_counter() - t0,
+                     'best_J_curve': np.maximum.accumulate(opt.history_J.max(1)).tolist(),
+                     'mean_J_curve': opt.history_J.mean(1).tolist(),
+                     'best_J_fresh_noise': evaluate_theta(policy, opt.best_theta, M, H, fresh)}
+    return out
+
+
+def run() -> dict:
+    os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    work = Path(tempfile.mkdtemp(prefix='ceps_bench_', dir=ROOT / 'bench' / 'work'
+                                 if (ROOT / 'bench' / 'work').is_dir() else None))
+    population, pop_note = _population(work)
+    probe_n = int(os.environ.get('CEPS_BENCH_PROBE_N', '2'))
+    h_short = int(os.environ.get('CEPS_BENCH_H', '300'))
+    full = os.environ.get('CEPS_BENCH_FULL') == '1'
+    res: dict = {'ceps_bench_population': pop_note}
+    base = _in_process(population, probe_n, 121, 1000)
+    cl = Cluster(population, work)
+    try:
+        # -- paper iteration probe (or the whole protocol) through one worker pair
+        if full:
+            s = cl.run(1, T=40, N=100, M=121, H=1000)
+            res['ceps_paper_protocol_s'] = {'seconds': s['seconds'], 'measured': 'whole run'}
+        s = cl.run(1, T=1, N=probe_n, M=121, H=1000)
+        wall = s['seconds']
+        steps = base['steps']
+        if not full:
+            res['ceps_paper_protocol_s'] = {
+                'seconds': wall * (100 / probe_n) * 40,
+                'measured': f'extrapolated from {probe_n} of the 100 samples of one paper '
+                            f'iteration (M=121, H=1000) through 1 worker pair: {wall:.1f} s '
+                            f'x {100 / probe_n:g} x 40 iterations',
+                'probe_s': wall}
+        res['ceps_plant_steps_per_s'] = {'through_processes': steps / wall,
+                                         'in_process_baseline': steps / base['wall'],
+                                         'steps_probe': steps}
+        res['ceps_time_split_s'] = {
+            'simulation': base['simulation'], 'policy_prediction': base['policy'],
+            'messaging_and_rest': max(0.0, wall - base['simulation'] - base['policy']),
+            'through_processes_total': wall, 'in_process_total': base['wall'],
+            'how': 'simulation and prediction timed in-process on the same episodes; '
+                   'messaging = process wall time - both'}
+        # -- scaling: the same iteration on 1, 2, 4 worker pairs
+        scal = {}
+        for k in (1, 2, 4):
+            scal[str(k)] = cl.run(k, T=1, N=4, M=121, H=h_short)['seconds']
+        res['ceps_scaling_throughput_ratio'] = {
+            'seconds': scal, 'ratio': {k: scal['1'] / v for k, v in scal.items()},
+            'iteration': f'N=4, M=121, H={h_short}', 'cores': os.cpu_count()}
+        # -- linearity in N and M (1 worker pair)
+        lin = {f'N={n},M={m}': cl.run(1, T=1, N=n, M=m, H=h_short)['seconds']
+               for n, m in ((2, 61), (4, 61), (2, 122))}
+        b = lin['N=2,M=61']
+        res['ceps_iteration_linearity'] = {'seconds': lin, 'ratio_N_doubled': lin['N=4,M=61'] / b,
+                                           'ratio_M_doubled': lin['N=2,M=122'] / b,
+                                           'H': h_short}
+    finally:
+        cl.close()
+    ct, cn = int(os.environ.get('CEPS_BENCH_COMPARE_T', '10')), \
+        int(os.environ.get('CEPS_BENCH_COMPARE_N', '10'))
+    res['ceps_vs_sep_cma'] = compare_optimizers(work, ct, cn)
+    (work / 'ceps_bench.json').write_text(json.dumps(res, indent=1))
+    return res
