@@ -95,7 +95,7 @@ def predict_parallel(X, group, variant, off, idx, center, inv, hw, fit, Wtab, x0
                           x0, out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def predict_serial(X, group, variant, off, idx, center, inv, hw, fit, Wtab, x0, out, covered):
     """Same as predict_parallel, one thread (small batches: no thread start-up)."""
     for b in range(X.shape[0]):
@@ -147,3 +147,101 @@ def grid_cells(X, g, cells, lo, hi):
         v = 0 if g == 1 else min(max(int(np.floor((X[b, 1] - lo) / w)), 0), cells - 1)
         out[b] = u * (cells if g == 2 else 1) + v
     return out
+
+
+# -- quadratic-form matching: d^2(x) = phi(x) . q_i, phi(x) = (x_j x_k (j <= k), x, 1)
+def quad_coefficients(center: np.ndarray, inv: np.ndarray) -> np.ndarray:
+    """q (C, F), F = n(n+1)/2 + n + 1, with d^2 = q_i . phi(x) for Q_i = inv_i^T inv_i:
+    x^T Q x - 2 (Q c)^T x + c^T Q c."""
+    n = center.shape[1]
+    Q = np.einsum('crj,crk->cjk', inv, inv)
+    j, k = np.triu_indices(n)
+    quad = Q[:, j, k] * np.where(j == k, 1.0, 2.0)
+    Qc = np.einsum('cjk,ck->cj', Q, center)
+    const = np.einsum('cj,cj->c', center, Qc)
+    return np.ascontiguousarray(np.concatenate([quad, -2.0 * Qc, const[:, None]], 1))
+
+
+_TRIU: dict = {}
+
+
+def features(X: np.ndarray) -> np.ndarray:
+    """phi (B, F) of states X (B, n)."""
+    n = X.shape[1]
+    if n not in _TRIU:
+        _TRIU[n] = np.triu_indices(n)
+    j, k = _TRIU[n]
+    return np.ascontiguousarray(np.concatenate([X[:, j] * X[:, k], X, np.ones((len(X), 1))], 1))
+
+
+@njit(cache=True, nogil=True)
+def predict_quad_serial(Phi, X, variant, coef, fit, Wtab, x0, out, covered):
+    """Eq. (2) over all classifiers with the quadratic-form match test (small batches)."""
+    B, F = Phi.shape
+    n, m = X.shape[1], out.shape[1]
+    stride = (n + 1) * m
+    for b in range(B):
+        k = variant[b]
+        for o in range(m):
+            out[b, o] = 0.0
+        fsum = 0.0
+        for i in range(coef.shape[0]):
+            d2 = 0.0
+            for f in range(F):
+                d2 += coef[i, f] * Phi[b, f]
+            if d2 >= 1.0:
+                continue
+            fi = fit[i]
+            fsum += fi
+            base = i * stride
+            for o in range(m):
+                v = x0 * Wtab[k, base + o]
+                for j in range(n):
+                    v += Wtab[k, base + (j + 1) * m + o] * X[b, j]
+                out[b, o] += fi * v
+        covered[b] = fsum > 0.0
+        if fsum > 0.0:
+            for o in range(m):
+                out[b, o] /= fsum
+
+
+@njit(cache=True, nogil=True)
+def _mask(D2, fit, fsum):
+    """D2 (r, C) <- fit where d^2 < 1 else 0, in place; fsum (r,) row sums. One thread:
+    numba threads beside OpenBLAS's oversubscribe the cores."""
+    for r in range(D2.shape[0]):
+        acc = 0.0
+        for i in range(D2.shape[1]):
+            v = fit[i] if D2[r, i] < 1.0 else 0.0
+            D2[r, i] = v
+            acc += v
+        fsum[r] = acc
+
+
+def predict_gemm(Phi, X, variant, coefT, fit, Wtab, x0, m, chunk=256):
+    """Eq. (2) as matrix products (large batches): per chunk of states (sorted by variant),
+    D2 = Phi coefT, M = fit [D2 < 1], G = M W_k per variant segment, Y = x~ . G / sum M.
+    Returns (Y (B, m), covered (B,))."""
+    B, n = X.shape
+    C = coefT.shape[1]
+    n1 = n + 1
+    order = np.argsort(variant, kind='stable')
+    out = np.zeros((B, m))
+    covered = np.zeros(B, np.bool_)
+    fsum = np.empty(chunk)
+    for s in range(0, B, chunk):
+        rows = order[s:s + chunk]
+        r = len(rows)
+        M = Phi[rows] @ coefT
+        _mask(M, fit, fsum[:r])
+        v = variant[rows]
+        cut = np.flatnonzero(np.diff(v)) + 1
+        G = np.empty((r, n1 * m))
+        for a, b in zip(np.r_[0, cut], np.r_[cut, r]):
+            G[a:b] = M[a:b] @ Wtab[v[a]].reshape(C, n1 * m)
+        Xt = np.concatenate([np.full((r, 1), x0), X[rows]], 1)
+        Y = np.einsum('rj,rjm->rm', Xt, G.reshape(r, n1, m))
+        ok = fsum[:r] > 0
+        out[rows[ok]] = Y[ok] / fsum[:r][ok, None]
+        covered[rows] = ok
+    return out, covered

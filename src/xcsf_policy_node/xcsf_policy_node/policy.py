@@ -73,7 +73,7 @@ class XCSFPolicy:
     def actions(self, states: np.ndarray, variant: np.ndarray | None = None) -> np.ndarray:
         """Activations (A, 6) for policy states (A, 6); variant (A,) rows of thetas."""
         Z = normalise_states(states, self.params)
-        groups = self._groups(Z)
+        groups = self._groups(Z) if self.model.n_in <= 2 else None
         if variant is None:
             Y, _ = self.model.predict(Z, groups)
         else:

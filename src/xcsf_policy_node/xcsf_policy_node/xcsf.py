@@ -19,6 +19,8 @@ from .predictions import extend, predict, reset_gain, rls_update
 
 SERIAL_BELOW = 64
 """Batches smaller than this are predicted on one thread."""
+GEMM_FROM = 128
+"""In more than 2 inputs, batches from this size are predicted as matrix products."""
 GRID_CELLS = 32
 """Cells per axis of the grid index over the first (up to 2) inputs used by predict."""
 
@@ -36,7 +38,7 @@ class Progress:
     """Mean absolute error of the system prediction on the samples since the last report."""
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _train(pop, hp, rng, X, Y, iters):
     """`iters` XCSF learning iterations on random samples of (X, Y); returns the summed
     mean-absolute system error (prediction before the update)."""
@@ -116,6 +118,7 @@ class XCSF:
         self.pop = Population(self.n_in, self.n_out, self.config.max_size)
         self._hp = self.config.hp_vector()
         self._all = None
+        self._quad_cache = None
 
     # -- learning
     def fit(self, X: np.ndarray, Y: np.ndarray, iterations: int | None = None,
@@ -143,6 +146,7 @@ class XCSF:
             if callback is not None:
                 callback(Progress(self.pop.time, self.pop.size, self.pop.micro, e / step))
         self._all = None
+        self._quad_cache = None
         return self
 
     # -- prediction
@@ -171,20 +175,41 @@ class XCSF:
     def predict_with(self, X: np.ndarray, Wtab: np.ndarray, variant: np.ndarray,
                      groups: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (2) of states X (B, n) with weight table Wtab (K, D), state b using row
-        variant[b]; groups = (group (B,), offsets, indices) restricts matching to candidate
-        lists (see candidates), None = all classifiers. Returns (Y_hat (B, m), covered (B,))."""
+        variant[b]. Up to 2 inputs: matching through a grid index of bounding boxes, or
+        groups = (group (B,), offsets, indices) of candidate lists (see candidates); above
+        2 inputs: the quadratic-form test on all classifiers (matrix products from GEMM_FROM
+        states on), groups ignored. Returns (Y_hat (B, m), covered (B,))."""
         X = np.ascontiguousarray(np.atleast_2d(X), dtype=np.float64)
         if X.shape[1] != self.n_in:
             raise ValueError(f"expected states (B, {self.n_in}), got {X.shape}")
         B = len(X)
+        variant = np.ascontiguousarray(variant, np.int64)
+        center, inv, hw, fit = self._tables()
+        x0 = self.config.prediction_offset
+        if self.n_in > 2:   # boxes prune little in higher dimensions: quadratic forms
+            coef = self._quad()
+            if B >= GEMM_FROM:
+                return bp.predict_gemm(bp.features(X), X, variant, coef.T, fit, Wtab, x0,
+                                       self.n_out)
+            out, covered = np.empty((B, self.n_out)), np.empty(B, np.bool_)
+            bp.predict_quad_serial(bp.features(X), X, variant, coef, fit, Wtab, x0, out,
+                                   covered)
+            return out, covered
         group, off, idx = self._groups(X, groups)
         out = np.empty((B, self.n_out))
         covered = np.empty(B, np.bool_)
         kern = bp.predict_serial if B < SERIAL_BELOW else bp.predict_parallel
-        center, inv, hw, fit = self._tables()
-        kern(X, np.ascontiguousarray(group, np.int64), np.ascontiguousarray(variant, np.int64),
-             off, idx, center, inv, hw, fit, Wtab, self.config.prediction_offset, out, covered)
+        kern(X, np.ascontiguousarray(group, np.int64), variant, off, idx, center, inv, hw, fit,
+             Wtab, x0, out, covered)
         return out, covered
+
+    def _quad(self) -> np.ndarray:
+        """Quadratic-form match coefficients (size, F), cached until the population learns."""
+        key = (self.pop.time, self.pop.size)
+        if self._quad_cache is None or self._quad_cache[0] != key:
+            self._quad_cache = (key, bp.quad_coefficients(self.pop.view('center'),
+                                                          self.pop.view('inv')))
+        return self._quad_cache[1]
 
     def predict(self, X: np.ndarray, groups: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Fitness-weighted prediction (Eq. 2) of X (B, n) -> (Y_hat (B, m), covered (B,));

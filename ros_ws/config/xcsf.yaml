@@ -1,0 +1,14 @@
+# Parameters of the xcsf_policy node (src/xcsf_policy_node/README.md lists them all).
+# Load with: ros_ws/ros2run xcsf_policy_node xcsf_policy --ros-args --params-file ros_ws/config/xcsf.yaml
+/**/xcsf_policy:
+  ros__parameters:
+    population_file: ''          # loaded at start-up if set; ~/save writes, ~/load reads it
+    dataset_file: ''             # QOPS demonstrations that ~/train learns
+    start_active: true
+    use_generation: false        # CEPS workers: true
+    train_iterations: 100000     # the paper's preset
+    train_max_size: 6400
+    train_beta: 1.0
+    train_epsilon0: 0.01
+    train_seed: 0
+    progress_every: 5000

@@ -1,0 +1,252 @@
+"""The xcsf_policy node in an in-process executor and as its own process."""
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import PointStamped
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, Int64, MultiArrayDimension, String
+from std_srvs.srv import SetBool, Trigger
+
+from arm_sim_node import batch_protocol as bp
+from arm_sim_node.episodes import run_episodes
+from arm_sim_node.generation import Generation
+from arm_sim_node.task import targets_from_xy
+from qops_node.dataset import Dataset, save as save_dataset
+from tests.support import wait_for
+from xcsf_policy_node import population_file
+from xcsf_policy_node.config import XCSFConfig
+from xcsf_policy_node.policy import XCSFPolicy, normalise_states
+from xcsf_policy_node.xcsf import XCSF
+
+LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     reliability=ReliabilityPolicy.RELIABLE)
+
+
+def small_dataset(path, horizon=40):
+    """Two recorded episodes of a fixed open-loop policy, as a QOPS dataset file."""
+    tg = targets_from_xy([[0.0, 0.45], [0.1, 0.4]])
+    pol = lambda s, e: np.tile([0.2, 0.05, 0.15, 0.05, 0.1, 0.05], (len(s), 1)) * (1 + 0.1 * e[:, None])  # noqa
+    r = run_episodes(pol, tg.q, seed=0, horizon=horizon, record=True)
+    ds = Dataset.from_padded(r.states[:, :horizon], r.actions, r.steps, tg.q, tg.xy, r.J,
+                             r.reached, r.final_distance, {'created_by': 'xcsf_policy test'})
+    return save_dataset(path, ds), ds
+
+
+@pytest.fixture(scope='module')
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp('xcsf_node')
+    dpath, ds = small_dataset(d / 'demos.npz')
+    m = XCSF(6, 6, XCSFConfig(max_size=200)).fit(normalise_states(ds.states), ds.actions,
+                                                  iterations=2000, rng=0)
+    return {'dataset': str(dpath), 'population': str(population_file.save(m, d / 'pop.npz')),
+            'model': m, 'ds': ds, 'dir': d}
+
+
+class Client(Node):
+    def __init__(self, ctx):
+        super().__init__('xcsf_test_client', context=ctx)
+        self.cmds, self.batch, self.progress, self.ready = [], [], [], []
+        self.pub_goal = self.create_publisher(PointStamped, 'arm/goal', LATCHED)
+        self.pub_js = self.create_publisher(JointState, 'arm/joint_states', 10)
+        self.pub_bs = self.create_publisher(Float64MultiArray, 'arm/batch/states', 10)
+        self.pub_gen = self.create_publisher(Float64MultiArray, '/ceps/generation', LATCHED)
+        self.create_subscription(Float64MultiArray, 'arm/muscle_activation',
+                                 lambda m: self.cmds.append(np.array(m.data)), 10)
+        self.create_subscription(Float64MultiArray, 'arm/batch/muscle_activation',
+                                 lambda m: self.batch.append(bp.from_msg(m, bp.COMMAND_FIELDS).copy()), 10)
+        self.create_subscription(String, 'xcsf_policy/progress',
+                                 lambda m: self.progress.append(json.loads(m.data)), 10)
+        self.create_subscription(Int64, 'xcsf_policy/generation_ready',
+                                 lambda m: self.ready.append(m.data), LATCHED)
+        self.srv = {n: self.create_client(Trigger, f'xcsf_policy/{n}')
+                    for n in ('train', 'save', 'load', 'info')}
+        self.srv['active'] = self.create_client(SetBool, 'xcsf_policy/active')
+
+    def call(self, name, req=None, timeout=20.0):
+        cl = self.srv[name]
+        assert cl.wait_for_service(timeout_sec=20.0), f"{cl.srv_name} not available"
+        fut = cl.call_async(req if req is not None else cl.srv_type.Request())
+        ev = threading.Event()
+        fut.add_done_callback(lambda f: ev.set())
+        assert ev.wait(timeout), f"{cl.srv_name}: no answer"
+        return fut.result()
+
+    def info(self) -> dict:
+        return json.loads(self.call('info').message)
+
+    def send_batch(self, table):
+        self.pub_bs.publish(bp.to_msg(Float64MultiArray, table))
+
+
+class Ros:
+    def __init__(self):
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.ex = MultiThreadedExecutor(num_threads=4, context=self.ctx)
+        self.nodes = []
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        try:
+            self.ex.spin()
+        except Exception:
+            pass
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.ex.add_node(node)
+        return node
+
+    def policy_node(self, **params):
+        from xcsf_policy_node.node import XCSFPolicyNode
+        return self.add(XCSFPolicyNode(context=self.ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in params.items()]))
+
+    def close(self):
+        for n in reversed(self.nodes):
+            self.ex.remove_node(n)
+            n.destroy_node()
+        self.ex.shutdown(timeout_sec=2.0)
+        rclpy.shutdown(context=self.ctx)
+        self.thread.join(5.0)
+
+
+@pytest.fixture
+def ros():
+    r = Ros()
+    yield r
+    r.close()
+
+
+def batch_table(rng, ids, q):
+    n = len(ids)
+    x = np.column_stack([rng.uniform(0, 1.5, (n, 2)), rng.normal(0, 2, (n, 2))])
+    return np.column_stack([ids, np.zeros(n), q[np.arange(n) % len(q)], x])
+
+
+def test_inprocess_controller_batch_and_bad_input(ros, files):
+    node = ros.policy_node(population_file=files['population'])
+    cl = ros.add(Client(ros.ctx))
+    assert wait_for(lambda: cl.pub_bs.get_subscription_count() > 0, 10)
+    rng = np.random.default_rng(0)
+    tab = batch_table(rng, np.arange(5), files['ds'].target_q)
+    cl.send_batch(tab)
+    assert wait_for(lambda: len(cl.batch) == 1, 10)
+    expect = XCSFPolicy(files['model']).actions(tab[:, 2:8])
+    np.testing.assert_allclose(cl.batch[0][:, 2:], expect, atol=1e-12)
+    np.testing.assert_array_equal(cl.batch[0][:, :2], tab[:, :2])
+    # a batch table of the wrong shape: rejected, counted, and the node keeps answering
+    bad = Float64MultiArray()
+    bad.layout.dim = [MultiArrayDimension(label='episode', size=2, stride=6),
+                      MultiArrayDimension(label='field', size=3, stride=3)]
+    bad.data = [0.0] * 6
+    cl.pub_bs.publish(bad)
+    assert wait_for(lambda: cl.info()['rejected_batches'] == 1, 10)
+    cl.send_batch(tab)
+    assert wait_for(lambda: len(cl.batch) == 2, 10)
+    # single arm: goal + joint state -> one command equal to the policy's
+    xy = files['ds'].target_xy[0]
+    g = PointStamped()
+    g.point.x, g.point.y = float(xy[0]), float(xy[1])
+    cl.pub_goal.publish(g)
+    assert wait_for(lambda: node.q_goal is not None, 10)
+    js = JointState(name=['shoulder', 'elbow'], position=[0.5, 0.59], velocity=[0.0, 0.0])
+    cl.pub_js.publish(js)
+    assert wait_for(lambda: len(cl.cmds) == 1, 10)
+    s = np.concatenate([node.q_goal, [0.5, 0.59, 0.0, 0.0]])[None]
+    np.testing.assert_allclose(cl.cmds[0], XCSFPolicy(files['model']).actions(s)[0], atol=1e-12)
+    cl.pub_js.publish(JointState(position=[0.5], velocity=[0.0]))      # malformed state
+    assert wait_for(lambda: cl.info()['rejected_states'] == 1, 10)
+    # inactive: no commands
+    assert cl.call('active', SetBool.Request(data=False)).success
+    cl.pub_js.publish(js)
+    cl.send_batch(tab)
+    assert not wait_for(lambda: len(cl.cmds) > 1 or len(cl.batch) > 2, 1.0)
+    info = cl.info()
+    assert info['population']['size'] == files['model'].pop.size and not info['active']
+    assert node.set_parameters([Parameter('train_beta', value=2.0)])[0].successful is False
+
+
+def test_inprocess_generation_variants(ros, files):
+    ros.policy_node(population_file=files['population'], use_generation=True)
+    cl = ros.add(Client(ros.ctx))
+    m = files['model']
+    wrong = Generation(3, 2, np.array([1, 2]), np.zeros(m.n_theta + 42), 0.1)
+    cl.pub_gen.publish(wrong.to_msg(Float64MultiArray))
+    assert wait_for(lambda: cl.info()['rejected_generations'] == 1, 10)
+    gen = Generation(4, 2, np.array([5, -1, 7]), m.get_theta(), 0.05)
+    cl.pub_gen.publish(gen.to_msg(Float64MultiArray))
+    assert wait_for(lambda: cl.ready == [4], 10)
+    rng = np.random.default_rng(1)
+    ids = np.array([0, 1, 2, 3, 4, 5])        # variants 0, 0, 1, 1, 2, 2
+    tab = batch_table(rng, ids, files['ds'].target_q)
+    cl.send_batch(tab)
+    assert wait_for(lambda: len(cl.batch) == 1, 10)
+    v = ids // 2
+    expect = np.clip(m.predict_variants(normalise_states(tab[:, 2:8]), v, gen.thetas(np.arange(gen.N))), 0, 1)
+    np.testing.assert_allclose(cl.batch[0][:, 2:], expect, atol=1e-12)
+    cl.send_batch(batch_table(rng, np.array([6]), files['ds'].target_q))   # variant 3 >= N
+    assert wait_for(lambda: cl.info()['rejected_batches'] == 1, 10)
+
+
+def test_inprocess_services_train_save_load(ros, files):
+    out = files['dir'] / 'trained.npz'
+    ros.policy_node(dataset_file=files['dataset'], population_file=str(out),
+                    train_iterations=3000, train_max_size=150, progress_every=1000)
+    cl = ros.add(Client(ros.ctx))
+    r = cl.call('save')
+    assert not r.success and 'no population' in r.message          # nothing trained yet
+    r = cl.call('train')
+    assert r.success, r.message
+    assert json.loads(r.message)['iterations'] == 3000
+    assert wait_for(lambda: any(p.get('done') for p in cl.progress), 60), cl.progress
+    its = [p['iteration'] for p in cl.progress if 'iteration' in p]
+    assert its == [1000, 2000, 3000]
+    r = cl.call('save')
+    assert r.success and out.is_file(), r.message
+    assert cl.call('load').success
+    info = cl.info()
+    assert info['population']['iterations'] == 3000 and info['population']['micro'] <= 150
+
+
+def test_inprocess_missing_files(ros, files):
+    ros.policy_node(population_file=str(files['dir'] / 'nope.npz'),
+                    dataset_file=str(files['dir'] / 'nope_demos.npz'))
+    cl = ros.add(Client(ros.ctx))
+    info = cl.info()
+    assert info['population'] is None and info['file_errors'] == 1
+    r = cl.call('train')
+    assert not r.success and 'error' in json.loads(r.message)
+    assert not cl.call('load').success
+    cl.send_batch(batch_table(np.random.default_rng(2), np.arange(2), files['ds'].target_q))
+    assert wait_for(lambda: cl.info()['no_population'] >= 1, 10)
+
+
+def test_node_as_its_own_process(start_node, files):
+    ros = Ros()
+    try:
+        proc = start_node('xcsf_policy_node', 'xcsf_policy', '--ros-args',
+                          '-p', f"population_file:={files['population']}")
+        cl = ros.add(Client(ros.ctx))
+        assert cl.srv['info'].wait_for_service(timeout_sec=30.0), proc.output()
+        info = cl.info()
+        assert info['population']['size'] == files['model'].pop.size, proc.output()
+        tab = batch_table(np.random.default_rng(3), np.arange(4), files['ds'].target_q)
+        assert wait_for(lambda: cl.pub_bs.get_subscription_count() > 0, 10)
+        cl.send_batch(tab)
+        assert wait_for(lambda: len(cl.batch) == 1, 20), proc.output()
+        np.testing.assert_allclose(cl.batch[0][:, 2:],
+                                   XCSFPolicy(files['model']).actions(tab[:, 2:8]), atol=1e-12)
+        assert proc.alive()
+    finally:
+        ros.close()

@@ -1,0 +1,56 @@
+"""Parameters of the xcsf_policy node: one table (name -> default, description, range) and
+their validation (pure; used by the node's set-parameters callback and by tests)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .config import XCSFConfig, paper
+
+
+@dataclass(frozen=True)
+class Spec:
+    default: object
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+
+
+_P = paper()
+PARAMS: dict[str, Spec] = {
+    'population_file': Spec('', "population .npz loaded at start-up if set; ~/load reads and "
+                            "~/save writes it"),
+    'dataset_file': Spec('', 'QOPS demonstrations (.npz, qops_node.dataset) that ~/train learns'),
+    'start_active': Spec(True, 'drive the arm from start-up (else wait for ~/active true)'),
+    'use_generation': Spec(False, 'batch episode e uses CEPS variant e // M of /ceps/generation'),
+    'train_iterations': Spec(_P.iterations, 'XCSF learning iterations of ~/train', 1, 10 ** 8),
+    'train_max_size': Spec(_P.max_size, 'N, maximum population size of ~/train', 1, 10 ** 6),
+    'train_beta': Spec(_P.beta, 'XCSF learning rate beta of ~/train', 1e-6, 1.0),
+    'train_epsilon0': Spec(_P.epsilon0, 'XCSF target error epsilon_0 of ~/train', 1e-9, 10.0),
+    'train_seed': Spec(0, 'random seed of ~/train (same seed, same population)', 0, 2 ** 31 - 1),
+    'progress_every': Spec(5000, 'iterations between progress reports of ~/train', 1, 10 ** 7),
+}
+
+
+def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
+    """Errors {name: reason} of parameter values (all, or those in `only`)."""
+    errors: dict[str, str] = {}
+    for name in (only if only is not None else list(PARAMS)):
+        if name not in PARAMS:
+            continue
+        spec, v = PARAMS[name], values.get(name)
+        want = type(spec.default)
+        if want is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if not isinstance(v, want) or (isinstance(v, bool) and want is not bool):
+            errors[name] = f"must be a {want.__name__}, got {v!r}"
+        elif spec.lo is not None and not (spec.lo <= v <= spec.hi):
+            errors[name] = f"must be in [{spec.lo}, {spec.hi}], got {v!r}"
+    return errors
+
+
+def train_config(values: dict) -> XCSFConfig:
+    """The paper preset with the node's training parameters."""
+    get = lambda k: values.get(k, PARAMS[k].default)  # noqa: E731
+    return paper().replace(iterations=int(get('train_iterations')),
+                           max_size=int(get('train_max_size')), beta=float(get('train_beta')),
+                           epsilon0=float(get('train_epsilon0')))
