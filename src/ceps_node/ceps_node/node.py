@@ -112,11 +112,11 @@ class CepsNode(Node):
         except FileNotFoundError as e:
             raise ValueError(f"population file missing: {e}") from e
         q = trial_targets(cfg.M, target_set(self.p['targets']))
-        if self.evaluator is not None:
-            self.evaluator.close()
-        self.evaluator = DistributedEvaluator(
-            self, q, worker_list(self.p), self.p['timeout_s'], self.p['ready_timeout_s'],
-            self.stop_event.is_set, self.group)
+        if self.evaluator is None:  # links (and what they heard) persist across runs
+            self.evaluator = DistributedEvaluator(self, q, None, 1.0, 1.0,
+                                                  self.stop_event.is_set, self.group)
+        self.evaluator.reset(q, worker_list(self.p), self.p['timeout_s'],
+                             self.p['ready_timeout_s'])
         live = self.evaluator.wait_for_workers(5.0)
         if not live:
             named = worker_list(self.p)

@@ -104,6 +104,15 @@ class DistributedEvaluator:
                       'shares_sent': 0, 'workers': []}
         self.log = node.get_logger()
 
+    def reset(self, q_trials: np.ndarray, workers: list[str] | None, timeout_s: float,
+              ready_timeout_s: float) -> None:
+        """New settings and fresh statistics for the next run (links are kept)."""
+        self.q_trials = np.asarray(q_trials, dtype=np.float64)
+        self.fixed = list(workers) if workers else None
+        self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
+        self.stats = {'requeued_episodes': 0, 'failed_workers': [], 'rejected_results': 0,
+                      'shares_sent': 0, 'workers': []}
+
     # -- callbacks (executor thread)
     def _on_result(self, link: WorkerLink, msg) -> None:
         try:
@@ -134,13 +143,21 @@ class DistributedEvaluator:
                                             self.group)
         return [lk for lk in self.links.values() if lk.alive()]
 
-    def wait_for_workers(self, timeout: float) -> list[WorkerLink]:
+    def wait_for_workers(self, timeout: float, settle: float = 0.5) -> list[WorkerLink]:
+        """Live worker links, waiting up to `timeout` for one. A new link then waits
+        `settle` s, so that the latched generation_ready of an earlier run (TRANSIENT_LOCAL)
+        has arrived before the next generation resets it: only readiness announced
+        after a generation is published counts for it."""
         end = time.monotonic() + timeout
         while True:
+            fresh = [ns for ns in self.worker_names() if ns not in self.links]
             live = self.refresh()
             if live or time.monotonic() > end:
-                return live
+                break
             time.sleep(0.1)
+        if any(lk.ns in fresh for lk in live):
+            time.sleep(settle)
+        return live
 
     # -- one generation
     def __call__(self, gen: Generation, noise_seed: int) -> np.ndarray:
@@ -152,6 +169,8 @@ class DistributedEvaluator:
         disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s)
         with self.cv:
             self.disp = disp
+            for lk in live:  # only a ready sent after this generation counts (see settle)
+                lk.ready_iteration = -1
         self.pub_gen.publish(gen.to_msg(Float64MultiArray))
         t_gen = time.monotonic()
         try:
@@ -159,6 +178,8 @@ class DistributedEvaluator:
         finally:
             with self.cv:
                 self.disp = None
+            for ns in list(disp.held):  # stopped or failed mid-iteration: free the sims
+                self.links[ns].cancel_batch()
         self.stats['requeued_episodes'] += disp.requeued
         res = disp.table()
         return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
