@@ -13,7 +13,7 @@ import threading
 import numpy as np
 
 from arm_sim_node.batch_protocol import COMMAND_FIELDS, RESULT_FIELDS, STATE_FIELDS
-from arm_sim_node.plant import DEFAULT, ArmParams, forward_kinematics
+from arm_sim_node.plant import DEFAULT, ArmParams, forward_kinematics, step
 from arm_sim_node.task import TASK, TargetSet, TaskParams, targets_from_xy
 
 from .dataset import Dataset
@@ -26,18 +26,19 @@ assert RESULT_FIELDS == ('episode', 'J', 'reached', 'steps', 'final_distance')
 
 class ArmController:
     """One arm, one goal. `update(x, stamp)` returns ('command', u (6,)), ('plan', reason)
-    when a (re)plan from x is needed, or ('idle', reason)."""
+    when a (re)plan from x is needed, ('wait', reason) before a plan's start time, or
+    ('idle', reason) (no goal, or goal reached)."""
 
-    def __init__(self, replan_deviation: float = 0.3, jump: float = 0.05,
-                 params: ArmParams = DEFAULT, task: TaskParams = TASK):
-        self.replan_deviation, self.jump = float(replan_deviation), float(jump)
+    def __init__(self, replan_deviation: float = 0.3, params: ArmParams = DEFAULT,
+                 task: TaskParams = TASK):
+        self.replan_deviation = float(replan_deviation)
+        self.q_start = np.asarray(params.q_start, dtype=float)
         self.params, self.task = params, task
         self.goal_xy: np.ndarray | None = None
         self.plan: Plans | None = None
         self.t0 = 0.0
         self.reached = False
         self.last_x: np.ndarray | None = None
-        self.last_stamp = 0.0
 
     def set_goal(self, x: float, y: float) -> np.ndarray:
         """New goal [m] (validated reachable in the joint box); returns its q* (2,)."""
@@ -49,19 +50,28 @@ class ArmController:
         """Plan (of one target) that starts from the state measured at `stamp` [s]."""
         self.plan, self.t0 = plan, float(stamp)
 
+    def predict(self, x: np.ndarray, u_hold: np.ndarray, steps: int) -> np.ndarray:
+        """State (4,) after `steps` deterministic plant steps holding u_hold (6,)."""
+        xs = np.asarray(x, dtype=float)[None]
+        u = np.asarray(u_hold, dtype=float)[None]
+        for _ in range(int(steps)):   # a loop in time (one arm), not over a batch
+            xs = step(xs, u, 0.0, self.params)
+        return xs[0]
+
     def distance(self, x: np.ndarray) -> float:
         return float(np.linalg.norm(forward_kinematics(x[:2], self.params) - self.goal_xy))
 
     def update(self, x: np.ndarray, stamp: float) -> tuple[str, object]:
         x = np.asarray(x, dtype=float)
-        jumped = False
-        if self.last_x is not None:   # farther than the last velocity could carry it
-            pred = self.last_x[:2] + (stamp - self.last_stamp) * self.last_x[2:]
-            jumped = bool(np.max(np.abs(x[:2] - pred)) > self.jump)
-        self.last_x, self.last_stamp = x, float(stamp)
+        # a reset: the arm is suddenly (nearly) at rest in the start posture, having been
+        # elsewhere at the previous state (a real-time arm may have moved a few steps since)
+        jumped = bool(self.last_x is not None
+                      and np.max(np.abs(x[:2] - self.q_start)) < 0.01 and np.max(np.abs(x[2:])) < 1.0
+                      and np.max(np.abs(self.last_x[:2] - self.q_start)) > 0.05)
+        self.last_x = x
         if self.goal_xy is None:
             return 'idle', 'no goal'
-        if jumped:   # the arm was reset or moved by someone else: start over from here
+        if jumped:   # the arm was reset: start over from here
             self.reached, self.plan = False, None
         if self.reached:
             return 'idle', 'goal reached'
@@ -71,13 +81,14 @@ class ArmController:
         if self.plan is None:
             return 'plan', 'new goal or reset'
         t = int(round((stamp - self.t0) / self.params.dt))
-        if t < 0:
-            return 'plan', 'state older than the plan'
+        if t < 0:   # real time: a plan made ahead of the arm, from its predicted state
+            return 'wait', 'plan starts later'
         if t >= int(self.plan.N[0]):
             return 'plan', 'plan ended before reaching'
         ref = self.plan.X[0, t]
         if np.max(np.abs(x[:2] - ref[:2])) > self.replan_deviation:
-            return 'plan', f'deviation from the plan > {self.replan_deviation} rad'
+            return 'plan', (f'deviation from the plan > {self.replan_deviation} rad at step {t}: '
+                            f'q {np.round(x[:2], 3).tolist()} vs {np.round(ref[:2], 3).tolist()}')
         u = feedback_command(self.plan.U[0, t][None], self.plan.K[0, t][None], ref[None], x[None])
         return 'command', u[0]
 

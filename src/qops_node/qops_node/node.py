@@ -38,7 +38,7 @@ from .dataset import save
 from .params import PARAMS, settings_from, validate
 from .planner import plan, save_plans
 
-COUNTERS = ('commands', 'plans', 'plan_failures', 'rejected_states', 'rejected_goals',
+COUNTERS = ('states', 'commands', 'waits', 'idle', 'plans', 'plan_failures', 'rejected_states', 'rejected_goals',
             'rejected_params', 'batch_answers', 'batch_rejected', 'batch_planned_episodes')
 
 
@@ -56,6 +56,9 @@ class Qops(Node):
         self.arm_pool, self.batch_pool = ThreadPoolExecutor(1), ThreadPoolExecutor(1)
         self.planning, self.latest, self.recorder = False, None, None
         self.pending = np.zeros(0, dtype=np.int64)   # batch ids with a plan job queued
+        self.free_running, self._cmds_at_state = False, 0   # real-time simulator detected?
+        self.u_last, self.t_cmd, self.plan_delay = np.zeros(6), -np.inf, 0.15
+        self.arm_pool.submit(self._warm_up)
         self.latency = deque(maxlen=20000)   # state in -> command out [s]
         topics, self.services_cb = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -65,7 +68,7 @@ class Qops(Node):
         self.pub_req = self.create_publisher(Float64MultiArray, 'arm/batch/request', 10)
         sub = lambda t, m, cb, q=10: self.create_subscription(m, t, cb, q, callback_group=topics)  # noqa
         sub('arm/goal', PointStamped, self.on_goal, latched)
-        sub('arm/joint_states', JointState, self.on_state)
+        sub('arm/joint_states', JointState, self.on_state, 1)   # newest state only: no lag
         sub('arm/batch/request', Float64MultiArray, self.on_batch_request)
         sub('arm/batch/states', Float64MultiArray, self.on_batch_states, 100)
         sub('arm/batch/result', Float64MultiArray, self.on_batch_result)
@@ -133,7 +136,12 @@ class Qops(Node):
                                       throttle_duration_sec=1.0)
             return
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self.count['states'] += 1
+        if self.latest is not None and stamp > self.latest[1] \
+                and self.count['commands'] == self._cmds_at_state:
+            self.free_running = True   # time advanced without a command from us: real time
         self.latest = (x, stamp)
+        self._cmds_at_state = self.count['commands']
         if self.active:
             self.control(x, stamp, t_in)
 
@@ -142,30 +150,47 @@ class Qops(Node):
             kind, val = self.arm.update(x, stamp)
             if kind == 'plan' and not self.planning:
                 self.planning = True
-                self.arm_pool.submit(self._plan_arm, x, stamp, val)
+                # real time: plan from where the arm will be when the plan is ready
+                rt = self.p['sim_mode'] == 'realtime' or (self.p['sim_mode'] == 'auto'
+                                                           and self.free_running)
+                lead = int(round(self.plan_delay / 0.002)) if rt else 0
+                hold = self.u_last if time.monotonic() - self.t_cmd < 0.2 else np.zeros(6)
+                x0 = self.arm.predict(x, hold, lead) if lead else x
+                self.arm_pool.submit(self._plan_arm, x0, stamp + lead * 0.002, val)
+        if kind in ('wait', 'idle'):
+            self.count[kind + ('s' if kind == 'wait' else '')] += 1
         if kind == 'command':
             m = Float64MultiArray()
             m.data = array.array('d', val.tobytes())
             self.pub_u.publish(m)
+            self.u_last, self.t_cmd = val, time.monotonic()
             self.count['commands'] += 1
             if t_in is not None:
                 self.latency.append(time.perf_counter() - t_in)
+
+    def _warm_up(self) -> None:
+        """Load the compiled kernels before the first goal (seconds in a fresh process)."""
+        t0 = time.perf_counter()
+        plan(np.array([[0.0, 0.45]]), settings=self.settings, durations=(5,))
+        self.get_logger().info(f"planner kernels ready in {time.perf_counter() - t0:.1f} s")
 
     def _plan_arm(self, x: np.ndarray, stamp: float, why: str) -> None:
         try:
             goal = self.arm.goal_xy
             t0 = time.perf_counter()
             p = plan(goal[None], x[None], self.settings)
+            wall = time.perf_counter() - t0
+            self.plan_delay = 0.5 * self.plan_delay + 0.5 * (1.3 * wall + 0.01)
             self.count['plans'] += 1
-            msg = f"planned ({why}): N={int(p.N[0])} steps in {time.perf_counter() - t0:.2f} s"
+            msg = f"planned ({why}): N={int(p.N[0])} steps in {wall:.2f} s"
             if not p.reached[0]:
                 self.count['plan_failures'] += 1
                 self.get_logger().warning(f"{msg}; the plan does not reach: {p.reasons[0]}")
             else:
                 self.get_logger().info(f"{msg}, predicted J={p.J[0]:.2f}")
-            with self.lock:   # time 0 of the plan = now (real time: the arm moved meanwhile)
+            with self.lock:
                 if self.arm.goal_xy is goal:
-                    self.arm.set_plan(p, self.latest[1] if self.latest else stamp)
+                    self.arm.set_plan(p, stamp)
         except Exception as e:  # a failed plan must not kill the worker
             self.count['plan_failures'] += 1
             self.get_logger().error(f"planning failed: {e!r}")
@@ -343,6 +368,7 @@ class Qops(Node):
     def srv_stats(self, req, resp):
         lat = np.array(self.latency) * 1e3
         st = {**self.count, 'active': self.active, 'planning': self.planning,
+              'free_running_sim': self.free_running, 'plan_delay_s': round(self.plan_delay, 3),
               'goal': None if self.arm.goal_xy is None else self.arm.goal_xy.tolist(),
               'reached': self.arm.reached, 'batch_groups': len(self.batch.groups),
               'step_ms': {'n': int(lat.size),

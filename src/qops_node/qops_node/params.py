@@ -36,6 +36,10 @@ PARAMS: dict[str, Spec] = {
     'u_init': Spec(_D.u_init, 'initial guess: constant activation of every muscle', 0.0, 1.0),
     'replan_deviation': Spec(0.3, 'single arm: re-plan when a joint is this far from the '
                              'plan [rad]', 1e-3, 10.0),
+    'sim_mode': Spec('auto', "single arm: 'realtime' plans ahead of the running arm (from its "
+                     "predicted state), 'lockstep' plans from the state itself, 'auto' detects a "
+                     "running arm (time advancing without our commands)",
+                     choices=('auto', 'realtime', 'lockstep')),
     'horizon': Spec(1000, 'episode horizon [steps] (batch plans are kept this long)', 1, 100000),
     'start_active': Spec(True, 'drive the arm from start-up (else wait for ~/active true)'),
     'target_set': Spec('learning', "targets of ~/plan_targets and ~/record_demonstrations: "
