@@ -15,7 +15,7 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
@@ -106,18 +106,26 @@ class SystemDriver:
         if bad:
             raise DriverError(f"{node_name} rejected parameters: {bad}")
 
+    def subscribe_json(self, topic: str) -> tuple[list, object]:
+        """Collect the JSON messages of a std_msgs/String topic: (list filled while
+        spinning, subscription to destroy_subscription when done)."""
+        got: list[dict] = []
+        sub = self.node.create_subscription(String, topic, lambda m: got.append(_json_or_text(m.data)),
+                                            RELIABLE)
+        return got, sub
+
     # -- batch episodes through the simulator's topics
     def run_batch(self, namespace: str, q_targets: np.ndarray, seed: int,
-                  episode_ids: np.ndarray | None = None, record: int = 0,
+                  episode_ids: np.ndarray | None = None, record=(),
                   timeout: float = 600.0, check=None) -> tuple[np.ndarray, dict]:
         """Play episodes toward q_targets (B, 2) on the worker at `namespace` with whatever
         controller is active there; returns (result table (B, 5) in request order,
-        {episode id: (steps+1, 8) recorded state rows} for the first `record` episodes)."""
+        {episode id: (steps+1, 8) state rows} of the episode ids listed in `record`)."""
         ns = namespace.rstrip('/')
         ids = np.arange(len(q_targets)) if episode_ids is None else np.asarray(episode_ids)
         req = np.column_stack([ids, np.full(len(ids), seed), np.asarray(q_targets, float)])
         results: list[np.ndarray] = []
-        rec_ids = set(int(i) for i in ids[:record])
+        rec_ids = set(int(i) for i in record)
         recorded: dict[int, list[np.ndarray]] = {i: [] for i in rec_ids}
 
         def on_result(msg):

@@ -1,0 +1,287 @@
+"""`make experiment`: the paper's two experiments, every node its own process.
+
+    python -m ceps_node.experiment --config ros_ws/config/default.yaml [--name N] [--fresh]
+
+Stages (each cached in results/<name>/cache/ by the settings it depends on):
+1. QOPS demonstrations of the learning and test targets (qops drives arm_sim /w0 over the
+   batch topics; ~/record_demonstrations);
+2. XCSF training on the learning demonstrations (xcsf_policy /w0 ~/train);
+3. the XCSF policy on the test targets (xcsf_policy drives arm_sim /w0, batch topics);
+4. CEPS on the test targets through every worker /w0.. (ceps ~/start);
+5. the CEPS policy on the test targets;
+then results/<name>/report.json, table1.md and the figures. Every process started is
+stopped at the end, on Ctrl-C and when one of them dies.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from arm_sim_node.plant import forward_kinematics
+from arm_sim_node.task import learning_targets, reduced_indices, test_targets
+from qops_node import dataset as demos
+
+from . import figures, report
+from .driver import DriverError, SystemDriver
+from .experiment_config import Config, load_config
+from .launcher import Launcher, NodeDied, NodeSpec, workspace_root
+
+
+class Stage:
+    """Prints a stage's progress (elapsed time every 15 s) and checks the processes."""
+
+    def __init__(self, name: str, launch: Launcher):
+        self.name, self.launch, self.t0, self.last = name, launch, time.monotonic(), 0.0
+
+    def __enter__(self) -> 'Stage':
+        print(f"[experiment] {self.name} ...", flush=True)
+        return self
+
+    def check(self) -> None:
+        self.launch.check()
+        el = time.monotonic() - self.t0
+        if el - self.last >= 15.0:
+            self.last = el
+            print(f"[experiment]   {self.name}: {el:.0f} s", flush=True)
+
+    @property
+    def elapsed(self) -> float:
+        return time.monotonic() - self.t0
+
+    def __exit__(self, exc_type, *_) -> None:
+        if exc_type is None:
+            print(f"[experiment] {self.name}: done in {self.elapsed:.1f} s", flush=True)
+
+
+class Pipeline:
+    def __init__(self, cfg: Config, out: Path, launch: Launcher, drv: SystemDriver):
+        self.cfg, self.out, self.launch, self.drv = cfg, out, launch, drv
+        self.e = cfg.experiment
+        self.cache = out / 'cache'
+        self.cache.mkdir(parents=True, exist_ok=True)
+        self.timeout = self.e.stage_timeout_s
+        self.timings: dict[str, float] = {}
+
+    def remember(self, output: Path, timings: dict) -> None:
+        """Mark a stage output complete, with its timings (sidecar JSON)."""
+        self.timings.update(timings)
+        output.with_suffix('.json').write_text(json.dumps(timings))
+
+    def recall(self, output: Path) -> bool:
+        """True (and its timings restored) if a stage output is cached and complete."""
+        side = output.with_suffix('.json')
+        if not (output.exists() and side.exists()):
+            return False
+        self.timings.update(json.loads(side.read_text()))
+        print(f"[experiment] cached: {output.name}", flush=True)
+        return True
+        self.test = test_targets()
+        self.learning = learning_targets(self.e.learning_seed)
+
+    # -- processes
+    def start_nodes(self) -> None:
+        pf = [str(self.cfg.path)]
+        for k in range(self.e.workers):
+            ns = f'/w{k}'
+            self.launch.start(NodeSpec('arm_sim_node', 'arm_sim', namespace=ns, params_files=pf,
+                                       parameters={'mode': 'lockstep'}))
+            self.launch.start(NodeSpec('xcsf_policy_node', 'xcsf_policy', namespace=ns,
+                                       params_files=pf))
+        self.launch.start(NodeSpec('qops_node', 'qops', namespace='/w0', params_files=pf,
+                                   parameters={'start_active': False}))
+        self.launch.start(NodeSpec('ceps_node', 'ceps', params_files=pf,
+                                   parameters={'workers': [f'/w{k}' for k in range(self.e.workers)]}))
+
+    def control(self, who: str) -> None:
+        """Make `who` ('qops' or 'xcsf_policy') the only active controller of /w0."""
+        other = 'xcsf_policy' if who == 'qops' else 'qops'
+        self.drv.set_bool(f'/w0/{other}/active', False)
+        self.drv.set_bool(f'/w0/{who}/active', True)
+
+    # -- stages
+    def demonstrations(self, which: str) -> tuple[Path, demos.Dataset]:
+        q = self.cfg.node('qops')
+        key = self.cfg.key(f'demos_{which}', q, self.cfg.node('arm_sim').get('noise_std', 0.02),
+                           self.e.learning_seed, self.e.demo_seed)
+        path = self.cache / f'{key}.npz'
+        if not self.recall(path):
+            with Stage(f'QOPS demonstrations ({which} targets)', self.launch) as st:
+                self.control('qops')
+                self.drv.set_parameters('/w0/qops', {
+                    'target_set': which, 'learning_seed': self.e.learning_seed,
+                    'record_seed': self.e.demo_seed, 'dataset_file': str(path)})
+                info = self.drv.trigger('/w0/qops/record_demonstrations', self.timeout, st.check)
+                wall = info.get('wall_s', st.elapsed)
+                self.remember(path, {f'qops_{which}_s': wall,
+                                     f'qops_{which}_per_trajectory': wall / max(1, info.get('episodes', 1))})
+        return path, demos.load(path)
+
+    def train_xcsf(self, demo_path: Path) -> Path:
+        x = self.cfg.node('xcsf_policy')
+        key = self.cfg.key('xcsf', x, demo_path.name)
+        path = self.cache / f'{key}.npz'
+        if not self.recall(path):
+            with Stage('XCSF training', self.launch) as st:
+                self.drv.set_parameters('/w0/xcsf_policy', {'dataset_file': str(demo_path),
+                                                           'population_file': str(path)})
+                progress, sub = self.drv.subscribe_json('/w0/xcsf_policy/progress')
+                try:
+                    self.drv.trigger('/w0/xcsf_policy/train', 60.0, st.check)
+                    self.drv.spin_until(lambda: progress and ('done' in progress[-1] or
+                                                              'error' in progress[-1]),
+                                        self.timeout, 'XCSF training', period=0.5, check=st.check)
+                finally:
+                    self.drv.node.destroy_subscription(sub)
+                if 'error' in progress[-1]:
+                    raise DriverError(f"XCSF training failed: {progress[-1]['error']}")
+                self.drv.trigger('/w0/xcsf_policy/save', 120.0, st.check)
+                self.remember(path, {'xcsf_train': progress[-1].get('train_s', st.elapsed)})
+        return path
+
+    def evaluate(self, label: str, population: Path) -> dict:
+        """The XCSF policy of `population` on the 121 test targets through /w0's topics."""
+        key = self.cfg.key(f'eval_{label}', str(population.relative_to(self.cache)), self.e.eval_seed,
+                           self.cfg.node('arm_sim').get('noise_std', 0.02))
+        path = self.cache / f'{key}.npz'
+        if not self.recall(path):
+            with Stage(f'{label} policy on the test targets', self.launch) as st:
+                self.drv.set_parameters('/w0/xcsf_policy', {'population_file': str(population),
+                                                           'use_generation': False})
+                self.drv.trigger('/w0/xcsf_policy/load', 120.0, st.check)
+                self.control('xcsf_policy')
+                t0 = time.perf_counter()
+                table, rec = self.drv.run_batch('/w0', self.test.q, self.e.eval_seed,
+                                                record=self.figure_ids(), timeout=self.timeout,
+                                                check=st.check)
+                wall = time.perf_counter() - t0
+                xy = {int(i): forward_kinematics(r[:, 4:6]) for i, r in rec.items()}
+                np.savez(path, J=table[:, 1], reached=table[:, 2] > 0.5, steps=table[:, 3],
+                         wall_s=wall, traj_ids=np.array(sorted(xy)),
+                         **{f'traj_{i}': v for i, v in xy.items()})
+                self.remember(path, {f'{label}_per_trajectory': wall / len(self.test)})
+        z = np.load(path)
+        return {'J': z['J'], 'reached': z['reached'],
+                'traj': {int(i): z[f'traj_{i}'] for i in z['traj_ids']}}
+
+    def run_ceps(self, population: Path) -> tuple[Path, list]:
+        c = self.cfg.node('ceps')
+        key = self.cfg.key('ceps', c, population.name, self.e.workers)
+        out = self.cache / key
+        final = out / 'population_ceps.npz'
+        if not self.recall(final):
+            with Stage('CEPS', self.launch) as st:
+                self.control('xcsf_policy')
+                for k in range(self.e.workers):   # every worker plays sample variants of pop
+                    self.drv.set_parameters(f'/w{k}/xcsf_policy', {
+                        'population_file': str(population), 'use_generation': True})
+                    self.drv.trigger(f'/w{k}/xcsf_policy/load', 120.0, st.check)
+                    self.drv.set_bool(f'/w{k}/xcsf_policy/active', True)
+                self.drv.set_parameters('/ceps', {'population_file': str(population),
+                                                  'output_dir': str(out)})
+                self.drv.trigger('/ceps/start', 60.0, st.check)
+                status = {}
+                self.drv.spin_until(lambda: self._ceps_done(status), self.timeout,
+                                    'CEPS to finish', period=1.0, check=st.check)
+                if status.get('state') != 'done':
+                    raise DriverError(f"CEPS failed: {status}")
+                summary = json.loads((out / 'summary.json').read_text())
+                self.remember(final, {'ceps_total': summary.get('seconds', st.elapsed)})
+        summary = json.loads((out / 'summary.json').read_text())
+        curve = summary.get('curve', {})
+        history = [{'best_J': b, 'mean_J': m} for b, m in zip(curve.get('best_J', []),
+                                                              curve.get('mean_J', []))]
+        return final, history
+
+    def _ceps_done(self, status: dict) -> bool:
+        s = self.drv.trigger('/ceps/status', 30.0)
+        status.clear()
+        status.update(s)
+        return s.get('state') in ('done', 'failed', 'stopped')
+
+    def figure_ids(self) -> list[int]:
+        n = self.e.figure_targets
+        return np.linspace(0, len(self.test) - 1, n).round().astype(int).tolist() if n else []
+
+
+def trajectories(ds: demos.Dataset, ids) -> list[dict]:
+    out = []
+    for i in ids:
+        s = ds.states[ds.episode == i]
+        out.append({'xy': forward_kinematics(s[:, 2:4]).tolist(), 'target': ds.target_xy[i].tolist(),
+                    'reached': bool(ds.reached[i])})
+    return out
+
+
+def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Path:
+    """Run every stage (cached ones are skipped); returns results/<name>/report.json."""
+    out = (results_dir or workspace_root() / 'results') / cfg.experiment.name
+    if fresh and (out / 'cache').exists():
+        shutil.rmtree(out / 'cache')
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.monotonic()
+    with Launcher(out / 'logs', echo=True) as launch, SystemDriver('experiment') as drv:
+        p = Pipeline(cfg, out, launch, drv)
+        p.start_nodes()
+        learn_path, learn_ds = p.demonstrations('learning')
+        _, test_ds = p.demonstrations('test')
+        pop = p.train_xcsf(learn_path)
+        xcsf = p.evaluate('xcsf', pop)
+        per_target = {'qops': {'J': test_ds.J, 'reached': test_ds.reached}, 'xcsf': xcsf}
+        history = []
+        if cfg.experiment.run_ceps:
+            final, history = p.run_ceps(pop)
+            per_target['ceps'] = p.evaluate('ceps', final)
+    ids = p.figure_ids()
+    rep = report.build_report(
+        config={'file': str(cfg.path), 'experiment': cfg.experiment.__dict__, 'nodes': cfg.nodes},
+        targets={'test_xy': p.test.xy, 'learning_xy': p.learning.xy},
+        per_target=per_target,
+        timings={'qops_plan_per_trajectory': p.timings.get('qops_test_per_trajectory'),
+                 'xcsf_train': p.timings.get('xcsf_train'),
+                 'xcsf_per_trajectory': p.timings.get('xcsf_per_trajectory'),
+                 'ceps_total': p.timings.get('ceps_total')},
+        reduced=reduced_indices(p.test).tolist(),
+        extra={'trajectories': {
+            'qops_learning': trajectories(learn_ds, range(len(learn_ds.J))),
+            'qops_test': trajectories(test_ds, ids),
+            'xcsf_test': [{'xy': xcsf['traj'][i].tolist(), 'target': p.test.xy[i].tolist(),
+                           'reached': bool(xcsf['reached'][i])} for i in ids if i in xcsf['traj']]},
+            'ceps_history': history,
+            'timings_extra_s': {**p.timings, 'experiment_wall': time.monotonic() - t_start}})
+    path = report.write_report(rep, out)
+    figures.draw_all(rep, out)
+    print((out / 'table1.md').read_text())
+    print(f"[experiment] wrote {path} and figures in {out}", flush=True)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--config', default='ros_ws/config/default.yaml', help='ROS parameter YAML')
+    ap.add_argument('--name', default=None, help='results/<name>/ (default: experiment.name)')
+    ap.add_argument('--fresh', action='store_true', help='ignore cached stage outputs')
+    ap.add_argument('--results-dir', type=Path, default=None, help='parent of <name>/ (default: results/)')
+    args = ap.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.name)
+        run(cfg, args.fresh, args.results_dir)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"experiment: {e}", file=sys.stderr)
+        return 2
+    except (NodeDied, DriverError) as e:
+        print(f"experiment failed: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("experiment interrupted: every node stopped", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""The whole pipeline, tiny: every node its own process, report.json by the schema, figures."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from ceps_node import report
+from ceps_node.experiment_config import load_config
+
+TINY = """
+experiment:
+  ros__parameters:
+    name: tiny
+    workers: 2
+    figure_targets: 4
+    stage_timeout_s: 900.0
+/**/arm_sim:
+  ros__parameters:
+    mode: lockstep
+    noise_std: 0.02
+    horizon: 600
+/**/qops:
+  ros__parameters:
+    horizon: 600
+    durations: [90, 150, 240]
+/**/xcsf_policy:
+  ros__parameters:
+    start_active: false
+    train_iterations: 3000
+    train_max_size: 300
+    progress_every: 1000
+/**/ceps:
+  ros__parameters:
+    T: 2
+    N: 3
+    M: 121
+    rho: 0.34
+    H: 600
+"""
+
+
+def test_config_errors_are_clear(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(TINY.replace('workers: 2', 'workers: 0'))
+    with pytest.raises(ValueError, match='workers'):
+        load_config(bad)
+    bad.write_text(TINY.replace('figure_targets', 'figure_target'))
+    with pytest.raises(ValueError, match='unknown experiment settings'):
+        load_config(bad)
+    with pytest.raises(ValueError, match='not found'):
+        load_config(tmp_path / 'missing.yaml')
+    rc = subprocess.run([sys.executable, '-m', 'ceps_node.experiment', '--config', str(tmp_path / 'x.yaml')],
+                        capture_output=True, text=True, timeout=60)
+    assert rc.returncode == 2 and 'not found' in rc.stderr
+
+
+def test_tiny_pipeline_writes_a_valid_report(tmp_path):
+    cfg = tmp_path / 'tiny.yaml'
+    cfg.write_text(TINY)
+    cmd = [sys.executable, '-m', 'ceps_node.experiment', '--config', str(cfg), '--results-dir', str(tmp_path)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    out = tmp_path / 'tiny'
+    rep = json.loads((out / 'report.json').read_text())
+    report.validate_report(rep)
+    assert rep['table1']['qops']['full']['reached'] > 0.9
+    for row in ('qops', 'xcsf', 'ceps'):
+        assert len(rep['per_target'][row]) == 121
+    assert len(rep['ceps_history']) == 2
+    assert all(rep['timings_s'][k] is not None and rep['timings_s'][k] > 0 for k in rep['timings_s'])
+    for name in ('table1.md', 'fig4_workspace.png', 'fig5_trajectories.png', 'fig6_performance.png',
+                 'ceps_curve.png'):
+        assert (out / name).stat().st_size > 0
+    assert 'stopped 6 nodes' in run.stderr
+    # a rerun finds every stage in the cache and does no stage again
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.stdout.count('cached:') == 6 and ' ...' not in again.stdout
