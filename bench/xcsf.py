@@ -27,6 +27,7 @@ TARGETS = {
     'xcsf_rmse': '<= 1.1 x xcsf_rmse_preen on each function',
     'xcsf_predict_p99_ms': '< 0.2 ms (single state)',
     'xcsf_ceps_step_s': 'time per step of 12,100 states x 100 theta variants',
+    'xcsf_policy_paper': 'reduced set >= 99% of QOPS; full set far above 12% of QOPS',
 }
 
 
@@ -44,16 +45,24 @@ def sine_in_sine(rng, n):
     return 2 * P - 1, y[:, None]
 
 
-def demonstrations():
-    """(X_train, Y_train, X_test, Y_test) normalised states -> activations, or None."""
-    from xcsf_policy_node.policy import normalise_states
+def demo_files():
+    """(learning, test) demonstration files, or None."""
     for d in DEMOS:
         lf, tf = d / 'demos_learning.npz', d / 'demos_test.npz'
         if lf.is_file() and tf.is_file():
-            from qops_node.dataset import load
-            L, T = load(lf), load(tf)
-            return (normalise_states(L.states), L.actions, normalise_states(T.states), T.actions)
+            return lf, tf
     return None
+
+
+def demonstrations():
+    """(X_train, Y_train, X_test, Y_test) normalised states -> activations, or None."""
+    from xcsf_policy_node.policy import normalise_states
+    files = demo_files()
+    if files is None:
+        return None
+    from qops_node.dataset import load
+    L, T = load(files[0]), load(files[1])
+    return (normalise_states(L.states), L.actions, normalise_states(T.states), T.actions)
 
 
 def ensure_preen():
@@ -143,25 +152,56 @@ def run() -> dict:
     return res
 
 
-def policy_figures() -> dict:
-    """Single-state latency and one CEPS batch step on a 6-D population (demonstrations if
-    available, else a synthetic 6-D smooth map), N = 6400."""
-    from xcsf_policy_node.config import XCSFConfig
+def policy_table(model, demos_test) -> dict:
+    """The XCSF policy on the 121 test targets (noise seed 0) beside QOPS's demonstrations
+    of the same targets: mean, sd, reached on the full and reduced sets, %QOPS."""
+    from arm_sim_node.episodes import run_episodes
+    from arm_sim_node.task import reduced_indices, test_targets
     from xcsf_policy_node.policy import XCSFPolicy
+    tg = test_targets()
+    red = reduced_indices(tg)
+    t0 = time.perf_counter()
+    r = run_episodes(XCSFPolicy(model), tg.q, seed=0)
+    out = {'full': r.summary(), 'reduced': r.summary(red),
+           'episodes_s': time.perf_counter() - t0}
+    if demos_test is not None and np.allclose(demos_test.target_q, tg.q):
+        J = demos_test.J
+        out['qops_full'], out['qops_reduced'] = float(J.mean()), float(J[red].mean())
+        out['pct_qops_full'] = out['full']['mean'] / out['qops_full']
+        out['pct_qops_reduced'] = out['reduced']['mean'] / out['qops_reduced']
+    return out
+
+
+def policy_figures() -> dict:
+    """Single-state latency and one CEPS batch step (N = 6400), on the population trained
+    with the paper preset on the learning demonstrations (else a synthetic 6-D map); with
+    demonstrations also the policy's scores on the test targets (paper preset and a tuned
+    epsilon0)."""
+    from xcsf_policy_node.config import paper
+    from xcsf_policy_node.policy import XCSFPolicy, normalise_states
     from xcsf_policy_node.xcsf import XCSF
     from arm_sim_node.task import test_targets
     rng = np.random.default_rng(3)
-    demos = demonstrations()
-    if demos is not None:
-        X, Y = demos[0], demos[1]
+    res = {}
+    files = demo_files()
+    if files is not None:
+        from qops_node.dataset import load
+        L, T = load(files[0]), load(files[1])
+        X, Y = normalise_states(L.states), L.actions
     else:
         X = rng.uniform(-1, 1, (20_000, 6))
         Y = 0.5 + 0.4 * np.sin(X @ rng.normal(size=(6, 6)))
-    model = XCSF(6, 6, XCSFConfig(max_size=N)).fit(X, Y, rng=0)
+    t0 = time.perf_counter()
+    model = XCSF(6, 6, paper()).fit(X, Y, rng=0)
+    res['xcsf_policy_train_s'] = time.perf_counter() - t0
+    if files is not None:
+        res['xcsf_policy_paper'] = policy_table(model, T)
+        tuned = XCSF(6, 6, paper().replace(epsilon0=0.0005)).fit(X, Y, rng=0)
+        res['xcsf_policy_eps0_0.0005'] = policy_table(tuned, T)
     pol = XCSFPolicy(model)
     s = np.concatenate([[1.0, 1.0], [0.5, 0.59, 0.0, 0.0]])[None]
     lat = []
-    for _ in range(2000):
+    for _ in range(3000):
         t0 = time.perf_counter()
         pol.actions(s)
         lat.append(time.perf_counter() - t0)
@@ -179,6 +219,8 @@ def policy_figures() -> dict:
     for _ in range(reps):
         vpol(S, np.arange(B))
     step = (time.perf_counter() - t0) / reps
-    return {'xcsf_predict_p99_ms': float(np.percentile(lat, 99) * 1e3),
-            'xcsf_ceps_step_s': step, 'xcsf_policy_population': model.pop.size,
-            'xcsf_policy_data': 'demonstrations' if demos is not None else 'synthetic 6-D'}
+    res.update({'xcsf_predict_p50_ms': float(np.percentile(lat, 50) * 1e3),
+                'xcsf_predict_p99_ms': float(np.percentile(lat, 99) * 1e3),
+                'xcsf_ceps_step_s': step, 'xcsf_policy_population': model.pop.size,
+                'xcsf_policy_data': 'demonstrations' if files is not None else 'synthetic 6-D'})
+    return res
