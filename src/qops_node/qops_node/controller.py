@@ -25,9 +25,12 @@ assert RESULT_FIELDS == ('episode', 'J', 'reached', 'steps', 'final_distance')
 
 
 class ArmController:
-    """One arm, one goal. `update(x, stamp)` returns ('command', u (6,)), ('plan', reason)
-    when a (re)plan from x is needed, ('wait', reason) before a plan's start time, or
-    ('idle', reason) (no goal, or goal reached)."""
+    """One arm, one goal. `update(x, stamp)` -> (u (6,) or None, replan reason or None).
+
+    u is the feedback law of the current plan at the state's time index (after its last
+    step: a terminal holding law around its final state); None means send nothing (no
+    goal, goal reached, or no plan yet: the arm holds its last command). A plan made
+    ahead of a running arm takes over at its start time (`set_plan`)."""
 
     def __init__(self, replan_deviation: float = 0.3, params: ArmParams = DEFAULT,
                  task: TaskParams = TASK):
@@ -37,60 +40,78 @@ class ArmController:
         self.goal_xy: np.ndarray | None = None
         self.plan: Plans | None = None
         self.t0 = 0.0
+        self.next: tuple[Plans, float] | None = None
         self.reached = False
         self.last_x: np.ndarray | None = None
+        self.last_stamp = -np.inf
 
     def set_goal(self, x: float, y: float) -> np.ndarray:
         """New goal [m] (validated reachable in the joint box); returns its q* (2,)."""
         q = targets_from_xy([[x, y]], self.params).q[0]
-        self.goal_xy, self.plan, self.reached = np.array([x, y], float), None, False
+        self.goal_xy, self.plan, self.next, self.reached = np.array([x, y], float), None, None, False
         return q
 
     def set_plan(self, plan: Plans, stamp: float) -> None:
-        """Plan (of one target) that starts from the state measured at `stamp` [s]."""
-        self.plan, self.t0 = plan, float(stamp)
+        """Plan (of one target) from the state at time `stamp` [s] (measured, or predicted
+        ahead); it replaces the current plan from that time on."""
+        if self.plan is None or stamp <= self.last_stamp:
+            self.plan, self.t0, self.next = plan, float(stamp), None
+        else:
+            self.next = (plan, float(stamp))
 
-    def predict(self, x: np.ndarray, u_hold: np.ndarray, steps: int) -> np.ndarray:
-        """State (4,) after `steps` deterministic plant steps holding u_hold (6,)."""
-        xs = np.asarray(x, dtype=float)[None]
-        u = np.asarray(u_hold, dtype=float)[None]
-        for _ in range(int(steps)):   # a loop in time (one arm), not over a batch
-            xs = step(xs, u, 0.0, self.params)
-        return xs[0]
+    def command(self, x: np.ndarray, t: int) -> np.ndarray | None:
+        """Feedback law of the current plan at step t (None before it starts / no plan)."""
+        if self.plan is None or t < 0:
+            return None
+        P, N = self.plan, int(self.plan.N[0])
+        h, ref = (t, P.X[0, t]) if t < N else (N - 1, P.X[0, N])
+        return feedback_command(P.U[0, h][None], P.K[0, h][None], ref[None], x[None])[0]
+
+    def predict(self, x: np.ndarray, stamp: float, steps: int, u_hold: np.ndarray) -> np.ndarray:
+        """State (4,) `steps` deterministic plant steps after (x, stamp) under the current
+        plan's law (or u_hold (6,) where it gives none)."""
+        xs = np.asarray(x, dtype=float)
+        t = int(round((stamp - self.t0) / self.params.dt))
+        for k in range(int(steps)):   # a loop in time (one arm), not over a batch
+            u = self.command(xs, t + k)
+            u = u_hold if u is None else u
+            xs = step(xs[None], np.asarray(u, dtype=float)[None], 0.0, self.params)[0]
+        return xs
 
     def distance(self, x: np.ndarray) -> float:
         return float(np.linalg.norm(forward_kinematics(x[:2], self.params) - self.goal_xy))
 
-    def update(self, x: np.ndarray, stamp: float) -> tuple[str, object]:
+    def update(self, x: np.ndarray, stamp: float) -> tuple[np.ndarray | None, str | None]:
         x = np.asarray(x, dtype=float)
         # a reset: the arm is suddenly (nearly) at rest in the start posture, having been
         # elsewhere at the previous state (a real-time arm may have moved a few steps since)
         jumped = bool(self.last_x is not None
                       and np.max(np.abs(x[:2] - self.q_start)) < 0.01 and np.max(np.abs(x[2:])) < 1.0
                       and np.max(np.abs(self.last_x[:2] - self.q_start)) > 0.05)
-        self.last_x = x
+        self.last_x, self.last_stamp = x, float(stamp)
         if self.goal_xy is None:
-            return 'idle', 'no goal'
+            return None, None
         if jumped:   # the arm was reset: start over from here
-            self.reached, self.plan = False, None
+            self.reached, self.plan, self.next = False, None, None
         if self.reached:
-            return 'idle', 'goal reached'
+            return None, None
         if self.distance(x) <= self.task.reach_radius:
             self.reached = True
-            return 'idle', 'goal reached'
+            return None, None
+        if self.next is not None and stamp >= self.next[1] - 0.5 * self.params.dt:
+            (self.plan, self.t0), self.next = self.next, None
         if self.plan is None:
-            return 'plan', 'new goal or reset'
+            return None, 'new goal or reset'
         t = int(round((stamp - self.t0) / self.params.dt))
-        if t < 0:   # real time: a plan made ahead of the arm, from its predicted state
-            return 'wait', 'plan starts later'
+        u = self.command(x, t)
         if t >= int(self.plan.N[0]):
-            return 'plan', 'plan ended before reaching'
-        ref = self.plan.X[0, t]
-        if np.max(np.abs(x[:2] - ref[:2])) > self.replan_deviation:
-            return 'plan', (f'deviation from the plan > {self.replan_deviation} rad at step {t}: '
-                            f'q {np.round(x[:2], 3).tolist()} vs {np.round(ref[:2], 3).tolist()}')
-        u = feedback_command(self.plan.U[0, t][None], self.plan.K[0, t][None], ref[None], x[None])
-        return 'command', u[0]
+            return u, 'plan ended before reaching'
+        if t >= 0:
+            ref = self.plan.X[0, t]
+            if np.max(np.abs(x[:2] - ref[:2])) > self.replan_deviation:
+                return u, (f'deviation from the plan > {self.replan_deviation} rad at step {t}: '
+                           f'q {np.round(x[:2], 3).tolist()} vs {np.round(ref[:2], 3).tolist()}')
+        return u, None
 
 
 class BatchController:

@@ -147,26 +147,26 @@ class Qops(Node):
 
     def control(self, x: np.ndarray, stamp: float, t_in: float | None = None) -> None:
         with self.lock:
-            kind, val = self.arm.update(x, stamp)
-            if kind == 'plan' and not self.planning:
+            u, why = self.arm.update(x, stamp)
+            if why is not None and not self.planning and self.arm.next is None:
                 self.planning = True
                 # real time: plan from where the arm will be when the plan is ready
                 rt = self.p['sim_mode'] == 'realtime' or (self.p['sim_mode'] == 'auto'
                                                            and self.free_running)
                 lead = int(round(self.plan_delay / 0.002)) if rt else 0
                 hold = self.u_last if time.monotonic() - self.t_cmd < 0.2 else np.zeros(6)
-                x0 = self.arm.predict(x, hold, lead) if lead else x
-                self.arm_pool.submit(self._plan_arm, x0, stamp + lead * 0.002, val)
-        if kind in ('wait', 'idle'):
-            self.count[kind + ('s' if kind == 'wait' else '')] += 1
-        if kind == 'command':
-            m = Float64MultiArray()
-            m.data = array.array('d', val.tobytes())
-            self.pub_u.publish(m)
-            self.u_last, self.t_cmd = val, time.monotonic()
-            self.count['commands'] += 1
-            if t_in is not None:
-                self.latency.append(time.perf_counter() - t_in)
+                x0 = self.arm.predict(x, stamp, lead, hold) if lead else x
+                self.arm_pool.submit(self._plan_arm, x0, stamp + lead * 0.002, why)
+        if u is None:
+            self.count['waits' if why else 'idle'] += 1
+            return
+        m = Float64MultiArray()
+        m.data = array.array('d', u.tobytes())
+        self.pub_u.publish(m)
+        self.u_last, self.t_cmd = u, time.monotonic()
+        self.count['commands'] += 1
+        if t_in is not None:
+            self.latency.append(time.perf_counter() - t_in)
 
     def _warm_up(self) -> None:
         """Load the compiled kernels before the first goal (seconds in a fresh process)."""

@@ -33,7 +33,8 @@ class Client(Node):
         self.create_subscription(String, 'arm/episode', self._on_episode, 10)
         self.create_subscription(Float64MultiArray, 'arm/batch/result', self._on_result, 10)
         self.create_subscription(Float64MultiArray, 'arm/muscle_activation', self._on_cmd, 100)
-        self.srv = {n: self.create_client(Trigger, f'arm_sim/{n}') for n in ('reset', 'stats')}
+        self.srv = {'reset': self.create_client(Trigger, 'arm_sim/reset'),
+                    'sim_stats': self.create_client(Trigger, 'arm_sim/stats')}
         for n in ('plan_targets', 'record_demonstrations', 'stats'):
             self.srv[n] = self.create_client(Trigger, f'qops/{n}')
         self.srv['active'] = self.create_client(SetBool, 'qops/active')
