@@ -144,3 +144,29 @@ def test_policy_normalisation_and_callable():
     Uv = vpol(S, np.arange(100))
     ref = m.predict_variants(normalise_states(S), np.arange(100) % 3, thetas)
     np.testing.assert_allclose(Uv, np.clip(ref, 0, 1), atol=1e-12)
+
+
+def test_six_input_paths_agree_with_numpy_reference():
+    """6-D: matrix-product batch path, single-state quadratic-form path and a numpy
+    reference of Eq. (2) (exact distances) give the same predictions and coverage."""
+    from xcsf_policy_node.conditions import MATCH_ACTIVITY, activity
+    rng = np.random.default_rng(6)
+    Z = rng.uniform(-1, 1, (3000, 6))
+    Y = 0.5 + 0.3 * np.tanh(Z[:, :6] - Z[:, ::-1])
+    m = XCSF(6, 6, XCSFConfig(max_size=300)).fit(Z, Y, iterations=4000, rng=0)
+    Xq = np.concatenate([rng.uniform(-1, 1, (300, 6)), rng.uniform(-4, 4, (100, 6))])
+    Yb, cb = m.predict(Xq)
+    one = [m.predict(Xq[b:b + 1]) for b in range(40)]
+    np.testing.assert_allclose(np.concatenate([o[0] for o in one]), Yb[:40], atol=1e-12)
+    np.testing.assert_array_equal(np.concatenate([o[1] for o in one]), cb[:40])
+    p = m.pop
+    match = activity(Xq, p.view('center'), p.view('inv')) > MATCH_ACTIVITY      # (B, C)
+    Xt = np.concatenate([np.ones((len(Xq), 1)), Xq], 1)
+    pred = np.einsum('bj,cjm->bcm', Xt, p.view('W'))
+    w = match * p.view('fit')
+    with np.errstate(invalid='ignore'):
+        ref = np.where(w.sum(1, keepdims=True) > 0,
+                       np.einsum('bc,bcm->bm', w, pred) / w.sum(1, keepdims=True), 0.0)
+    np.testing.assert_array_equal(cb, match.any(1))
+    assert 0.5 < cb.mean() < 1.0
+    np.testing.assert_allclose(Yb, ref, atol=1e-10)

@@ -19,7 +19,7 @@ from .predictions import extend, predict, reset_gain, rls_update
 
 SERIAL_BELOW = 64
 """Batches smaller than this are predicted on one thread."""
-GEMM_FROM = 128
+GEMM_FROM = 32
 """In more than 2 inputs, batches from this size are predicted as matrix products."""
 GRID_CELLS = 32
 """Cells per axis of the grid index over the first (up to 2) inputs used by predict."""
