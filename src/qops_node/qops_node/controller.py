@@ -28,7 +28,8 @@ class ArmController:
     """One arm, one goal. `update(x, stamp)` -> (u (6,) or None, replan reason or None).
 
     u is the feedback law of the current plan at the state's time index (after its last
-    step: a terminal holding law around its final state); None means send nothing (no
+    step: a terminal holding law around its final state; zero activation where the arm
+    is more than replan_deviation off the plan, until a new plan comes); None: send nothing (no
     goal, goal reached, or no plan yet: the arm holds its last command). A plan made
     ahead of a running arm takes over at its start time (`set_plan`)."""
 
@@ -42,6 +43,8 @@ class ArmController:
         self.t0 = 0.0
         self.next: tuple[Plans, float] | None = None
         self.reached = False
+        self.epoch = 0
+        """Incremented by a new goal or a reset: plans of an older epoch are stale."""
         self.last_x: np.ndarray | None = None
         self.last_stamp = -np.inf
 
@@ -49,6 +52,7 @@ class ArmController:
         """New goal [m] (validated reachable in the joint box); returns its q* (2,)."""
         q = targets_from_xy([[x, y]], self.params).q[0]
         self.goal_xy, self.plan, self.next, self.reached = np.array([x, y], float), None, None, False
+        self.epoch += 1
         return q
 
     def set_plan(self, plan: Plans, stamp: float) -> None:
@@ -65,6 +69,8 @@ class ArmController:
             return None
         P, N = self.plan, int(self.plan.N[0])
         h, ref = (t, P.X[0, t]) if t < N else (N - 1, P.X[0, N])
+        if np.max(np.abs(x[:2] - ref[:2])) > self.replan_deviation:
+            return np.zeros(6)   # far off the plan its (stiff) gains saturate: relax instead
         return feedback_command(P.U[0, h][None], P.K[0, h][None], ref[None], x[None])[0]
 
     def predict(self, x: np.ndarray, stamp: float, steps: int, u_hold: np.ndarray) -> np.ndarray:
@@ -93,6 +99,7 @@ class ArmController:
             return None, None
         if jumped:   # the arm was reset: start over from here
             self.reached, self.plan, self.next = False, None, None
+            self.epoch += 1
         if self.reached:
             return None, None
         if self.distance(x) <= self.task.reach_radius:

@@ -146,17 +146,20 @@ class Qops(Node):
             self.control(x, stamp, t_in)
 
     def control(self, x: np.ndarray, stamp: float, t_in: float | None = None) -> None:
+        rt = self.p['sim_mode'] == 'realtime' or (self.p['sim_mode'] == 'auto'
+                                                   and self.free_running)
         with self.lock:
             u, why = self.arm.update(x, stamp)
             if why is not None and not self.planning and self.arm.next is None:
                 self.planning = True
-                # real time: plan from where the arm will be when the plan is ready
-                rt = self.p['sim_mode'] == 'realtime' or (self.p['sim_mode'] == 'auto'
-                                                           and self.free_running)
+                # real time: plan from where the arm will be when the plan is ready (it
+                # follows the current plan's law meanwhile, or relaxes: zero activation)
                 lead = int(round(self.plan_delay / 0.002)) if rt else 0
-                hold = self.u_last if time.monotonic() - self.t_cmd < 0.2 else np.zeros(6)
-                x0 = self.arm.predict(x, stamp, lead, hold) if lead else x
-                self.arm_pool.submit(self._plan_arm, x0, stamp + lead * 0.002, why)
+                x0 = self.arm.predict(x, stamp, lead, np.zeros(6)) if lead else x
+                self.arm_pool.submit(self._plan_arm, x0, stamp + lead * 0.002, why,
+                                     self.arm.epoch)
+        if u is None and why is not None and rt:
+            u = np.zeros(6)   # a running arm waiting for its plan: relax, do not hold
         if u is None:
             self.count['waits' if why else 'idle'] += 1
             return
@@ -174,7 +177,7 @@ class Qops(Node):
         plan(np.array([[0.0, 0.45]]), settings=self.settings, durations=(5,))
         self.get_logger().info(f"planner kernels ready in {time.perf_counter() - t0:.1f} s")
 
-    def _plan_arm(self, x: np.ndarray, stamp: float, why: str) -> None:
+    def _plan_arm(self, x: np.ndarray, stamp: float, why: str, epoch: int) -> None:
         try:
             goal = self.arm.goal_xy
             t0 = time.perf_counter()
@@ -188,8 +191,8 @@ class Qops(Node):
                 self.get_logger().warning(f"{msg}; the plan does not reach: {p.reasons[0]}")
             else:
                 self.get_logger().info(f"{msg}, predicted J={p.J[0]:.2f}")
-            with self.lock:
-                if self.arm.goal_xy is goal:
+            with self.lock:   # not if the goal changed or the arm was reset meanwhile
+                if self.arm.epoch == epoch:
                     self.arm.set_plan(p, stamp)
         except Exception as e:  # a failed plan must not kill the worker
             self.count['plan_failures'] += 1
