@@ -175,30 +175,37 @@ def features(X: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def predict_quad_serial(Phi, X, variant, coef, fit, Wtab, x0, out, covered):
-    """Eq. (2) over all classifiers with the quadratic-form match test (small batches)."""
+def predict_quad_serial(Phi, X, variant, coefT, fit, Wtab, x0, out, covered):
+    """Eq. (2) over all classifiers with the quadratic-form match test (small batches);
+    coefT (F, C): d^2 of all classifiers accumulates feature by feature (SIMD over C)."""
     B, F = Phi.shape
+    C = coefT.shape[1]
     n, m = X.shape[1], out.shape[1]
     stride = (n + 1) * m
+    d2 = np.empty(C)
     for b in range(B):
         k = variant[b]
+        d2[:] = 0.0
+        for f in range(F):
+            pf = Phi[b, f]
+            for i in range(C):
+                d2[i] += coefT[f, i] * pf
         for o in range(m):
             out[b, o] = 0.0
         fsum = 0.0
-        for i in range(coef.shape[0]):
-            d2 = 0.0
-            for f in range(F):
-                d2 += coef[i, f] * Phi[b, f]
-            if d2 >= 1.0:
+        for i in range(C):
+            if d2[i] >= 1.0:
                 continue
             fi = fit[i]
             fsum += fi
             base = i * stride
             for o in range(m):
-                v = x0 * Wtab[k, base + o]
-                for j in range(n):
-                    v += Wtab[k, base + (j + 1) * m + o] * X[b, j]
-                out[b, o] += fi * v
+                out[b, o] += fi * x0 * Wtab[k, base + o]
+            for j in range(n):
+                xj = fi * X[b, j]
+                row = base + (j + 1) * m
+                for o in range(m):
+                    out[b, o] += xj * Wtab[k, row + o]
         covered[b] = fsum > 0.0
         if fsum > 0.0:
             for o in range(m):

@@ -187,12 +187,12 @@ class XCSF:
         center, inv, hw, fit = self._tables()
         x0 = self.config.prediction_offset
         if self.n_in > 2:   # boxes prune little in higher dimensions: quadratic forms
-            coef = self._quad()
+            coefT = self._quad()
             if B >= GEMM_FROM:
-                return bp.predict_gemm(bp.features(X), X, variant, coef.T, fit, Wtab, x0,
+                return bp.predict_gemm(bp.features(X), X, variant, coefT, fit, Wtab, x0,
                                        self.n_out)
             out, covered = np.empty((B, self.n_out)), np.empty(B, np.bool_)
-            bp.predict_quad_serial(bp.features(X), X, variant, coef, fit, Wtab, x0, out,
+            bp.predict_quad_serial(bp.features(X), X, variant, coefT, fit, Wtab, x0, out,
                                    covered)
             return out, covered
         group, off, idx = self._groups(X, groups)
@@ -204,11 +204,12 @@ class XCSF:
         return out, covered
 
     def _quad(self) -> np.ndarray:
-        """Quadratic-form match coefficients (size, F), cached until the population learns."""
+        """Quadratic-form match coefficients, transposed (F, size), cached until the
+        population learns."""
         key = (self.pop.time, self.pop.size)
         if self._quad_cache is None or self._quad_cache[0] != key:
-            self._quad_cache = (key, bp.quad_coefficients(self.pop.view('center'),
-                                                          self.pop.view('inv')))
+            q = bp.quad_coefficients(self.pop.view('center'), self.pop.view('inv'))
+            self._quad_cache = (key, np.ascontiguousarray(q.T))
         return self._quad_cache[1]
 
     def predict(self, X: np.ndarray, groups: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
