@@ -334,6 +334,8 @@ class Qops(Node):
         return resp
 
     def record(self) -> dict:
+        if not self.active:
+            raise ValueError("qops is inactive: call ~/active true first (one controller only)")
         ts, t0 = self.targets(), time.perf_counter()
         ids = np.arange(len(ts))
         p = plan(ts.xy, settings=self.settings)
