@@ -8,20 +8,26 @@ command tables (batch_protocol.py) from one plan per episode id. `Recorder` coll
 """
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
 
 from arm_sim_node.batch_protocol import COMMAND_FIELDS, RESULT_FIELDS, STATE_FIELDS
-from arm_sim_node.plant import DEFAULT, ArmParams, forward_kinematics, step
+from arm_sim_node.plant import DEFAULT, ArmParams, step
 from arm_sim_node.task import TASK, TargetSet, TaskParams, targets_from_xy
 
 from .dataset import Dataset
-from .execute import FeedbackPolicy, feedback_command
+from .execute import FeedbackPolicy
 from .planner import Plans, PlannerSettings
 
 assert STATE_FIELDS[:2] == ('episode', 't') and COMMAND_FIELDS[:2] == ('episode', 't')
 assert RESULT_FIELDS == ('episode', 'J', 'reached', 'steps', 'final_distance')
+
+
+def _far(x, ref, d: float) -> bool:
+    """A joint angle of x more than d [rad] from ref's."""
+    return abs(x[0] - ref[0]) > d or abs(x[1] - ref[1]) > d
 
 
 class ArmController:
@@ -69,9 +75,10 @@ class ArmController:
             return None
         P, N = self.plan, int(self.plan.N[0])
         h, ref = (t, P.X[0, t]) if t < N else (N - 1, P.X[0, N])
-        if np.max(np.abs(x[:2] - ref[:2])) > self.replan_deviation:
+        if _far(x, ref, self.replan_deviation):
             return np.zeros(6)   # far off the plan its (stiff) gains saturate: relax instead
-        return feedback_command(P.U[0, h][None], P.K[0, h][None], ref[None], x[None])[0]
+        u = P.U[0, h] + P.K[0, h] @ (x - ref)
+        return np.minimum(np.maximum(u, 0.0), 1.0)
 
     def predict(self, x: np.ndarray, stamp: float, steps: int, u_hold: np.ndarray) -> np.ndarray:
         """State (4,) `steps` deterministic plant steps after (x, stamp) under the current
@@ -85,15 +92,20 @@ class ArmController:
         return xs
 
     def distance(self, x: np.ndarray) -> float:
-        return float(np.linalg.norm(forward_kinematics(x[:2], self.params) - self.goal_xy))
+        """End-effector distance to the goal [m] (scalar math: this runs every step)."""
+        l1, l2, q1, q12 = self.params.l1, self.params.l2, float(x[0]), float(x[0] + x[1])
+        return math.hypot(l1 * math.cos(q1) + l2 * math.cos(q12) - self.goal_xy[0],
+                          l1 * math.sin(q1) + l2 * math.sin(q12) - self.goal_xy[1])
 
     def update(self, x: np.ndarray, stamp: float) -> tuple[np.ndarray | None, str | None]:
         x = np.asarray(x, dtype=float)
         # a reset: the arm is suddenly (nearly) at rest in the start posture, having been
         # elsewhere at the previous state (a real-time arm may have moved a few steps since)
-        jumped = bool(self.last_x is not None
-                      and np.max(np.abs(x[:2] - self.q_start)) < 0.01 and np.max(np.abs(x[2:])) < 1.0
-                      and np.max(np.abs(self.last_x[:2] - self.q_start)) > 0.05)
+        qs = self.q_start
+        jumped = (self.last_x is not None
+                  and abs(x[0] - qs[0]) < 0.01 and abs(x[1] - qs[1]) < 0.01
+                  and abs(x[2]) < 1.0 and abs(x[3]) < 1.0
+                  and _far(self.last_x, qs, 0.05))
         self.last_x, self.last_stamp = x, float(stamp)
         if self.goal_xy is None:
             return None, None
@@ -115,7 +127,7 @@ class ArmController:
             return u, 'plan ended before reaching'
         if t >= 0:
             ref = self.plan.X[0, t]
-            if np.max(np.abs(x[:2] - ref[:2])) > self.replan_deviation:
+            if _far(x, ref, self.replan_deviation):
                 return u, (f'deviation from the plan > {self.replan_deviation} rad at step {t}: '
                            f'q {np.round(x[:2], 3).tolist()} vs {np.round(ref[:2], 3).tolist()}')
         return u, None

@@ -59,7 +59,8 @@ class Qops(Node):
         self.free_running, self._cmds_at_state = False, 0   # real-time simulator detected?
         self.u_last, self.t_cmd, self.plan_delay = np.zeros(6), -np.inf, 0.15
         self.arm_pool.submit(self._warm_up)
-        self.latency = deque(maxlen=20000)   # state in -> command out [s]
+        self.latency = deque(maxlen=20000)   # state in -> command out [s], wall clock
+        self.latency_cpu = deque(maxlen=20000)   # the same in this thread's CPU time [s]
         topics, self.services_cb = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              reliability=ReliabilityPolicy.RELIABLE)
@@ -127,7 +128,7 @@ class Qops(Node):
             self.control(*self.latest)
 
     def on_state(self, msg: JointState) -> None:
-        t_in = time.perf_counter()
+        t_in = (time.perf_counter(), time.thread_time())
         x = np.array([*msg.position[:2], *msg.velocity[:2]], dtype=float)
         if x.size != 4 or not np.all(np.isfinite(x)):
             self.count['rejected_states'] += 1
@@ -145,7 +146,7 @@ class Qops(Node):
         if self.active:
             self.control(x, stamp, t_in)
 
-    def control(self, x: np.ndarray, stamp: float, t_in: float | None = None) -> None:
+    def control(self, x: np.ndarray, stamp: float, t_in: tuple | None = None) -> None:
         rt = self.p['sim_mode'] == 'realtime' or (self.p['sim_mode'] == 'auto'
                                                    and self.free_running)
         with self.lock:
@@ -169,7 +170,8 @@ class Qops(Node):
         self.u_last, self.t_cmd = u, time.monotonic()
         self.count['commands'] += 1
         if t_in is not None:
-            self.latency.append(time.perf_counter() - t_in)
+            self.latency.append(time.perf_counter() - t_in[0])
+            self.latency_cpu.append(time.thread_time() - t_in[1])
 
     def _warm_up(self) -> None:
         """Load the compiled kernels before the first goal (seconds in a fresh process)."""
@@ -371,14 +373,14 @@ class Qops(Node):
         return info
 
     def srv_stats(self, req, resp):
-        lat = np.array(self.latency) * 1e3
+        pct = lambda d, q: float(np.percentile(d, q)) if d.size else None  # noqa: E731
+        lat, cpu = np.array(self.latency) * 1e3, np.array(self.latency_cpu) * 1e3
         st = {**self.count, 'active': self.active, 'planning': self.planning,
               'free_running_sim': self.free_running, 'plan_delay_s': round(self.plan_delay, 3),
               'goal': None if self.arm.goal_xy is None else self.arm.goal_xy.tolist(),
               'reached': self.arm.reached, 'batch_groups': len(self.batch.groups),
-              'step_ms': {'n': int(lat.size),
-                          'p50': float(np.percentile(lat, 50)) if lat.size else None,
-                          'p99': float(np.percentile(lat, 99)) if lat.size else None}}
+              'step_ms': {'n': int(lat.size), 'p50': pct(lat, 50), 'p99': pct(lat, 99),
+                          'cpu_p50': pct(cpu, 50), 'cpu_p99': pct(cpu, 99)}}
         resp.success, resp.message = True, json.dumps(st)
         return resp
 
