@@ -51,6 +51,10 @@ class ArmController:
         self.reached = False
         self.epoch = 0
         """Incremented by a new goal or a reset: plans of an older epoch are stale."""
+        self.goal_epoch = 0
+        """Incremented by a new goal only."""
+        self.start_plan: Plans | None = None
+        """Plan of the current goal from the start posture, installed at once on a reset."""
         self.last_x: np.ndarray | None = None
         self.last_stamp = -np.inf
 
@@ -59,7 +63,14 @@ class ArmController:
         q = targets_from_xy([[x, y]], self.params).q[0]
         self.goal_xy, self.plan, self.next, self.reached = np.array([x, y], float), None, None, False
         self.epoch += 1
+        self.goal_epoch += 1
+        self.start_plan = None
         return q
+
+    def set_start_plan(self, plan: Plans, goal_epoch: int) -> None:
+        """Plan from the start posture for the goal of `goal_epoch` (ignored if stale)."""
+        if goal_epoch == self.goal_epoch:
+            self.start_plan = plan
 
     def set_plan(self, plan: Plans, stamp: float) -> None:
         """Plan (of one target) from the state at time `stamp` [s] (measured, or predicted
@@ -112,6 +123,8 @@ class ArmController:
         if jumped:   # the arm was reset: start over from here
             self.reached, self.plan, self.next = False, None, None
             self.epoch += 1
+            if self.start_plan is not None:   # planned in advance: no planning delay
+                self.plan, self.t0 = self.start_plan, float(stamp)
         if self.reached:
             return None, None
         if self.distance(x) <= self.task.reach_radius:

@@ -36,7 +36,7 @@ from .bag import write_bag
 from .controller import ArmController, BatchController, Recorder
 from .dataset import save
 from .params import PARAMS, settings_from, validate
-from .planner import plan, save_plans
+from .planner import Plans, plan, save_plans
 
 COUNTERS = ('states', 'commands', 'waits', 'idle', 'plans', 'plan_failures', 'rejected_states', 'rejected_goals',
             'rejected_params', 'batch_answers', 'batch_rejected', 'batch_planned_episodes')
@@ -158,7 +158,8 @@ class Qops(Node):
                 lead = int(round(self.plan_delay / 0.002)) if rt else 0
                 x0 = self.arm.predict(x, stamp, lead, np.zeros(6)) if lead else x
                 self.arm_pool.submit(self._plan_arm, x0, stamp + lead * 0.002, why,
-                                     self.arm.epoch)
+                                     self.arm.epoch, self.arm.goal_epoch,
+                                     self.arm.start_plan is None)
         if u is None and why is not None and rt:
             u = np.zeros(6)   # a running arm waiting for its plan: relax, do not hold
         if u is None:
@@ -179,12 +180,25 @@ class Qops(Node):
         plan(np.array([[0.0, 0.45]]), settings=self.settings, durations=(5,))
         self.get_logger().info(f"planner kernels ready in {time.perf_counter() - t0:.1f} s")
 
-    def _plan_arm(self, x: np.ndarray, stamp: float, why: str, epoch: int) -> None:
+    def _plan_arm(self, x: np.ndarray, stamp: float, why: str, epoch: int, goal_epoch: int,
+                  with_start: bool) -> None:
+        """Plan from x (time `stamp`); for a new goal also from the start posture (one
+        batch), kept for the next reset of the arm."""
         try:
             goal = self.arm.goal_xy
             t0 = time.perf_counter()
-            p = plan(goal[None], x[None], self.settings)
+            x0 = np.vstack([x, start_state(1)]) if with_start else x[None]
+            both = plan(np.repeat(goal[None], len(x0), 0), x0, self.settings)
             wall = time.perf_counter() - t0
+            p = Plans(*(a[:1] for a in (both.targets_xy, both.x0, both.N, both.U, both.X,
+                                        both.K, both.J, both.reach_step, both.reached)),
+                      reasons=both.reasons[:1])
+            if with_start:
+                ps = Plans(*(a[1:] for a in (both.targets_xy, both.x0, both.N, both.U, both.X,
+                                             both.K, both.J, both.reach_step, both.reached)),
+                           reasons=both.reasons[1:])
+                with self.lock:
+                    self.arm.set_start_plan(ps, goal_epoch)
             self.plan_delay = 0.5 * self.plan_delay + 0.5 * (1.3 * wall + 0.01)
             self.count['plans'] += 1
             msg = f"planned ({why}): N={int(p.N[0])} steps in {wall:.2f} s"
