@@ -103,8 +103,8 @@ def test_rls_equals_batch_least_squares():
 
 
 def test_error_and_fitness_update():
-    """One iteration on two classifiers that both match: errors (a-priori MAE), accuracy
-    kappa and relative fitness as the XCSF update rules say."""
+    """One iteration on two classifiers that both match: errors (after the RLS step),
+    accuracy kappa and relative fitness as the XCSF update rules say."""
     cfg = XCSFConfig(max_size=10, beta=0.5, theta_ga=1e9)
     m = XCSF(1, 1, cfg)
     pop = m.pop
@@ -115,8 +115,17 @@ def test_error_and_fitness_update():
         reset_gain(pop.P[i], 1000.0)
         pop.num[i], pop.exp[i], pop.err[i], pop.fit[i], pop.setsize[i] = num, 10, err, 0.2, 4
     pop.meta[:] = [2, 4, 0]
+    W0, P0 = pop.W[:2].copy(), pop.P[:2].copy()
     m.fit(np.array([[0.0]]), np.array([[1.0]]), iterations=1, rng=0)
-    e = np.array([0.02 + 0.5 * (1.0 - 0.02), 0.001 + 0.5 * (0.01 - 0.001)])
+    # error of the prediction after the RLS step (JavaXCSF), summed over outputs
+    post = []
+    for i in range(2):
+        W, P = W0[i].copy(), P0[i].copy()
+        rls_update(W, P, np.array([1.0, 0.0]), np.array([1.0]), 1.0, np.zeros(2), np.zeros(1))
+        np.testing.assert_allclose(pop.W[i], W)
+        post.append(abs(1.0 - W[0, 0]))
+    assert 0 < post[0] < 0.01 and 0 < post[1] < 1e-4
+    e = np.array([0.02 + 0.5 * (post[0] - 0.02), 0.001 + 0.5 * (post[1] - 0.001)])
     np.testing.assert_allclose(pop.err[:2], e)
     kappa = np.where(e < 0.01, 1.0, (e / 0.01) ** -5.0)
     rel = kappa * [1, 3] / np.sum(kappa * [1, 3])

@@ -20,7 +20,8 @@ class XCSFConfig:
     iterations: int = 100_000
     """Learning iterations (one random training sample each)."""
     epsilon0: float = 0.01
-    """Target error: a classifier with error below it is fully accurate (mean abs. error)."""
+    """Target error: a classifier with error below it is fully accurate. The error is
+    JavaXCSF's: sum over the outputs of |y - y_hat| (after the RLS step)."""
     beta: float = 0.1
     """Learning rate of error, fitness and match-set-size estimates."""
     alpha: float = 1.0

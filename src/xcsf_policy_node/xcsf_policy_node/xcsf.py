@@ -41,7 +41,8 @@ class Progress:
 @njit(cache=True, nogil=True)
 def _train(pop, hp, rng, X, Y, iters):
     """`iters` XCSF learning iterations on random samples of (X, Y); returns the summed
-    mean-absolute system error (prediction before the update)."""
+    mean-absolute system error (prediction before the update). A classifier's error is
+    JavaXCSF's: sum over the outputs of |y - y_hat| after its RLS step."""
     center, stretch, angles, inv, fwd, hw, W, P = pop[:8]
     num, exp, err, fit, ss, stamp, meta = pop[8], pop[9], pop[10], pop[11], pop[12], \
         pop[13], pop[14]
@@ -80,16 +81,17 @@ def _train(pop, hp, rng, X, Y, iters):
             i = mset[p]
             predict(W[i], xt, yi)
             fsum += fit[i]
-            e = 0.0
             for o in range(m):
                 sysp[o] += fit[i] * yi[o]
-                e += abs(y[o] - yi[o])
-            e /= m
             exp[i] += 1
+            rls_update(W[i], P[i], xt, y, hp[H_LAMBDA], tmp_p, tmp_y)
+            predict(W[i], xt, yi)          # JavaXCSF: error of the updated prediction,
+            e = 0.0                        # summed over the outputs
+            for o in range(m):
+                e += abs(y[o] - yi[o])
             rate = max(beta, 1.0 / exp[i])  # MAM: running mean while exp < 1 / beta
             err[i] += rate * (e - err[i])
             ss[i] += rate * (n_micro - ss[i])
-            rls_update(W[i], P[i], xt, y, hp[H_LAMBDA], tmp_p, tmp_y)
             kappa[p] = 1.0 if err[i] < eps0 else hp[H_ALPHA] * (err[i] / eps0) ** (-hp[H_NU])
             acc_sum += kappa[p] * num[i]
         e = 0.0
