@@ -69,7 +69,9 @@ def ensure_preen():
     try:
         import xcsf  # noqa: F401
     except ImportError:
-        subprocess.run([sys.executable, '-m', 'pip', 'install', '--quiet', PREEN], check=True)
+        req = Path(__file__).with_name('requirements.txt')
+        subprocess.run([sys.executable, '-m', 'pip', 'install', '--quiet', '-r', str(req)],
+                       check=True)
 
 
 def preen_model(x_dim, y_dim, seed):
