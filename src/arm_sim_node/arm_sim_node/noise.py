@@ -10,8 +10,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .fastmath import log_unit, sincos_2pi
+
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_TWO_PI = 2.0 * np.pi
 _INV_2_53 = 1.0 / 9007199254740992.0
 
 
@@ -31,9 +32,9 @@ def normal_pair_from_counter(key, t, j):
     h2 = _mix64(h1 ^ numba.uint64(0xD1B54A32D192ED03))
     u1 = ((h1 >> numba.uint64(11)) + numba.uint64(1)) * _INV_2_53  # (0, 1]
     u2 = (h2 >> numba.uint64(11)) * _INV_2_53
-    r = np.sqrt(-2.0 * np.log(u1))
-    a = _TWO_PI * u2
-    return r * np.cos(a), r * np.sin(a)
+    r = np.sqrt(-2.0 * log_unit(u1))
+    sa, ca = sincos_2pi(u2)   # branch-free (fastmath.py): the plant kernel vectorises
+    return r * ca, r * sa
 
 
 @numba.njit(cache=True, inline='always')

@@ -8,11 +8,13 @@ bi-articular extensor.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 
+from .fastmath import exp_neg, log1p_unit, sincos
 from .noise import normal_pair_from_counter
 
 
@@ -173,64 +175,118 @@ def inverse_kinematics(xy: np.ndarray, params: ArmParams = DEFAULT) -> tuple[np.
 
 
 # ---------------------------------------------------------------- fused simulator kernel
+# Straight-line arithmetic and selects only (fastmath.py replaces libm), so LLVM
+# vectorises the loop over the batch.
 
-@numba.njit(cache=True, fastmath=True, inline='always')
-def _step_one(x, u, key, t, target, p, noise_std, out_x):
-    """Advance one episode by one step in place; returns (effort ||u||^2, distance)."""
+@numba.njit(cache=True, fastmath=True, error_model='numpy', inline='always')
+def _muscle(u, e, kappa, noise_std):
+    """(u clipped, filtered noisy activation u~) of one muscle."""
+    um = min(max(u, 0.0), 1.0)
+    z = kappa * um * (1.0 + noise_std * e)
+    a = min(abs(z), 50.0)   # log(1 + e^-50) < 2e-22: below rounding of max(z, 0)
+    return um, (max(z, 0.0) + log1p_unit(exp_neg(a))) / kappa
+
+
+@numba.njit(cache=True, fastmath=True, error_model='numpy', inline='always')
+def _step_values(q1, q2, qd1, qd2, u0, u1, u2, u3, u4, u5, key, t, tx, ty, p, noise_std):
+    """One noisy step of one episode on scalars; returns (q1, q2, qd1, qd2, effort, dist)."""
     k1, k2, k3, kappa, dt = p[0], p[1], p[2], p[3], p[4]
-    tau0 = 0.0
-    tau1 = 0.0
-    effort = 0.0
-    for j in range(3):
-        e0, e1 = normal_pair_from_counter(key, t, j) if noise_std > 0.0 else (0.0, 0.0)
-        for m, e in ((2 * j, e0), (2 * j + 1, e1)):
-            um = min(max(u[m], 0.0), 1.0)
-            effort += um * um
-            z = kappa * um * (1.0 + noise_std * e)
-            uf = (max(z, 0.0) + np.log1p(np.exp(-abs(z)))) / kappa
-            tau0 += p[15 + 2 * m] * uf
-            tau1 += p[16 + 2 * m] * uf
-    q1, q2, qd1, qd2 = x[0], x[1], x[2], x[3]
-    s2 = np.sin(q2)
-    c2 = np.cos(q2)
+    e0, e1 = normal_pair_from_counter(key, t, 0)
+    e2, e3 = normal_pair_from_counter(key, t, 1)
+    e4, e5 = normal_pair_from_counter(key, t, 2)
+    v0, f0 = _muscle(u0, e0, kappa, noise_std)
+    v1, f1 = _muscle(u1, e1, kappa, noise_std)
+    v2, f2 = _muscle(u2, e2, kappa, noise_std)
+    v3, f3 = _muscle(u3, e3, kappa, noise_std)
+    v4, f4 = _muscle(u4, e4, kappa, noise_std)
+    v5, f5 = _muscle(u5, e5, kappa, noise_std)
+    effort = v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3 + v4 * v4 + v5 * v5
+    tau0 = p[15] * f0 + p[17] * f1 + p[19] * f2 + p[21] * f3 + p[23] * f4 + p[25] * f5
+    tau1 = p[16] * f0 + p[18] * f1 + p[20] * f2 + p[22] * f3 + p[24] * f4 + p[26] * f5
+    s2, c2 = sincos(q2)
     r0 = tau0 + qd2 * (2.0 * qd1 + qd2) * k2 * s2 - (p[5] * qd1 + p[6] * qd2)
     r1 = tau1 - qd1 * qd1 * k2 * s2 - (p[7] * qd1 + p[8] * qd2)
     a = k1 + 2.0 * k2 * c2
     b = k3 + k2 * c2
-    det = a * k3 - b * b
-    qd1 += dt * (k3 * r0 - b * r1) / det
-    qd2 += dt * (a * r1 - b * r0) / det
-    q1 += dt * qd1
-    q2 += dt * qd2
-    if q1 < p[9]:
-        q1, qd1 = p[9], 0.0
-    elif q1 > p[11]:
-        q1, qd1 = p[11], 0.0
-    if q2 < p[10]:
-        q2, qd2 = p[10], 0.0
-    elif q2 > p[12]:
-        q2, qd2 = p[12], 0.0
+    inv = 1.0 / (a * k3 - b * b)
+    qd1 = qd1 + dt * (k3 * r0 - b * r1) * inv
+    qd2 = qd2 + dt * (a * r1 - b * r0) * inv
+    q1 = q1 + dt * qd1
+    q2 = q2 + dt * qd2
+    lo1, lo2, hi1, hi2 = p[9], p[10], p[11], p[12]
+    out1 = (q1 < lo1) | (q1 > hi1)
+    out2 = (q2 < lo2) | (q2 > hi2)
+    q1 = min(max(q1, lo1), hi1)
+    q2 = min(max(q2, lo2), hi2)
+    qd1 = 0.0 if out1 else qd1
+    qd2 = 0.0 if out2 else qd2
+    s1, c1 = sincos(q1)
+    s2, c2 = sincos(q2)
+    ex = p[13] * c1 + p[14] * (c1 * c2 - s1 * s2) - tx
+    ey = p[13] * s1 + p[14] * (s1 * c2 + c1 * s2) - ty
+    return q1, q2, qd1, qd2, effort, np.sqrt(ex * ex + ey * ey)
+
+
+@numba.njit(cache=True, fastmath=True, error_model='numpy', inline='always')
+def _step_one(x, u, key, t, target, p, noise_std, out_x):
+    """Advance one episode by one step (x (4,), u (6,), target (2,) arrays; out_x may be x);
+    returns (effort ||clip(u)||^2, end-effector distance to the target after the step)."""
+    q1, q2, qd1, qd2, eff, dist = _step_values(x[0], x[1], x[2], x[3], u[0], u[1], u[2], u[3],
+                                               u[4], u[5], key, t, target[0], target[1], p,
+                                               noise_std)
     out_x[0], out_x[1], out_x[2], out_x[3] = q1, q2, qd1, qd2
-    c1, s1, c2, s2 = np.cos(q1), np.sin(q1), np.cos(q2), np.sin(q2)
-    ex = p[13] * c1 + p[14] * (c1 * c2 - s1 * s2) - target[0]
-    ey = p[13] * s1 + p[14] * (s1 * c2 + c1 * s2) - target[1]
-    return effort, np.sqrt(ex * ex + ey * ey)
+    return eff, dist
 
 
-@numba.njit(cache=True)
+_CHUNK = 256
+"""Episodes per vectorised block."""
+
+
+@numba.njit(cache=True, fastmath=True, error_model='numpy', inline='always')
+def _block(x, u, keys, t, targets, p, noise_std, effort, dist, b0, m, buf, kb, tb):
+    """Step episodes b0 .. b0+m-1 (m <= _CHUNK) through local structure-of-arrays buffers:
+    the middle loop touches only buf/kb/tb rows at fixed offsets, so LLVM can prove its
+    accesses independent and vectorises it (on the caller's arrays it cannot)."""
+    for i in range(m):
+        b = b0 + i
+        buf[0, i], buf[1, i], buf[2, i], buf[3, i] = x[b, 0], x[b, 1], x[b, 2], x[b, 3]
+        buf[4, i], buf[5, i], buf[6, i] = u[b, 0], u[b, 1], u[b, 2]
+        buf[7, i], buf[8, i], buf[9, i] = u[b, 3], u[b, 4], u[b, 5]
+        buf[10, i], buf[11, i] = targets[b, 0], targets[b, 1]
+        kb[i], tb[i] = keys[b], t[b]
+    for i in range(m):
+        buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[12, i], buf[13, i] = _step_values(
+            buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i], buf[6, i],
+            buf[7, i], buf[8, i], buf[9, i], kb[i], tb[i], buf[10, i], buf[11, i], p, noise_std)
+    for i in range(m):
+        b = b0 + i
+        x[b, 0], x[b, 1], x[b, 2], x[b, 3] = buf[0, i], buf[1, i], buf[2, i], buf[3, i]
+        effort[b], dist[b] = buf[12, i], buf[13, i]
+
+
+@numba.njit(cache=True, fastmath=True, error_model='numpy', nogil=True)
 def _batch_step_serial(x, u, keys, t, targets, p, noise_std, effort, dist):
-    for b in range(x.shape[0]):
-        effort[b], dist[b] = _step_one(x[b], u[b], keys[b], t[b], targets[b], p, noise_std, x[b])
+    """p: the parameter vector as a tuple (an array argument would add refcount calls)."""
+    n = x.shape[0]
+    buf = np.empty((14, _CHUNK))
+    kb = np.empty(_CHUNK, dtype=np.uint64)
+    tb = np.empty(_CHUNK, dtype=np.int64)
+    for b0 in range(0, n, _CHUNK):
+        _block(x, u, keys, t, targets, p, noise_std, effort, dist, b0, min(_CHUNK, n - b0),
+               buf, kb, tb)
 
 
-@numba.njit(cache=True, parallel=True, fastmath=True)
-def _batch_step_parallel(x, u, keys, t, targets, p, noise_std, effort, dist):
-    for b in numba.prange(x.shape[0]):
-        effort[b], dist[b] = _step_one(x[b], u[b], keys[b], t[b], targets[b], p, noise_std, x[b])
+PARALLEL_MIN_BATCH = 2048
+"""Batches at least this large are split across threads (the kernel releases the GIL)."""
+_POOL: list = []
 
 
-PARALLEL_MIN_BATCH = 512
-"""Batches at least this large use the multi-threaded kernel."""
+def _pool():
+    if not _POOL:
+        from concurrent.futures import ThreadPoolExecutor
+        n = max(1, min(numba.config.NUMBA_NUM_THREADS, os.cpu_count() or 1))
+        _POOL.append((n, ThreadPoolExecutor(n, thread_name_prefix='arm_plant') if n > 1 else None))
+    return _POOL[0]
 
 
 def batch_step_inplace(x: np.ndarray, u: np.ndarray, keys: np.ndarray, t: np.ndarray,
@@ -241,6 +297,16 @@ def batch_step_inplace(x: np.ndarray, u: np.ndarray, keys: np.ndarray, t: np.nda
     x (B, 4) float64 C-contiguous, updated; u (B, 6); keys (B,) uint64 episode noise
     keys; t (B,) int64 step index of each episode; targets_xy (B, 2) [m];
     pvec = ArmParams.as_vector(); effort (B,) gets ||clip(u)||^2, dist (B,) the
-    end-effector distance to the target after the step [m]."""
-    kernel = _batch_step_parallel if x.shape[0] >= PARALLEL_MIN_BATCH else _batch_step_serial
-    kernel(x, u, keys, t, targets_xy, pvec, noise_std, effort, dist)
+    end-effector distance to the target after the step [m]. The kernel is vectorised
+    (SIMD over episodes); batches of PARALLEL_MIN_BATCH or more run on all cores."""
+    p = tuple(pvec.tolist())
+    n = x.shape[0]
+    threads, pool = _pool() if n >= PARALLEL_MIN_BATCH else (1, None)
+    if pool is None:
+        _batch_step_serial(x, u, keys, t, targets_xy, p, noise_std, effort, dist)
+        return
+    cuts = np.linspace(0, n, threads + 1).astype(int)
+    futs = [pool.submit(_batch_step_serial, x[a:b], u[a:b], keys[a:b], t[a:b], targets_xy[a:b],
+                        p, noise_std, effort[a:b], dist[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+    for f in futs:
+        f.result()
