@@ -56,7 +56,7 @@ def _quadrant(s, c, k):
 
 @numba.njit(cache=True, error_model='numpy', inline='always')
 def sincos(x):
-    """(sin x, cos x) for |x| < 1e5 [rad]."""
+    """(sin x, cos x) [rad]: a few ulp for |x| <= 8, absolute error ~1e-16 |x| beyond."""
     k = math.floor(x * TWO_OVER_PI + 0.5)
     s, c = _sincos_kernel((x - k * PIO2_HI) - k * PIO2_LO)
     return _quadrant(s, c, k)
