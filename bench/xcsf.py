@@ -198,8 +198,8 @@ def policy_figures() -> dict:
     res['xcsf_policy_train_s'] = time.perf_counter() - t0
     if files is not None:
         res['xcsf_policy_paper'] = policy_table(model, T)
-        tuned = XCSF(6, 6, paper().replace(epsilon0=0.0005)).fit(X, Y, rng=0)
-        res['xcsf_policy_eps0_0.0005'] = policy_table(tuned, T)
+        tuned = XCSF(6, 6, paper().replace(epsilon0=0.003)).fit(X, Y, rng=0)
+        res['xcsf_policy_eps0_0.003'] = policy_table(tuned, T)
     pol = XCSFPolicy(model)
     s = np.concatenate([[1.0, 1.0], [0.5, 0.59, 0.0, 0.0]])[None]
     lat = []
