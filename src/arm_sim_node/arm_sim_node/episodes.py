@@ -74,22 +74,54 @@ class ArmBatch:
             raise ValueError(f"need {n} noise keys, got shape {self.keys.shape}")
         self.q_targets = q_targets
         self.targets_xy = np.ascontiguousarray(forward_kinematics(q_targets, self.params))
-        self.x = start_state(n, self.params)
+        self._x = start_state(n, self.params)
         self.t = 0
-        self.J = np.zeros(n)
-        self.reached = np.zeros(n, dtype=bool)
-        self.steps = np.zeros(n, dtype=np.int64)
-        self.distance = np.linalg.norm(forward_kinematics(self.x[:, :2], self.params)
-                                       - self.targets_xy, axis=1)
+        self._J = np.zeros(n)
+        self._reached = np.zeros(n, dtype=bool)
+        self._steps = np.zeros(n, dtype=np.int64)
+        self._distance = np.linalg.norm(forward_kinematics(self._x[:, :2], self.params)
+                                        - self.targets_xy, axis=1)
         self.active = np.arange(n)
-        self._sync_active()
+        # compact arrays of the active episodes; the full ones are synced lazily (_flush)
+        self._xa = self._x.copy()
+        self._ka, self._ta, self._qa = self.keys, self.targets_xy, q_targets
+        self._Ja, self._da = np.zeros(n), self._distance.copy()
+        self._effort, self._tt = np.empty(n), np.zeros(n, dtype=np.int64)
+        self._dirty = False
         return self.states()
 
-    def _sync_active(self) -> None:
-        a = self.active
-        self._xa = np.ascontiguousarray(self.x[a])
-        self._ka, self._ta = self.keys[a], self.targets_xy[a]
-        self._effort, self._dist = np.empty(len(a)), np.empty(len(a))
+    def _flush(self) -> None:
+        if self._dirty:
+            a = self.active
+            self._x[a], self._J[a], self._distance[a] = self._xa, self._Ja, self._da
+            self._steps[a] = self.t
+            self._dirty = False
+
+    # full (B,) / (B, 4) views of every episode, current after each step
+    @property
+    def x(self) -> np.ndarray:
+        """Plant states (B, 4) of all episodes (finished ones frozen at their end)."""
+        self._flush()
+        return self._x
+
+    @property
+    def J(self) -> np.ndarray:
+        self._flush()
+        return self._J
+
+    @property
+    def reached(self) -> np.ndarray:
+        return self._reached
+
+    @property
+    def steps(self) -> np.ndarray:
+        self._flush()
+        return self._steps
+
+    @property
+    def distance(self) -> np.ndarray:
+        self._flush()
+        return self._distance
 
     @property
     def done(self) -> bool:
@@ -99,7 +131,7 @@ class ArmBatch:
         """Policy states (q*, q, qdot): of the active episodes (A, 6), or 'all' (B, 6)."""
         if which == 'all':
             return np.concatenate([self.q_targets, self.x], 1)
-        return np.concatenate([self.q_targets[self.active], self._xa], 1)
+        return np.concatenate([self._qa, self._xa], 1)
 
     def step(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance the active episodes by one step with activations u (A, 6).
@@ -109,26 +141,28 @@ class ArmBatch:
         u = np.ascontiguousarray(u, dtype=float)
         if u.shape != (len(a), 6):
             raise ValueError(f"expected activations of shape ({len(a)}, 6), got {u.shape}")
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise ValueError("activations must be finite")
-        tt = np.full(len(a), self.t, dtype=np.int64)
-        batch_step_inplace(self._xa, u, self._ka, tt, self._ta, self._pvec, self.noise_std,
-                           self._effort, self._dist)
+        self._tt.fill(self.t)
+        batch_step_inplace(self._xa, u, self._ka, self._tt, self._ta, self._pvec,
+                           self.noise_std, self._effort, self._da)
         disc = self.task.gamma ** self.t
-        hit = self._dist <= self.task.reach_radius
-        self.J[a] += disc * (np.where(hit, self.task.beta, 0.0) - self.task.alpha * self._effort)
+        self._effort *= -self.task.alpha * disc
+        self._Ja += self._effort
+        hit = self._da <= self.task.reach_radius
         self.t += 1
-        self.steps[a] = self.t
-        self.distance[a] = self._dist
-        self.reached[a] = hit
-        fin = hit | (self.t >= self.horizon)
-        self.x[a] = self._xa
+        self._dirty = True
+        fin = hit if self.t < self.horizon else np.ones(len(a), dtype=bool)
         if fin.any():
-            self.active = a[~fin]
+            self._Ja[hit] += self.task.beta * disc
+            self._flush()
+            self._reached[a[hit]] = True
             keep = ~fin
+            self.active = a[keep]
             self._xa = np.ascontiguousarray(self._xa[keep])
-            self._ka, self._ta = self._ka[keep], self._ta[keep]
-            self._effort, self._dist = self._effort[keep], self._dist[keep]
+            self._ka, self._ta, self._qa = self._ka[keep], self._ta[keep], self._qa[keep]
+            self._Ja, self._da = self._Ja[keep], self._da[keep]
+            self._effort, self._tt = self._effort[keep], self._tt[keep]
         return a, fin
 
     def results(self) -> EpisodeResults:
