@@ -110,13 +110,15 @@ class ArmController:
 
     def update(self, x: np.ndarray, stamp: float) -> tuple[np.ndarray | None, str | None]:
         x = np.asarray(x, dtype=float)
-        # a reset: the arm is suddenly (nearly) at rest in the start posture, having been
-        # elsewhere at the previous state (a real-time arm may have moved a few steps since)
-        qs = self.q_start
-        jumped = (self.last_x is not None
-                  and abs(x[0] - qs[0]) < 0.01 and abs(x[1] - qs[1]) < 0.01
-                  and abs(x[2]) < 1.0 and abs(x[3]) < 1.0
-                  and _far(self.last_x, qs, 0.05))
+        # a reset: the arm is suddenly near rest in the start posture, where its previous
+        # state and velocity could not have carried it (a real-time arm may have moved a
+        # few steps since the reset)
+        qs, lx = self.q_start, self.last_x
+        jumped = False
+        if lx is not None and abs(x[0] - qs[0]) < 0.1 and abs(x[1] - qs[1]) < 0.1 \
+                and abs(x[2]) < 10.0 and abs(x[3]) < 10.0:
+            gap = max(float(stamp) - self.last_stamp, 0.0)
+            jumped = _far(x, (lx[0] + gap * lx[2], lx[1] + gap * lx[3]), 0.1)
         self.last_x, self.last_stamp = x, float(stamp)
         if self.goal_xy is None:
             return None, None
