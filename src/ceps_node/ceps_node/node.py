@@ -8,25 +8,25 @@ see workers.py. Parameters: params.PARAMS. Outputs in output_dir: population_cep
 """
 from __future__ import annotations
 
+import faulthandler
 import json
+import signal
 import threading
 import time
 from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rcl_interfaces.srv import SetParameters
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from .params import PARAMS, checkpoint_path, declare_all, search_config, validate, worker_list
 from .policies import load_population, save_population
 from .search import Cancelled, run_search, summary, target_set, trial_targets
-from .workers import DistributedEvaluator, ns_join
+from .workers import DistributedEvaluator
 
 
 class CepsNode(Node):
@@ -116,7 +116,9 @@ class CepsNode(Node):
             self.evaluator = DistributedEvaluator(self, q, None, 1.0, 1.0,
                                                   self.stop_event.is_set, self.group)
         self.evaluator.reset(q, worker_list(self.p), self.p['timeout_s'],
-                             self.p['ready_timeout_s'])
+                             self.p['ready_timeout_s'],
+                             {'horizon': int(cfg.H), 'noise_std': float(cfg.noise_std)}
+                             if self.p['configure_workers'] else None)
         live = self.evaluator.wait_for_workers(5.0)
         if not live:
             named = worker_list(self.p)
@@ -126,27 +128,6 @@ class CepsNode(Node):
                 'workers': [lk.ns for lk in live], 'out': Path(self.p['output_dir']),
                 'checkpoint': checkpoint_path(self.p), 'resume': self.p['resume']}
 
-    def configure_workers(self, cfg, workers: list[str]) -> None:
-        """Set horizon and noise_std on every worker's arm_sim (ValueError if refused)."""
-        for ns in workers:
-            cli = self.create_client(SetParameters, ns_join(ns, 'arm_sim/set_parameters'),
-                                     callback_group=self.group)
-            try:
-                if not cli.wait_for_service(timeout_sec=5.0):
-                    raise ValueError(f"{ns}/arm_sim parameter service not available")
-                req = SetParameters.Request(parameters=[
-                    Parameter('horizon', value=int(cfg.H)).to_parameter_msg(),
-                    Parameter('noise_std', value=float(cfg.noise_std)).to_parameter_msg()])
-                fut = cli.call_async(req)
-                end = time.monotonic() + 5.0
-                while not fut.done() and time.monotonic() < end:
-                    time.sleep(0.01)
-                if not fut.done() or not all(r.successful for r in fut.result().results):
-                    raise ValueError(f"{ns}/arm_sim refused horizon/noise_std: "
-                                     f"{fut.result().results if fut.done() else 'timeout'}")
-            finally:
-                self.destroy_client(cli)
-
     def progress(self, pr: dict) -> None:
         ev = self.evaluator
         pr = {**pr, 'workers': ev.stats['workers'] if ev else [],
@@ -155,14 +136,12 @@ class CepsNode(Node):
         self.pub_progress.publish(String(data=json.dumps(pr)))
         self.get_logger().info(
             f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, mean J "
-            f"{pr['mean_J']:.3f}, {pr['episodes_per_s']:.0f} episodes/s on "
+            f"{pr['mean_J']:.3f} (mu: {pr['mu_J']}), {pr['episodes_per_s']:.0f} episodes/s on "
             f"{len(pr['workers'])} worker(s)")
 
     def run(self, job: dict) -> None:
         cfg, t0 = job['cfg'], time.perf_counter()
         try:
-            if self.p['configure_workers']:
-                self.configure_workers(cfg, job['workers'])
             opt = run_search(cfg, job['theta0'], self.evaluator, checkpoint=job['checkpoint'],
                              resume=job['resume'], on_progress=self.progress,
                              should_stop=self.stop_event.is_set)
@@ -183,6 +162,7 @@ class CepsNode(Node):
 
 
 def main(args=None) -> None:
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1`: thread stacks
     rclpy.init(args=args)
     node = None
     try:

@@ -7,9 +7,9 @@ published `Generation` (mu, sigma, seeds) alone. Both *maximise* J.
     opt = make_optimizer(cfg, theta0)
     while not opt.stop():
         gen = opt.ask()                      # Generation: mu, sigma (D,) or (1,), N seeds
-        J = evaluate(gen, opt.noise_seed)    # (N,) estimated performance of each sample
-        opt.tell(J)
-    opt.best_theta, opt.best_J               # best evaluated sample so far and its J
+        J = evaluate(gen, opt.noise_seed)    # (gen.N,) estimated J of each variant
+        opt.tell(J)                          # the sample's order (then mu if eval_mean)
+    opt.best_theta, opt.best_J               # best evaluated policy so far and its J
 
 CEPS is Algorithm 1 of Marin et al. (2011). Reading of the variance update
 "sigma^2_{t+1} = std(S_rho) + sigma_bar^2": with the paper's rho N = 1 elite, std(S_rho) = 0,
@@ -19,10 +19,14 @@ selects 'std' (as printed: the per-dimension standard deviation of the elites is
 sigma_bar^2) or 'var' (the usual noisy cross-entropy update of Szita & Lorincz 2006:
 their variance). The two agree on the paper's preset.
 
-Best policy so far: the evaluated sample with the highest J over all iterations is kept
-with its J (not re-evaluated), so `best_J` never decreases. That J is the estimate of its
-own iteration (M episodes on that iteration's noise): an optimistic estimate, so a final
-evaluation on fresh noise is the honest figure (the experiment does one).
+Best policy so far: every iteration also evaluates the current mean mu_t (eval_mean,
+one more variant with seed -1, +1/N episodes; it takes no part in the elite selection,
+so the update is Algorithm 1's). The evaluated policy (sample or mean) with the highest
+J over all iterations is kept with its J (not re-evaluated), so `best_J` never
+decreases and never falls below the start policy's own estimate (mu_0 = theta0 is
+evaluated at iteration 0): the paper's "CEPS cannot decrease the global performance".
+That J is the estimate of its own iteration (M episodes on that iteration's noise), an
+optimistic one, so a final evaluation on fresh noise is the honest figure.
 
 Seeds: iteration t draws its N sample seeds and its episode-noise seed from
 numpy.random.default_rng([seed, t]) (`iteration_seeds`), so a resumed run draws the
@@ -74,6 +78,9 @@ class CEPSConfig:
     """Run seed: sample seeds and episode noise of every iteration derive from it."""
     elite_spread: str = 'std'
     """'std' (as printed in Algorithm 1) or 'var' (noisy CE): see the module docstring."""
+    eval_mean: bool = True
+    """Also evaluate the current mean mu_t each iteration (one more variant, seed -1, M
+    more episodes): it competes for the best policy so far, not for the elite."""
 
     def __post_init__(self):
         self.validate()
@@ -105,9 +112,14 @@ class CEPSConfig:
         return max(1, int(round(self.rho * self.N)))
 
     @property
+    def variants(self) -> int:
+        """Policies evaluated per iteration: N samples (+ the mean if eval_mean)."""
+        return self.N + int(self.eval_mean)
+
+    @property
     def episodes(self) -> int:
-        """Episode budget of the whole run, T N M."""
-        return self.T * self.N * self.M
+        """Episode budget of the whole run, T (N + eval_mean) M."""
+        return self.T * self.variants * self.M
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
@@ -151,6 +163,7 @@ class _SearchBase:
         self.best_J = -np.inf
         self.best_iteration = -1
         self.history_J = np.zeros((0, cfg.N))
+        self.history_mean_J = np.zeros(0)
         self._pending: Generation | None = None
         self.noise_seed = 0
 
@@ -170,22 +183,27 @@ class _SearchBase:
             raise RuntimeError("the search is finished (iteration == T)")
         if self._pending is None:
             seeds, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, self.cfg.N)
+            if self.cfg.eval_mean:
+                seeds = np.append(seeds, -1)
             mu, sigma = self._mean_sigma()
             self._pending = Generation(self.iteration, self.cfg.M, seeds, mu, sigma)
         return self._pending
 
     def tell(self, J: np.ndarray) -> None:
-        """Performance of each sample of ask()'s generation, (N,), higher is better."""
+        """Performance of each variant of ask()'s generation, (gen.N,) = the N samples
+        (then the mean if eval_mean), higher is better."""
         gen = self.ask()
         J = np.asarray(J, dtype=np.float64).ravel()
         if J.shape != (gen.N,) or not np.all(np.isfinite(J)):
             raise ValueError(f"tell needs {gen.N} finite values, got shape {J.shape}")
         X = sample_matrix(gen)
-        self._update(gen, X, J)
+        N = self.cfg.N
+        self._update(gen, X[:N], J[:N])
         b = int(np.argmax(J))
         if J[b] > self.best_J:
             self.best_J, self.best_theta, self.best_iteration = float(J[b]), X[b].copy(), gen.iteration
-        self.history_J = np.vstack([self.history_J, J[None]])
+        self.history_J = np.vstack([self.history_J, J[None, :N]])
+        self.history_mean_J = np.append(self.history_mean_J, J[N] if gen.N > N else np.nan)
         self.iteration += 1
         self._pending = None
 
@@ -199,14 +217,17 @@ class _SearchBase:
                 'best_J': float(self.best_J) if np.isfinite(self.best_J) else None,
                 'best_iteration': self.best_iteration,
                 'mean_J': float(last.mean()) if last.size else None,
-                'max_J': float(last.max()) if last.size else None}
+                'max_J': float(last.max()) if last.size else None,
+                'mu_J': float(self.history_mean_J[-1]) if len(self.history_mean_J) and
+                np.isfinite(self.history_mean_J[-1]) else None}
 
     # -- state round trip (npz-able arrays only)
     def state_dict(self) -> dict[str, np.ndarray]:
         return {'kind': np.array(self.kind), 'config': np.array(self.cfg.to_json()),
                 'theta0': self.theta0, 'iteration': np.array(self.iteration),
                 'best_theta': self.best_theta, 'best_J': np.array(self.best_J),
-                'best_iteration': np.array(self.best_iteration), 'history_J': self.history_J}
+                'best_iteration': np.array(self.best_iteration), 'history_J': self.history_J,
+                'history_mean_J': self.history_mean_J}
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         if str(state['kind']) != self.kind:
@@ -220,6 +241,7 @@ class _SearchBase:
         self.best_J = float(state['best_J'])
         self.best_iteration = int(state['best_iteration'])
         self.history_J = np.array(state['history_J'], dtype=np.float64).reshape(-1, self.cfg.N)
+        self.history_mean_J = np.array(state['history_mean_J'], dtype=np.float64).ravel()
         self._pending = None
 
 
@@ -277,6 +299,7 @@ class SepCMA(_SearchBase):
         return np.array(self.es.mean, dtype=np.float64), np.asarray(self.es.stds, dtype=np.float64)
 
     def _update(self, gen, X, J):
+        """X (N, D) the samples, J (N,) their performance."""
         state = np.random.get_state()  # cma's ask() draws from numpy's global RNG: leave it as found
         try:
             self.es.ask()
@@ -288,7 +311,7 @@ class SepCMA(_SearchBase):
         hist = np.array(state['history_J'], dtype=np.float64).reshape(-1, self.cfg.N)
         self.__init__(self.cfg, self.theta0)
         for J in hist:  # replay: the samples are functions of (state, seeds) only
-            super().tell(J)
+            super().tell(np.append(J, [0.0] * int(self.cfg.eval_mean)))
         super().load_state(state)
 
 

@@ -29,6 +29,8 @@ PARAMS: dict[str, Spec] = {
                          0.0, 1e6),
     'elite_spread': Spec('std', "'std' (as printed in Algorithm 1) or 'var' (noisy CE)",
                          choices=('std', 'var')),
+    'eval_mean': Spec(True, 'also evaluate the mean mu_t each iteration (M more episodes): '
+                      'it competes for the best policy so far, not for the elite'),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
               1, 1_000_000),
     'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),
@@ -79,7 +81,8 @@ def search_config(p: dict) -> CEPSConfig:
     """CEPSConfig of validated parameter values (raises ValueError)."""
     return CEPSConfig(optimizer=p['optimizer'], T=p['T'], N=p['N'], M=p['M'], rho=p['rho'],
                       sigma0_sq=p['sigma0_sq'], sigma_bar_sq=p['sigma_bar_sq'], H=p['H'],
-                      noise_std=p['noise_std'], seed=p['seed'], elite_spread=p['elite_spread'])
+                      noise_std=p['noise_std'], seed=p['seed'], elite_spread=p['elite_spread'],
+                      eval_mean=p['eval_mean'])
 
 
 def worker_list(p: dict) -> list[str]:

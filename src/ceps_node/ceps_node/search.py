@@ -168,6 +168,7 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
     else:
         opt = make_optimizer(cfg, theta0)
     done = 0
+    opt.iteration_s = []
     while not opt.stop() and (max_iterations is None or done < max_iterations):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before iteration {opt.iteration}")
@@ -178,15 +179,17 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
         if checkpoint is not None:
             save_checkpoint(checkpoint, opt)
         done += 1
+        dt = time.perf_counter() - t0
+        opt.iteration_s.append(dt)
         if on_progress is not None:
-            dt = time.perf_counter() - t0
             on_progress({**opt.progress(), 'seconds': dt,
                          'episodes_per_s': gen.N * gen.M / dt if dt > 0 else None})
     return opt
 
 
 def summary(opt: CEPS | SepCMA, **extra) -> dict:
-    """JSON-able summary of a search: config, best J so far, per-iteration mean/max/best J."""
+    """JSON-able summary of a search: config, best J so far, per-iteration curves (mean and
+    max J of the samples, J of the mean mu_t, best so far) and iteration times [s]."""
     h = opt.history_J
     best = np.maximum.accumulate(h.max(axis=1)) if len(h) else np.zeros(0)
     return {'config': json.loads(opt.cfg.to_json()), 'optimizer': opt.kind,
@@ -194,5 +197,9 @@ def summary(opt: CEPS | SepCMA, **extra) -> dict:
             'best_J': float(opt.best_J) if np.isfinite(opt.best_J) else None,
             'best_iteration': opt.best_iteration,
             'curve': {'mean_J': h.mean(axis=1).tolist(), 'max_J': h.max(axis=1).tolist()
-                      if len(h) else [], 'best_J': best.tolist()},
-            'episodes': int(opt.iteration * opt.cfg.N * opt.cfg.M), **extra}
+                      if len(h) else [], 'mu_J': [None if not np.isfinite(v) else float(v)
+                                                  for v in opt.history_mean_J],
+                      'best_J': np.maximum(best, np.fmax.accumulate(np.nan_to_num(
+                          opt.history_mean_J, nan=-np.inf))).tolist() if len(h) else []},
+            'episodes': int(opt.iteration * opt.cfg.variants * opt.cfg.M),
+            'iteration_s': list(getattr(opt, 'iteration_s', [])), **extra}

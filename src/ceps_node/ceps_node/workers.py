@@ -19,7 +19,9 @@ import time
 import numpy as np
 from arm_sim_node import batch_protocol as bp
 from arm_sim_node.generation import Generation
+from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, Int64
 from std_srvs.srv import Trigger
@@ -96,6 +98,7 @@ class DistributedEvaluator:
         self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
         self.should_stop = should_stop or (lambda: False)
         self.group = group
+        self.sim_params, self.configured = {}, {}
         self.pub_gen = node.create_publisher(Float64MultiArray, GENERATION_TOPIC, LATCHED)
         self.links: dict[str, WorkerLink] = {}
         self.cv = threading.Condition()
@@ -105,8 +108,13 @@ class DistributedEvaluator:
         self.log = node.get_logger()
 
     def reset(self, q_trials: np.ndarray, workers: list[str] | None, timeout_s: float,
-              ready_timeout_s: float) -> None:
-        """New settings and fresh statistics for the next run (links are kept)."""
+              ready_timeout_s: float, sim_params: dict | None = None) -> None:
+        """New settings and fresh statistics for the next run (links are kept).
+
+        sim_params (e.g. horizon, noise_std) are set on every worker's arm_sim before it
+        gets its first share of the run, also on a worker that joins mid-run."""
+        self.sim_params = dict(sim_params or {})
+        self.configured: dict[str, dict] = {}
         self.q_trials = np.asarray(q_trials, dtype=np.float64)
         self.fixed = list(workers) if workers else None
         self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
@@ -132,6 +140,34 @@ class DistributedEvaluator:
             self.cv.notify_all()
 
     # -- workers
+    def configure(self, ns: str) -> bool:
+        """Set sim_params on <ns>/arm_sim (blocking, <= 5 s); False (logged) if refused."""
+        if not self.sim_params or self.configured.get(ns) == self.sim_params:
+            return True
+        cli = self.node.create_client(SetParameters, ns_join(ns, 'arm_sim/set_parameters'),
+                                      callback_group=self.group)
+        try:
+            why = None
+            if not cli.wait_for_service(timeout_sec=5.0):
+                why = 'its parameter service is not available'
+            else:
+                fut = cli.call_async(SetParameters.Request(parameters=[
+                    Parameter(k, value=v).to_parameter_msg() for k, v in self.sim_params.items()]))
+                end = time.monotonic() + 5.0
+                while not fut.done() and time.monotonic() < end:
+                    time.sleep(0.01)
+                if not fut.done():
+                    why = 'no answer to set_parameters'
+                elif not all(r.successful for r in fut.result().results):
+                    why = '; '.join(r.reason for r in fut.result().results if not r.successful)
+        finally:
+            self.node.destroy_client(cli)
+        if why:
+            self.log.error(f"worker {ns} not used: its arm_sim refused {self.sim_params}: {why}")
+            return False
+        self.configured[ns] = dict(self.sim_params)
+        return True
+
     def worker_names(self) -> list[str]:
         return list(self.fixed) if self.fixed is not None else discover_workers(self.node)
 
@@ -161,7 +197,7 @@ class DistributedEvaluator:
 
     # -- one generation
     def __call__(self, gen: Generation, noise_seed: int) -> np.ndarray:
-        live = self.wait_for_workers(5.0)
+        live = [lk for lk in self.wait_for_workers(5.0) if self.configure(lk.ns)]
         if not live:
             raise RuntimeError("no live worker (arm_sim + xcsf_policy pair) to evaluate on")
         self.stats['workers'] = [lk.ns for lk in live]
@@ -191,6 +227,8 @@ class DistributedEvaluator:
                          f"{disp.live}")
 
     def _drive(self, disp: Dispatcher, gen: Generation, t_gen: float) -> None:
+        """Hand out shares until every episode has a result. Workers that join during the
+        iteration wait for the next one (a Dispatcher's worker set is fixed)."""
         last_check = 0.0
         while not disp.finished:
             if self.should_stop():

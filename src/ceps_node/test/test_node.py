@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
+import signal
 
 import numpy as np
 import pytest
@@ -99,14 +101,18 @@ def expected(population, **kw):
     return run_search(cfg, theta0, ev)
 
 
-def wait_done(client, timeout=120.0):
+def wait_done(client, timeout=60.0, proc=None):
     st = {}
 
     def done():
         nonlocal st
         _, st = trigger(client, '/ceps/status')
         return st['state'] in ('done', 'failed', 'stopped')
-    assert wait_for(done, timeout, period=0.3), st
+    ok = wait_for(done, timeout, period=0.3)
+    if not ok and proc is not None:  # a hung run: the node's thread stacks go to its log
+        os.kill(proc.proc.pid, signal.SIGUSR1)
+        wait_for(lambda: False, 1.0)
+    assert wait_for(done, timeout, period=0.3), json.dumps(st)
     return st
 
 
@@ -134,13 +140,13 @@ def test_small_run_through_processes_equals_in_process(start_node, client, popul
                                                        tmp_path):
     for ns in ('/w0', '/w1'):
         start_worker(start_node, ns, population)
-    start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0', '/w1']))
+    ceps = start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0', '/w1']))
     progress = []
     client.create_subscription(__import__('std_msgs.msg').msg.String, '/ceps/progress',
                                lambda m: progress.append(json.loads(m.data)), 10)
     assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request()).success,
                     30, period=1.0)
-    st = wait_done(client)
+    st = wait_done(client, proc=ceps)
     assert st['state'] == 'done', st
     ok, summ = trigger(client, '/ceps/summary')
     ref = expected(population)

@@ -23,21 +23,26 @@ def test_paper_preset_and_sigma_reading():
     cfg = paper()
     assert (cfg.T, cfg.N, cfg.M, cfg.rho, cfg.sigma0_sq, cfg.sigma_bar_sq, cfg.H) == \
         (40, 100, 121, 0.01, 0.01, 0.01, 1000)
-    assert cfg.n_elite == 1 and cfg.episodes == 484_000
+    assert cfg.n_elite == 1 and cfg.episodes == 40 * 101 * 121  # 484,000 + the means
     opt = CEPS(cfg, np.zeros(5))
     gen = opt.ask()
-    assert np.allclose(gen.sigma, 0.1) and gen.N == 100 and gen.M == 121
-    J = np.arange(100.0)
+    # 100 samples, then the mean itself (seed -1) for the best-so-far
+    assert np.allclose(gen.sigma, 0.1) and gen.N == 101 and gen.M == 121
+    assert gen.seeds[-1] == -1 and np.array_equal(gen.theta(100), np.zeros(5))
+    J = np.arange(101.0)
     opt.tell(J)
-    # one elite: the new mean is the best sample, sigma^2 = 0 + sigma_bar^2
+    # one elite among the samples: the new mean is the best sample, sigma^2 = 0 + sigma_bar^2
     assert np.allclose(opt.mu, gen.theta(99)) and np.allclose(opt.sigma ** 2, 0.01)
+    # the evaluated mean (J = 100) is the best policy so far, though not an elite
+    assert opt.best_J == 100.0 and np.array_equal(opt.best_theta, np.zeros(5))
+    assert opt.history_mean_J.tolist() == [100.0] and opt.history_J.shape == (1, 100)
 
 
 def test_general_elite_spread_per_dimension():
     cfg = CEPSConfig(N=10, rho=0.3, T=2, M=1, sigma_bar_sq=0.04)
     opt = CEPS(cfg, np.zeros(4))
     gen = opt.ask()
-    J = np.arange(10.0)
+    J = np.append(np.arange(10.0), 20.0)  # the mean's J takes no part in the elite
     opt.tell(J)
     elite = gen.thetas(np.array([9, 8, 7]))
     assert np.allclose(opt.mu, elite.mean(0))
@@ -79,17 +84,25 @@ def test_noisy_objective_best_never_decreases(name):
 def test_seed_trick_worker_rebuilds_optimizer_samples(name):
     cfg = CEPSConfig(optimizer=name, T=3, N=6, M=2, seed=11)
     opt = make_optimizer(cfg, np.linspace(0, 1, 50))
-    opt.tell(np.arange(6.0))
+    opt.tell(np.arange(7.0))
     gen = opt.ask()
-    X = gen.thetas(np.arange(6))
+    X = gen.thetas(np.arange(7))
     # what a worker does: the message only, then theta_i = mu + sigma * eps(seed_i)
     wire = Generation.from_fields(*gen.to_fields())
-    for i in range(6):
-        assert np.array_equal(wire.theta(i), wire.mu + wire.sigma * gaussian_vector(
-            int(wire.seeds[i]), wire.D))
+    for i in range(7):
+        if i < 6:
+            assert np.array_equal(wire.theta(i), wire.mu + wire.sigma * gaussian_vector(
+                int(wire.seeds[i]), wire.D))
         assert np.array_equal(wire.theta(i), X[i])
+    # the optimiser moves to the sample a worker rebuilt (CEPS: mu <- the elite)
+    J = np.array([0, 0, 50.0, 0, 0, 0, -1])
+    opt.tell(J)
+    if name == 'ceps':
+        assert np.array_equal(opt.mu, wire.theta(2))
+    assert np.array_equal(opt.best_theta, wire.theta(2)) and opt.best_J == 50.0
     seeds, _ = iteration_seeds(11, 1, 6)
-    assert np.array_equal(wire.seeds, seeds) and wire.seeds.max() < 2 ** 53
+    assert np.array_equal(wire.seeds[:6], seeds) and wire.seeds.max() < 2 ** 53
+    assert wire.seeds[6] == -1 and np.array_equal(wire.theta(6), wire.mu)
 
 
 @pytest.mark.parametrize('name', ['ceps', 'sep_cma'])
@@ -122,8 +135,8 @@ def test_bad_settings_are_rejected():
             CEPSConfig(**kw)
     opt = CEPS(CEPSConfig(N=4, T=1, M=1), np.zeros(3))
     with pytest.raises(ValueError):
-        opt.tell(np.zeros(3))
-    opt.tell(np.zeros(4))
+        opt.tell(np.zeros(4))  # 4 samples + the mean
+    opt.tell(np.zeros(5))
     with pytest.raises(RuntimeError):
         opt.ask()
 
@@ -137,10 +150,10 @@ def test_in_process_evaluator_split_invariance():
     whole = InProcessEvaluator(LinearPolicy(), q, horizon=150)
     split = InProcessEvaluator(LinearPolicy(), q, horizon=150, max_batch=5)
     J = whole(gen, opt.noise_seed)
-    assert J.shape == (4,) and np.array_equal(J, split(gen, opt.noise_seed))
+    assert J.shape == (5,) and np.array_equal(J, split(gen, opt.noise_seed))
     # a shuffled request table played in two halves gives the same per-episode results
-    rows = request_table(gen, q, opt.noise_seed)[rng.permutation(12)]
+    rows = request_table(gen, q, opt.noise_seed)[rng.permutation(15)]
     res = np.concatenate([whole.play(rows[:7], gen), whole.play(rows[7:], gen)])
-    assert np.array_equal(sample_means(res[:, 0], res[:, 1], 4, 3), J)
+    assert np.array_equal(sample_means(res[:, 0], res[:, 1], 5, 3), J)
     with pytest.raises(ValueError):
-        sample_means(res[1:, 0], res[1:, 1], 4, 3)
+        sample_means(res[1:, 0], res[1:, 1], 5, 3)
