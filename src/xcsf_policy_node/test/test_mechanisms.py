@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from xcsf_policy_node import conditions as cd
-from xcsf_policy_node.config import H_THGA, XCSFConfig, paper
+from xcsf_policy_node.config import XCSFConfig, paper
 from xcsf_policy_node.ga import run_ga
 from xcsf_policy_node.population import Population, enforce_limit, match_set, new_row
 from xcsf_policy_node.predictions import batch_least_squares, extend, reset_gain, rls_update
-from xcsf_policy_node.xcsf import XCSF, _train
+from xcsf_policy_node.xcsf import XCSF
 
 
 def random_population(n=3, m=2, C=40, seed=0, max_size=100):

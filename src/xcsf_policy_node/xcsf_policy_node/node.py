@@ -29,7 +29,7 @@ from arm_sim_node.generation import Generation
 from arm_sim_node.task import targets_from_xy
 
 from . import population_file
-from .params import PARAMS, train_config, validate
+from .params import PARAMS, validate
 from .policy import XCSFPolicy, normalise_states
 from .variants import VariantTable
 from .xcsf import XCSF
