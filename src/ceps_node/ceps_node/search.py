@@ -65,7 +65,8 @@ def sample_means(ids: np.ndarray, J: np.ndarray, N: int, M: int) -> np.ndarray:
     ids = np.asarray(ids, dtype=np.int64)
     if ids.size != N * M or not np.array_equal(np.sort(ids), np.arange(N * M)):
         raise ValueError(f"results must cover episodes 0..{N * M - 1} exactly once")
-    return np.bincount(ids // M, weights=J, minlength=N) / M
+    order = np.argsort(ids)  # sum in episode order: the result is bit-identical however
+    return np.bincount(ids[order] // M, weights=np.asarray(J)[order], minlength=N) / M  # split
 
 
 class InProcessEvaluator:
