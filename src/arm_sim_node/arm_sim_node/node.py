@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
@@ -47,12 +48,14 @@ class ArmSim(Node):
                 self.p[n] = PARAMS[n].default
                 self.set_parameters([Parameter(n, value=PARAMS[n].default)])
         self.arm, self.batch, self.last_batch = SingleArm(), None, None
-        self.lock = threading.Lock()
+        self.lock, self._pub_lock = threading.Lock(), threading.Lock()
         self.u_hold, self.last_cmd, self.watchdog_fired = np.zeros(6), time.monotonic(), False
         self.paused, self._warned = False, {}
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              reliability=ReliabilityPolicy.RELIABLE)
         self.pub_js = self.create_publisher(JointState, 'arm/joint_states', 10)
+        self._js = JointState(name=['shoulder', 'elbow'])
+        self._js.header.frame_id = 'arm_base'
         self.pub_clock = self.create_publisher(Clock, 'clock', 10)
         self.pub_ep = self.create_publisher(String, 'arm/episode', 10)
         self.pub_bs = self.create_publisher(Float64MultiArray, 'arm/batch/states', 10)
@@ -93,13 +96,14 @@ class ArmSim(Node):
 
     def publish_state(self) -> None:
         with self.lock:
-            x, t = self.arm.x[0].copy(), self.arm.sim_time
-        sec = int(t)
-        stamp = rclpy.time.Time(seconds=sec, nanoseconds=int(round((t - sec) * 1e9))).to_msg()
-        js = JointState(name=['shoulder', 'elbow'], position=[x[0], x[1]], velocity=[x[2], x[3]])
-        js.header.stamp, js.header.frame_id = stamp, 'arm_base'
-        self.pub_js.publish(js)
-        self.pub_clock.publish(Clock(clock=stamp))
+            x, steps = self.arm.x[0].tolist(), self.arm.sim_steps
+        ns = steps * int(round(self.arm.params.dt * 1e9))   # exact integer sim time
+        stamp = TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        with self._pub_lock:                                # one reused message
+            js = self._js
+            js.header.stamp, js.position, js.velocity = stamp, x[:2], x[2:]
+            self.pub_js.publish(js)
+            self.pub_clock.publish(Clock(clock=stamp))
 
     def advance(self, u: np.ndarray) -> None:
         """One step of the live arm (lock held by nobody); publishes state and results."""
