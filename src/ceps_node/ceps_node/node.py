@@ -25,7 +25,8 @@ from std_srvs.srv import Trigger
 
 from .params import PARAMS, checkpoint_path, declare_all, search_config, validate, worker_list
 from .policies import load_population, save_population
-from .search import Cancelled, run_search, summary, target_set, trial_targets
+from .search import (Cancelled, check_checkpoint, run_search, summary, target_set,
+                     trial_targets)
 from .workers import DistributedEvaluator
 
 
@@ -111,6 +112,9 @@ class CepsNode(Node):
             model, theta0 = load_population(self.p['population_file'])
         except FileNotFoundError as e:
             raise ValueError(f"population file missing: {e}") from e
+        ck = checkpoint_path(self.p)
+        if self.p['resume'] and ck.exists():
+            check_checkpoint(ck, cfg, theta0)
         q = trial_targets(cfg.M, target_set(self.p['targets']))
         if self.evaluator is None:  # links (and what they heard) persist across runs
             self.evaluator = DistributedEvaluator(self, q, None, 1.0, 1.0,
@@ -126,7 +130,7 @@ class CepsNode(Node):
                              'no worker: no namespace has both an arm_sim and an xcsf_policy node')
         return {'cfg': cfg, 'model': model, 'theta0': theta0,
                 'workers': [lk.ns for lk in live], 'out': Path(self.p['output_dir']),
-                'checkpoint': checkpoint_path(self.p), 'resume': self.p['resume']}
+                'checkpoint': ck, 'resume': self.p['resume']}
 
     def progress(self, pr: dict) -> None:
         ev = self.evaluator

@@ -151,6 +151,21 @@ def load_checkpoint(path: str | os.PathLike, cfg: CEPSConfig, theta0: np.ndarray
     return opt
 
 
+def check_checkpoint(path: str | os.PathLike, cfg: CEPSConfig, theta0: np.ndarray) -> None:
+    """ValueError unless the checkpoint at path can resume a run of cfg from theta0
+    (readable, same optimiser, configuration and start policy); cheap (no replay)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            kind, conf, th0 = str(z['kind']), str(z['config']), z['theta0']
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
+        raise ValueError(f"cannot read checkpoint {path}: {e}") from e
+    if kind != cfg.optimizer or CEPSConfig.from_json(conf) != cfg:
+        raise ValueError(f"checkpoint {path} is of another configuration ({conf}); "
+                         "delete it, name another, or set resume:=false")
+    if not np.array_equal(th0, np.asarray(theta0, dtype=np.float64).ravel()):
+        raise ValueError(f"checkpoint {path} started from another population")
+
+
 class Cancelled(Exception):
     """Raised by an evaluator (or the loop) when a run is asked to stop."""
 

@@ -14,9 +14,10 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, Int64
 from std_srvs.srv import Trigger
 
-from ceps_node.optimizers import CEPSConfig
+from ceps_node.optimizers import CEPS, CEPSConfig
 from ceps_node.policies import XCSFVariantPolicy, load_population
-from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
+from ceps_node.search import (InProcessEvaluator, run_search, save_checkpoint, target_set,
+                              trial_targets)
 from ceps_node.workers import LATCHED
 from tests.support import wait_for
 
@@ -131,6 +132,11 @@ def test_bad_input_is_refused_before_work(start_node, client, population, tmp_pa
     set_params(client, '/ceps', population_file=str(tmp_path / 'bad.npz'))
     ok, msg = trigger(client, '/ceps/start')
     assert not ok and 'bad.npz' in msg['error']
+    # a checkpoint of another run in the output directory: refused, not overwritten
+    save_checkpoint(tmp_path / 'checkpoint.npz', CEPS(CEPSConfig(T=1, N=2, M=1), np.zeros(3)))
+    set_params(client, '/ceps', population_file=population)
+    ok, msg = trigger(client, '/ceps/start')
+    assert not ok and 'another configuration' in msg['error']
     ok, st = trigger(client, '/ceps/status')
     assert ok and st['state'] == 'idle' and ceps.alive()
 
