@@ -52,8 +52,9 @@ def test_processes_reach_the_goal(ros, start_node, mode):
     # real time on a shared 2-core machine can starve a step loop: one more episode allowed
     cl, res = _drive_one_episode(ros, sim, qops, mode, attempts=2 if mode == 'realtime' else 1)
     assert res['reached'] and res['final_distance'] <= 0.01, res
-    if mode == 'lockstep':   # real time: J depends on how much CPU the loop gets
-        assert res['J'] > 20, res
+    # real time: the goal's start-posture plan takes over at the reset (no planning delay);
+    # J still depends on how much CPU the loops get on a shared machine
+    assert res['J'] > (20 if mode == 'lockstep' else 15), res
     st = json.loads(cl.call('stats').message)
     assert st['plan_failures'] == 0
     if mode == 'lockstep':   # every step is one of our commands
