@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import sys
 import threading
 import time
 
@@ -80,6 +82,7 @@ class ArmSim(Node):
         if self.p['mode'] == 'realtime':
             self.loop.start()
         self.publish_state()
+        self.executor_priority_error = None
         self.get_logger().info(f"arm_sim ready: mode={self.p['mode']}, noise_std="
                                f"{self.p['noise_std']}, seed={self.p['seed']}")
 
@@ -203,7 +206,8 @@ class ArmSim(Node):
                   'batch_active': None if self.batch is None else len(self.batch.active_ids)}
         st['realtime'] = {**self.stats.summary(), 'loop_steps': self.loop.steps,
                           'dropped': self.loop.dropped, 'rt_priority': self.loop.priority,
-                          'priority_error': self.loop.priority_error}
+                          'priority_error': self.loop.priority_error,
+                          'executor_priority_error': self.executor_priority_error}
         resp.success, resp.message = True, json.dumps(st)
         return resp
 
@@ -290,10 +294,19 @@ class ArmSim(Node):
 
 
 def main(args=None) -> None:
+    sys.setswitchinterval(5e-4)   # GIL hand-over to the real-time thread within 0.5 ms
     rclpy.init(args=args)
     node = None
     try:
         node = ArmSim()
+        prio = int(node.p['rt_priority'])
+        if prio > 1 and node.p['mode'] == 'realtime':
+            # the executor thread (light work in real time) just below the stepping
+            # thread: a preempted GIL holder would otherwise stall the real-time loop
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio - 1))
+            except (OSError, AttributeError) as e:
+                node.executor_priority_error = str(e)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
