@@ -141,8 +141,7 @@ def test_realtime_runs_from_start_up_pause_and_watchdog(ros):
     ros.spin(0.3)
     assert stats(ros, cl)['watchdog_trips'] == 1          # logged once
     cl.send([0.2] * 6)
-    ros.spin(0.05)
-    assert sim.u_hold.tolist() == [0.2] * 6
+    assert ros.until(lambda: sim.u_hold.tolist() == [0.2] * 6, 5.0)
     # pause / resume
     assert ros.call(cl.srv['run'], SetBool.Request(data=False)).success
     ros.spin(0.1)
