@@ -160,9 +160,7 @@ class BatchController:
         ids = np.asarray(ids, dtype=np.int64)
         self.forget(ids)
         order = np.argsort(ids)
-        sub = Plans(plans.targets_xy[order], plans.x0[order], plans.N[order], plans.U[order],
-                    plans.X[order], plans.K[order], plans.J[order], plans.reach_step[order],
-                    plans.reached[order], [plans.reasons[i] for i in order])
+        sub = plans.take(order)
         self.groups.append([ids[order], FeedbackPolicy(sub, self.horizon, self.settings),
                             np.ones(len(ids), dtype=bool)])
 

@@ -18,8 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
@@ -30,13 +29,12 @@ from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
 from arm_sim_node.plant import forward_kinematics, start_state
-from arm_sim_node.task import TargetSet, learning_targets, targets_from_xy, test_targets
 
 from .bag import write_bag
 from .controller import ArmController, BatchController, Recorder
 from .dataset import save
-from .params import PARAMS, settings_from, validate
-from .planner import Plans, plan, save_plans
+from .params import PARAMS, declare_all, settings_from, targets_from, validate
+from .planner import plan, save_plans
 
 COUNTERS = ('states', 'commands', 'waits', 'idle', 'plans', 'plan_failures', 'rejected_states', 'rejected_goals',
             'rejected_params', 'batch_answers', 'batch_rejected', 'batch_planned_episodes')
@@ -83,18 +81,8 @@ class Qops(Node):
                                f"{list(self.settings.durations)})")
 
     def _declare(self) -> dict:
-        values = {}
-        for name, s in PARAMS.items():
-            d = ParameterDescriptor(description=s.description + (f" {s.choices}" if s.choices else ''))
-            if isinstance(s.default, bool) or s.lo is None or isinstance(s.default, list):
-                pass
-            elif isinstance(s.default, int):
-                d.integer_range = [IntegerRange(from_value=int(s.lo), to_value=int(s.hi), step=1)]
-            else:
-                d.floating_point_range = [FloatingPointRange(from_value=float(s.lo),
-                                                             to_value=float(s.hi))]
-            values[name] = self.declare_parameter(name, s.default, d).value
-        for name, err in validate(values).items():   # bad start-up values: defaults
+        values, errors = declare_all(self)
+        for name, err in errors.items():   # bad start-up values: defaults
             self.count['rejected_params'] += 1
             self.get_logger().error(f"parameter {name}: {err}; using defaults")
             values = {n: s.default for n, s in PARAMS.items()}
@@ -190,15 +178,10 @@ class Qops(Node):
             x0 = np.vstack([x, start_state(1)]) if with_start else x[None]
             both = plan(np.repeat(goal[None], len(x0), 0), x0, self.settings)
             wall = time.perf_counter() - t0
-            p = Plans(*(a[:1] for a in (both.targets_xy, both.x0, both.N, both.U, both.X,
-                                        both.K, both.J, both.reach_step, both.reached)),
-                      reasons=both.reasons[:1])
+            p = both.take([0])
             if with_start:
-                ps = Plans(*(a[1:] for a in (both.targets_xy, both.x0, both.N, both.U, both.X,
-                                             both.K, both.J, both.reach_step, both.reached)),
-                           reasons=both.reasons[1:])
                 with self.lock:
-                    self.arm.set_start_plan(ps, goal_epoch)
+                    self.arm.set_start_plan(both.take([1]), goal_epoch)
             self.plan_delay = 0.5 * self.plan_delay + 0.5 * (1.3 * wall + 0.01)
             self.count['plans'] += 1
             msg = f"planned ({why}): N={int(p.N[0])} steps in {wall:.2f} s"
@@ -309,17 +292,9 @@ class Qops(Node):
             self.control(*self.latest)
         return resp
 
-    def targets(self) -> TargetSet:
-        name = self.p['target_set']
-        if name == 'test':
-            return test_targets()
-        if name == 'learning':
-            return learning_targets(int(self.p['learning_seed']))
-        return targets_from_xy(np.reshape(self.p['targets_xy'], (-1, 2)))
-
     def srv_plan_targets(self, req, resp):
         try:
-            ts, t0 = self.targets(), time.perf_counter()
+            ts, t0 = targets_from(self.p), time.perf_counter()
             p = plan(ts.xy, settings=self.settings)
             wall = time.perf_counter() - t0
             path = save_plans(self.p['plans_file'], p, self.settings,
@@ -352,7 +327,7 @@ class Qops(Node):
     def record(self) -> dict:
         if not self.active:
             raise ValueError("qops is inactive: call ~/active true first (one controller only)")
-        ts, t0 = self.targets(), time.perf_counter()
+        ts, t0 = targets_from(self.p), time.perf_counter()
         ids = np.arange(len(ts))
         p = plan(ts.xy, settings=self.settings)
         self.get_logger().info(f"recording {len(ts)} '{ts.name}' targets: planned in "

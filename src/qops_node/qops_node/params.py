@@ -7,6 +7,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
+from arm_sim_node.task import TargetSet, learning_targets, targets_from_xy, test_targets
+
 from .planner import PlannerSettings
 
 _D = PlannerSettings()
@@ -97,3 +101,31 @@ def settings_from(values: dict) -> PlannerSettings:
                            w_pos=float(get('w_pos')), aim_radius=float(get('aim_radius')),
                            w_vel=float(get('w_vel')), w_lim=float(get('w_lim')),
                            max_iter=int(get('max_iter')), u_init=float(get('u_init')))
+
+
+def declare_all(node) -> tuple[dict, dict[str, str]]:
+    """Declare every parameter on an rclpy node with a ParameterDescriptor (description,
+    ranges); returns (values, validation errors of the start-up values)."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    values = {}
+    for name, s in PARAMS.items():
+        d = ParameterDescriptor(description=s.description + (f" {s.choices}" if s.choices else ''))
+        if isinstance(s.default, bool) or s.lo is None or isinstance(s.default, list):
+            pass
+        elif isinstance(s.default, int):
+            d.integer_range = [IntegerRange(from_value=int(s.lo), to_value=int(s.hi), step=1)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(s.lo), to_value=float(s.hi))]
+        values[name] = node.declare_parameter(name, s.default, d).value
+    return values, validate(values)
+
+
+def targets_from(values: dict) -> TargetSet:
+    """The target set named by `target_set` ('custom': `targets_xy`; raises ValueError if
+    one is unreachable)."""
+    name = values.get('target_set', PARAMS['target_set'].default)
+    if name == 'test':
+        return test_targets()
+    if name == 'learning':
+        return learning_targets(int(values.get('learning_seed', 0)))
+    return targets_from_xy(np.reshape(values.get('targets_xy'), (-1, 2)))

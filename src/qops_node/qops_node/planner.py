@@ -119,6 +119,13 @@ class Plans:
     def __len__(self) -> int:
         return len(self.N)
 
+    def take(self, idx) -> 'Plans':
+        """The plans of targets idx (index array or slice), per-candidate grids dropped."""
+        idx = np.arange(len(self))[idx]
+        return Plans(self.targets_xy[idx], self.x0[idx], self.N[idx], self.U[idx], self.X[idx],
+                     self.K[idx], self.J[idx], self.reach_step[idx], self.reached[idx],
+                     [self.reasons[i] for i in idx])
+
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def _evaluate(x0, tgt, U, X, K, N, p, alpha, beta, gamma, reach, J, hr, dmin):
