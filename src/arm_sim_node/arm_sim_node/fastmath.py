@@ -72,35 +72,33 @@ def sincos_2pi(u):
 
 
 @numba.njit(cache=True, error_model='numpy', inline='always')
-def _scale_bit(p, k, bit, scale, below=None):
-    """exp_neg (below None): k >= bit -> (p * scale, k - bit). log_unit: p < below ->
-    (p * scale, k + bit)."""
-    if below is None:
-        hit = k >= bit
-        return (p * scale if hit else p), (k - bit if hit else k)
-    hit = p < below
-    return (p * scale if hit else p), (k + bit if hit else k)
-
-
-@numba.njit(cache=True, error_model='numpy', inline='always')
 def exp_neg(a):
     """exp(-a) for 0 <= a <= 700."""
     k = math.floor(a * INV_LN2 + 0.5)
     r = (k * LN2_HI - a) + k * LN2_LO          # -a + k ln 2, |r| <= ln2 / 2
     p = 1.0 + r * (1.0 + r * (E2 + r * (E3 + r * (E4 + r * (E5 + r * (E6 + r * (E7 + r * (
         E8 + r * (E9 + r * (E10 + r * (E11 + r * (E12 + r * E13))))))))))))
-    # p * 2^-k without bit tricks: binary expansion of k, one select per bit (unrolled:
-    # a loop here would stop the vectorisation of the caller's loop)
-    p, k = _scale_bit(p, k, 512.0, 2.0 ** -512)
-    p, k = _scale_bit(p, k, 256.0, 2.0 ** -256)
-    p, k = _scale_bit(p, k, 128.0, 2.0 ** -128)
-    p, k = _scale_bit(p, k, 64.0, 2.0 ** -64)
-    p, k = _scale_bit(p, k, 32.0, 2.0 ** -32)
-    p, k = _scale_bit(p, k, 16.0, 2.0 ** -16)
-    p, k = _scale_bit(p, k, 8.0, 2.0 ** -8)
-    p, k = _scale_bit(p, k, 4.0, 2.0 ** -4)
-    p, k = _scale_bit(p, k, 2.0, 0.25)
-    p, k = _scale_bit(p, k, 1.0, 0.5)
+    # p * 2^-k without bit tricks: binary expansion of k, one select per bit, written
+    # out (a loop would stop the caller's vectorisation, helpers slow numba's inliner)
+    h = k >= 512.0
+    p, k = (p * 2.0 ** -512 if h else p), (k - 512.0 if h else k)
+    h = k >= 256.0
+    p, k = (p * 2.0 ** -256 if h else p), (k - 256.0 if h else k)
+    h = k >= 128.0
+    p, k = (p * 2.0 ** -128 if h else p), (k - 128.0 if h else k)
+    h = k >= 64.0
+    p, k = (p * 2.0 ** -64 if h else p), (k - 64.0 if h else k)
+    h = k >= 32.0
+    p, k = (p * 2.0 ** -32 if h else p), (k - 32.0 if h else k)
+    h = k >= 16.0
+    p, k = (p * 2.0 ** -16 if h else p), (k - 16.0 if h else k)
+    h = k >= 8.0
+    p, k = (p * 2.0 ** -8 if h else p), (k - 8.0 if h else k)
+    h = k >= 4.0
+    p, k = (p * 0.0625 if h else p), (k - 4.0 if h else k)
+    h = k >= 2.0
+    p, k = (p * 0.25 if h else p), (k - 2.0 if h else k)
+    p = p * 0.5 if k >= 1.0 else p
     return p
 
 
@@ -123,12 +121,18 @@ def log1p_unit(y):
 @numba.njit(cache=True, error_model='numpy', inline='always')
 def log_unit(u):
     """log(u) for 2^-63 <= u <= 1."""
-    u, e = _scale_bit(u, 0.0, 32.0, 2.0 ** 32, 2.0 ** -32)
-    u, e = _scale_bit(u, e, 16.0, 2.0 ** 16, 2.0 ** -16)
-    u, e = _scale_bit(u, e, 8.0, 256.0, 1.0 / 256.0)
-    u, e = _scale_bit(u, e, 4.0, 16.0, 1.0 / 16.0)
-    u, e = _scale_bit(u, e, 2.0, 4.0, 0.25)
-    u, e = _scale_bit(u, e, 1.0, 2.0, 0.5)
+    h = u < 2.0 ** -32
+    u, e = (u * 2.0 ** 32 if h else u), (32.0 if h else 0.0)
+    h = u < 2.0 ** -16
+    u, e = (u * 2.0 ** 16 if h else u), (e + 16.0 if h else e)
+    h = u < 2.0 ** -8
+    u, e = (u * 256.0 if h else u), (e + 8.0 if h else e)
+    h = u < 0.0625
+    u, e = (u * 16.0 if h else u), (e + 4.0 if h else e)
+    h = u < 0.25
+    u, e = (u * 4.0 if h else u), (e + 2.0 if h else e)
+    h = u < 0.5
+    u, e = (u * 2.0 if h else u), (e + 1.0 if h else e)
     low = u < SQRT_HALF                         # u in [1/sqrt2, sqrt2)
     u = u + u if low else u
     e = e + 1.0 if low else e

@@ -187,22 +187,53 @@ def _muscle(u, e, kappa, noise_std):
     return um, (max(z, 0.0) + log1p_unit(exp_neg(a))) / kappa
 
 
-@numba.njit(cache=True, fastmath=True, error_model='numpy', inline='always')
+# Called (not inlined) twins for the scalar path: one compile each instead of a dozen
+# inlined copies (numba's inliner is slow). Not cached themselves (same qualname as the
+# inline originals); their callers' caches hold the linked code.
+_muscle_call = numba.njit(fastmath=True, error_model='numpy')(_muscle.py_func)
+_normal_pair_call = numba.njit(error_model='numpy')(normal_pair_from_counter.py_func)
+
+
+@numba.njit(cache=True, fastmath=True, error_model='numpy')
 def _step_values(q1, q2, qd1, qd2, u0, u1, u2, u3, u4, u5, key, t, tx, ty, p, noise_std):
-    """One noisy step of one episode on scalars; returns (q1, q2, qd1, qd2, effort, dist)."""
-    k1, k2, k3, kappa, dt = p[0], p[1], p[2], p[3], p[4]
-    e0, e1 = normal_pair_from_counter(key, t, 0)
-    e2, e3 = normal_pair_from_counter(key, t, 1)
-    e4, e5 = normal_pair_from_counter(key, t, 2)
-    v0, f0 = _muscle(u0, e0, kappa, noise_std)
-    v1, f1 = _muscle(u1, e1, kappa, noise_std)
-    v2, f2 = _muscle(u2, e2, kappa, noise_std)
-    v3, f3 = _muscle(u3, e3, kappa, noise_std)
-    v4, f4 = _muscle(u4, e4, kappa, noise_std)
-    v5, f5 = _muscle(u5, e5, kappa, noise_std)
+    """One noisy step of one episode on scalars (the batch kernel's arithmetic, for
+    single-episode callers); returns (q1, q2, qd1, qd2, effort, dist)."""
+    kappa = p[3]
+    e0, e1 = _normal_pair_call(key, t, 0)
+    e2, e3 = _normal_pair_call(key, t, 1)
+    e4, e5 = _normal_pair_call(key, t, 2)
+    v0, f0 = _muscle_call(u0, e0, kappa, noise_std)
+    v1, f1 = _muscle_call(u1, e1, kappa, noise_std)
+    v2, f2 = _muscle_call(u2, e2, kappa, noise_std)
+    v3, f3 = _muscle_call(u3, e3, kappa, noise_std)
+    v4, f4 = _muscle_call(u4, e4, kappa, noise_std)
+    v5, f5 = _muscle_call(u5, e5, kappa, noise_std)
     effort = v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3 + v4 * v4 + v5 * v5
     tau0 = p[15] * f0 + p[17] * f1 + p[19] * f2 + p[21] * f3 + p[23] * f4 + p[25] * f5
     tau1 = p[16] * f0 + p[18] * f1 + p[20] * f2 + p[22] * f3 + p[24] * f4 + p[26] * f5
+    q1, q2, qd1, qd2, d = _dynamics_call(q1, q2, qd1, qd2, tau0, tau1, tx, ty, p)
+    return q1, q2, qd1, qd2, effort, d
+
+
+@numba.njit(cache=True, fastmath=True, error_model='numpy', inline='always')
+def _step_one(x, u, key, t, target, p, noise_std, out_x):
+    """Advance one episode by one step (x (4,), u (6,), target (2,) arrays; out_x may be x);
+    returns (effort ||clip(u)||^2, end-effector distance to the target after the step)."""
+    q1, q2, qd1, qd2, eff, dist = _step_values(x[0], x[1], x[2], x[3], u[0], u[1], u[2], u[3],
+                                               u[4], u[5], key, t, target[0], target[1], p,
+                                               noise_std)
+    out_x[0], out_x[1], out_x[2], out_x[3] = q1, q2, qd1, qd2
+    return eff, dist
+
+
+_CHUNK = 256
+"""Episodes per vectorised block."""
+
+
+@numba.njit(cache=True, fastmath=True, error_model='numpy', inline='always')
+def _dynamics(q1, q2, qd1, qd2, tau0, tau1, tx, ty, p):
+    """Semi-implicit Euler step, joint bounds, end-effector distance; scalars."""
+    k1, k2, k3, dt = p[0], p[1], p[2], p[4]
     s2, c2 = sincos(q2)
     r0 = tau0 + qd2 * (2.0 * qd1 + qd2) * k2 * s2 - (p[5] * qd1 + p[6] * qd2)
     r1 = tau1 - qd1 * qd1 * k2 * s2 - (p[7] * qd1 + p[8] * qd2)
@@ -224,29 +255,19 @@ def _step_values(q1, q2, qd1, qd2, u0, u1, u2, u3, u4, u5, key, t, tx, ty, p, no
     s2, c2 = sincos(q2)
     ex = p[13] * c1 + p[14] * (c1 * c2 - s1 * s2) - tx
     ey = p[13] * s1 + p[14] * (s1 * c2 + c1 * s2) - ty
-    return q1, q2, qd1, qd2, effort, np.sqrt(ex * ex + ey * ey)
+    return q1, q2, qd1, qd2, np.sqrt(ex * ex + ey * ey)
 
 
-@numba.njit(cache=True, fastmath=True, error_model='numpy', inline='always')
-def _step_one(x, u, key, t, target, p, noise_std, out_x):
-    """Advance one episode by one step (x (4,), u (6,), target (2,) arrays; out_x may be x);
-    returns (effort ||clip(u)||^2, end-effector distance to the target after the step)."""
-    q1, q2, qd1, qd2, eff, dist = _step_values(x[0], x[1], x[2], x[3], u[0], u[1], u[2], u[3],
-                                               u[4], u[5], key, t, target[0], target[1], p,
-                                               noise_std)
-    out_x[0], out_x[1], out_x[2], out_x[3] = q1, q2, qd1, qd2
-    return eff, dist
-
-
-_CHUNK = 256
-"""Episodes per vectorised block."""
+_dynamics_call = numba.njit(fastmath=True, error_model='numpy')(_dynamics.py_func)
 
 
 @numba.njit(cache=True, fastmath=True, error_model='numpy', inline='always')
 def _block(x, u, keys, t, targets, p, noise_std, effort, dist, b0, m, buf, kb, tb):
-    """Step episodes b0 .. b0+m-1 (m <= _CHUNK) through local structure-of-arrays buffers:
-    the middle loop touches only buf/kb/tb rows at fixed offsets, so LLVM can prove its
-    accesses independent and vectorises it (on the caller's arrays it cannot)."""
+    """Step episodes b0 .. b0+m-1 (m <= _CHUNK) in passes over local structure-of-arrays
+    rows (buf: 0-3 state, 4-9 u, 10-11 target, 12-17 eps, 18-23 u~): every pass is one
+    simple loop over the block that touches only buf/kb/tb at fixed row offsets, so
+    LLVM proves it free of aliasing and vectorises it, and each helper is inlined once
+    (numba's inliner is slow: one call site per helper keeps compilation short)."""
     for i in range(m):
         b = b0 + i
         buf[0, i], buf[1, i], buf[2, i], buf[3, i] = x[b, 0], x[b, 1], x[b, 2], x[b, 3]
@@ -254,10 +275,22 @@ def _block(x, u, keys, t, targets, p, noise_std, effort, dist, b0, m, buf, kb, t
         buf[7, i], buf[8, i], buf[9, i] = u[b, 3], u[b, 4], u[b, 5]
         buf[10, i], buf[11, i] = targets[b, 0], targets[b, 1]
         kb[i], tb[i] = keys[b], t[b]
+    for j in range(3):
+        for i in range(m):
+            buf[12 + 2 * j, i], buf[13 + 2 * j, i] = normal_pair_from_counter(kb[i], tb[i], j)
+    kappa = p[3]
+    for r in range(6):
+        for i in range(m):
+            buf[4 + r, i], buf[18 + r, i] = _muscle(buf[4 + r, i], buf[12 + r, i], kappa, noise_std)
     for i in range(m):
-        buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[12, i], buf[13, i] = _step_values(
-            buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[4, i], buf[5, i], buf[6, i],
-            buf[7, i], buf[8, i], buf[9, i], kb[i], tb[i], buf[10, i], buf[11, i], p, noise_std)
+        tau0 = (p[15] * buf[18, i] + p[17] * buf[19, i] + p[19] * buf[20, i]
+                + p[21] * buf[21, i] + p[23] * buf[22, i] + p[25] * buf[23, i])
+        tau1 = (p[16] * buf[18, i] + p[18] * buf[19, i] + p[20] * buf[20, i]
+                + p[22] * buf[21, i] + p[24] * buf[22, i] + p[26] * buf[23, i])
+        buf[12, i] = (buf[4, i] * buf[4, i] + buf[5, i] * buf[5, i] + buf[6, i] * buf[6, i]
+                      + buf[7, i] * buf[7, i] + buf[8, i] * buf[8, i] + buf[9, i] * buf[9, i])
+        buf[0, i], buf[1, i], buf[2, i], buf[3, i], buf[13, i] = _dynamics(
+            buf[0, i], buf[1, i], buf[2, i], buf[3, i], tau0, tau1, buf[10, i], buf[11, i], p)
     for i in range(m):
         b = b0 + i
         x[b, 0], x[b, 1], x[b, 2], x[b, 3] = buf[0, i], buf[1, i], buf[2, i], buf[3, i]
@@ -268,7 +301,7 @@ def _block(x, u, keys, t, targets, p, noise_std, effort, dist, b0, m, buf, kb, t
 def _batch_step_serial(x, u, keys, t, targets, p, noise_std, effort, dist):
     """p: the parameter vector as a tuple (an array argument would add refcount calls)."""
     n = x.shape[0]
-    buf = np.empty((14, _CHUNK))
+    buf = np.empty((24, _CHUNK))
     kb = np.empty(_CHUNK, dtype=np.uint64)
     tb = np.empty(_CHUNK, dtype=np.int64)
     for b0 in range(0, n, _CHUNK):
