@@ -1,7 +1,7 @@
 """The arm_sim node: the simulated arm over topics and services (README.md of this package).
 
 Thin: messages and parameters are translated into calls of sim_core (SingleArm,
-BatchSession) and realtime (RealtimeLoop). Topic names are relative, so a namespace
+BatchSession, served by batch_endpoint) and realtime (RealtimeLoop). Topic names are relative, so a namespace
 (`--ros-args -r __ns:=/w0`) moves the whole worker; services are private (~/...).
 """
 from __future__ import annotations
@@ -27,10 +27,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
-from . import batch_protocol as bp
+from .batch_endpoint import BatchEndpoint
 from .params import PARAMS, declare_all, validate
 from .realtime import RealtimeLoop
-from .sim_core import BatchSession, EpisodeConfig, LatencyStats, SingleArm, validate_command
+from .sim_core import EpisodeConfig, LatencyStats, SingleArm, validate_command
 
 COUNTERS = ('steps', 'episodes', 'commands', 'rejected_commands', 'clipped_commands',
             'rejected_goals', 'rejected_params', 'rejected_resets', 'watchdog_trips',
@@ -49,7 +49,7 @@ class ArmSim(Node):
             for n in name.split(', '):
                 self.p[n] = PARAMS[n].default
                 self.set_parameters([Parameter(n, value=PARAMS[n].default)])
-        self.arm, self.batch, self.last_batch = SingleArm(), None, None
+        self.arm = SingleArm()
         self.lock, self._pub_lock = threading.Lock(), threading.Lock()
         self.u_hold, self.last_cmd, self.watchdog_fired = np.zeros(6), time.monotonic(), False
         self.paused, self._warned = False, {}
@@ -60,18 +60,13 @@ class ArmSim(Node):
         self._js.header.frame_id = 'arm_base'
         self.pub_clock = self.create_publisher(Clock, 'clock', 10)
         self.pub_ep = self.create_publisher(String, 'arm/episode', 10)
-        self.pub_bs = self.create_publisher(Float64MultiArray, 'arm/batch/states', 10)
-        self.pub_br = self.create_publisher(Float64MultiArray, 'arm/batch/result', 10)
         self.create_subscription(PointStamped, 'arm/goal', self.on_goal, latched)
         self.create_subscription(Float64MultiArray, 'arm/muscle_activation', self.on_command, 100)
-        self.create_subscription(Float64MultiArray, 'arm/batch/request', self.on_batch_request, 10)
-        self.create_subscription(Float64MultiArray, 'arm/batch/muscle_activation',
-                                 self.on_batch_command, 100)
         self.create_service(Trigger, '~/reset', self.srv_reset)
         self.create_service(SetBool, '~/run', self.srv_run)
         self.create_service(Trigger, '~/last_episode', self.srv_last_episode)
         self.create_service(Trigger, '~/stats', self.srv_stats)
-        self.create_service(Trigger, '~/cancel_batch', self.srv_cancel_batch)
+        self.batch = BatchEndpoint(self)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.add_post_set_parameters_callback(self.after_set_parameters)
         if math.isfinite(self.p['goal_x']) and math.isfinite(self.p['goal_y']):
@@ -203,59 +198,12 @@ class ArmSim(Node):
             st = {**self.count, 'mode': self.p['mode'], 'running': not self.paused,
                   'sim_time': self.arm.sim_time, 'in_episode': self.arm.in_episode,
                   'episode_t': self.arm.episode_t,
-                  'batch_active': None if self.batch is None else len(self.batch.active_ids)}
+                  'batch_active': self.batch.active()}
         st['realtime'] = {**self.stats.summary(), 'loop_steps': self.loop.steps,
                           'dropped': self.loop.dropped, 'rt_priority': self.loop.priority,
                           'priority_error': self.loop.priority_error,
                           'executor_priority_error': self.executor_priority_error}
         resp.success, resp.message = True, json.dumps(st)
-        return resp
-
-    # ---------------------------------------------------------------- batch mode
-    def on_batch_request(self, msg: Float64MultiArray) -> None:
-        try:
-            if self.batch is not None:
-                raise ValueError(f"a batch of {len(self.batch.ids)} episodes is still running "
-                                 "(call ~/cancel_batch to drop it)")
-            sess = BatchSession(bp.from_msg(msg, bp.REQUEST_FIELDS), self.cfg())
-        except ValueError as e:
-            self.count['batch_rejected_requests'] += 1
-            self.get_logger().error(f"arm/batch/request rejected: {e}")
-            return
-        self.count['batch_requests'] += 1
-        self.batch, self.batch_t0 = sess, time.perf_counter()
-        self.pub_bs.publish(bp.to_msg(Float64MultiArray, sess.states_table()))
-
-    def on_batch_command(self, msg: Float64MultiArray) -> None:
-        try:
-            tab = bp.from_msg(msg, bp.COMMAND_FIELDS)
-        except ValueError as e:
-            self.count['batch_rejected_messages'] += 1
-            self.warn(str(e)[:20], f"arm/batch/muscle_activation rejected: {e}")
-            return
-        sess = self.batch
-        if sess is None:
-            self.count['batch_ignored_rows'] += len(tab)
-            return
-        _, ignored, clipped = sess.add_commands(tab)
-        self.count['batch_ignored_rows'] += ignored
-        self.count['batch_clipped_rows'] += clipped
-        if not sess.ready:
-            return
-        sess.step()
-        self.count['batch_steps'] += 1
-        if not sess.done:
-            self.pub_bs.publish(bp.to_msg(Float64MultiArray, sess.states_table()))
-            return
-        self.batch = None
-        self.pub_br.publish(bp.to_msg(Float64MultiArray, sess.result_table()))
-        self.last_batch = {**sess.summary(), 'wall_s': time.perf_counter() - self.batch_t0}
-        self.pub_ep.publish(String(data=json.dumps(self.last_batch)))
-
-    def srv_cancel_batch(self, req, resp):
-        sess, self.batch = self.batch, None
-        resp.success = sess is not None
-        resp.message = json.dumps({'cancelled': 0 if sess is None else len(sess.ids)})
         return resp
 
     # ---------------------------------------------------------------- parameters

@@ -1,0 +1,85 @@
+"""Batch mode of the arm_sim node (rclpy): topics of batch_protocol.py over a BatchSession.
+
+A request table on arm/batch/request starts B episodes; states go out on arm/batch/states
+(at once, then after every step); the batch advances when commands for every active
+episode at the current step have arrived on arm/batch/muscle_activation; at the end the
+result table goes out on arm/batch/result and a JSON summary on arm/episode. Counters
+live in the owner node's `count` dict; `~/cancel_batch` drops a running batch.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from . import batch_protocol as bp
+from .sim_core import BatchSession
+
+
+class BatchEndpoint:
+    """Publishers, subscriptions and the cancel service of batch mode, on `node`."""
+
+    def __init__(self, node):
+        self.node, self.count = node, node.count
+        self.session: BatchSession | None = None
+        self.last: dict | None = None
+        self.t0 = 0.0
+        self.pub_states = node.create_publisher(Float64MultiArray, 'arm/batch/states', 10)
+        self.pub_result = node.create_publisher(Float64MultiArray, 'arm/batch/result', 10)
+        node.create_subscription(Float64MultiArray, 'arm/batch/request', self.on_request, 10)
+        node.create_subscription(Float64MultiArray, 'arm/batch/muscle_activation',
+                                 self.on_command, 100)
+        node.create_service(Trigger, '~/cancel_batch', self.srv_cancel)
+
+    def active(self) -> int | None:
+        """Active episodes of the running batch (None: no batch)."""
+        s = self.session
+        return None if s is None else len(s.active_ids)
+
+    def on_request(self, msg: Float64MultiArray) -> None:
+        try:
+            if self.session is not None:
+                raise ValueError(f"a batch of {len(self.session.ids)} episodes is still running "
+                                 "(call ~/cancel_batch to drop it)")
+            sess = BatchSession(bp.from_msg(msg, bp.REQUEST_FIELDS), self.node.cfg())
+        except ValueError as e:
+            self.count['batch_rejected_requests'] += 1
+            self.node.get_logger().error(f"arm/batch/request rejected: {e}")
+            return
+        self.count['batch_requests'] += 1
+        self.session, self.t0 = sess, time.perf_counter()
+        self.pub_states.publish(bp.to_msg(Float64MultiArray, sess.states_table()))
+
+    def on_command(self, msg: Float64MultiArray) -> None:
+        try:
+            tab = bp.from_msg(msg, bp.COMMAND_FIELDS)
+        except ValueError as e:
+            self.count['batch_rejected_messages'] += 1
+            self.node.warn(str(e)[:20], f"arm/batch/muscle_activation rejected: {e}")
+            return
+        sess = self.session
+        if sess is None:
+            self.count['batch_ignored_rows'] += len(tab)
+            return
+        _, ignored, clipped = sess.add_commands(tab)
+        self.count['batch_ignored_rows'] += ignored
+        self.count['batch_clipped_rows'] += clipped
+        if not sess.ready:
+            return
+        sess.step()
+        self.count['batch_steps'] += 1
+        if not sess.done:
+            self.pub_states.publish(bp.to_msg(Float64MultiArray, sess.states_table()))
+            return
+        self.session = None
+        self.pub_result.publish(bp.to_msg(Float64MultiArray, sess.result_table()))
+        self.last = {**sess.summary(), 'wall_s': time.perf_counter() - self.t0}
+        self.node.pub_ep.publish(String(data=json.dumps(self.last)))
+
+    def srv_cancel(self, req, resp):
+        sess, self.session = self.session, None
+        resp.success = sess is not None
+        resp.message = json.dumps({'cancelled': 0 if sess is None else len(sess.ids)})
+        return resp
