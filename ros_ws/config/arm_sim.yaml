@@ -1,7 +1,7 @@
-# Parameters of the arm_sim node (src/arm_sim_node/README.md). Keyed by node name, so the
-# same file serves a namespaced worker (`-r __ns:=/w0` keeps the node name arm_sim).
+# Parameters of the arm_sim node (src/arm_sim_node/README.md). Keyed `/**/arm_sim` (any
+# namespace), so the same file serves a namespaced worker (`-r __ns:=/w0`).
 #   ros_ws/ros2run arm_sim_node arm_sim --ros-args --params-file ros_ws/config/arm_sim.yaml
-arm_sim:
+/**/arm_sim:
   ros__parameters:
     mode: realtime        # realtime | lockstep
     noise_std: 0.02       # multiplicative activation noise (std), next episode on

@@ -114,3 +114,17 @@ def test_bad_start_up_parameters_fall_back_to_defaults(start_node, ros):
     out = node.output()
     assert 'parameter mode' in out and 'parameter noise_std' in out and 'goal_x, goal_y' in out
     assert ros.until(lambda: len(cl.states) > 20, 10.0)   # runs in real time from start-up
+
+
+def test_yaml_config_loads(start_node, ros):
+    from tests.support import ROOT
+    node = start_node('arm_sim_node', 'arm_sim', '--ros-args', '-r', '__ns:=/w9', '--params-file',
+                      str(ROOT / 'ros_ws' / 'config' / 'arm_sim.yaml'), '-p', 'mode:=lockstep')
+    cl = ros.client(ns='/w9')
+    assert ros.until(lambda: cl.srv['reset'].service_is_ready(), 30.0), node.output()
+    r = ros.call(cl.srv['reset'])   # the YAML's goal is the initial goal
+    assert r.success, r.message
+    info = json.loads(r.message)
+    assert info['goal'] == pytest.approx([-0.059, 0.44]) and info['horizon'] == 1000
+    st = json.loads(ros.call(cl.srv['stats']).message)
+    assert st['mode'] == 'lockstep' and st['rejected_params'] == 0
