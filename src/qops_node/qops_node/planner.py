@@ -20,7 +20,7 @@ import numpy as np
 from arm_sim_node.plant import DEFAULT, ArmParams, _step_one, start_state
 from arm_sim_node.task import TASK, TaskParams
 
-from .ilqr import STATUS_TEXT, solve_batch
+from .arm_ilqr import STATUS_TEXT, solve_batch
 
 
 @dataclass(frozen=True)
