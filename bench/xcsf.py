@@ -95,9 +95,13 @@ def rmse(a, b):
 
 
 def run_pair(Xtr, Ytr, Xte, Yte, seed=1):
+    """Both systems on the same data and budget. Our classifier error is JavaXCSF's sum of
+    absolute output errors, Preen's the mean (loss 'mae'): epsilon0 = m x 0.01 makes the
+    two accuracy criteria the same (identical for one output)."""
     from xcsf_policy_node.config import XCSFConfig
     from xcsf_policy_node.xcsf import XCSF
-    ours = XCSF(Xtr.shape[1], Ytr.shape[1], XCSFConfig(max_size=N, iterations=ITER))
+    m = Ytr.shape[1]
+    ours = XCSF(Xtr.shape[1], m, XCSFConfig(max_size=N, iterations=ITER, epsilon0=0.01 * m))
     t0 = time.perf_counter()
     ours.fit(Xtr, Ytr, rng=seed)
     t_ours = time.perf_counter() - t0
