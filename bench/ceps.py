@@ -80,7 +80,11 @@ class Cluster:
         for ns in [n for n in self.procs if int(n[2:]) >= k]:
             for p in self.procs.pop(ns):
                 p.stop()
-        return [f'/w{i}' for i in range(k)]
+        names = [f'/w{i}' for i in range(k)]
+        for ns in names:  # every pair up (population loaded) before the run starts
+            self.driver.trigger(f'{ns}/xcsf_policy/info', timeout=120)
+            self.driver.trigger(f'{ns}/arm_sim/stats', timeout=120)
+        return names
 
     def run(self, k: int, **params) -> dict:
         """One CEPS run on k workers; returns the summary (with 'seconds')."""
@@ -106,7 +110,11 @@ class Cluster:
             st = self.driver.trigger('/ceps/status')
         if st['state'] != 'done':
             raise RuntimeError(f"CEPS run {st['state']}: {st.get('error')}")
-        return self.driver.trigger('/ceps/summary')
+        if st['stats']['workers'] != names:
+            raise RuntimeError(f"the run used workers {st['stats']['workers']}, not {names}")
+        s = self.driver.trigger('/ceps/summary')
+        s['iteration_total_s'] = float(sum(s['iteration_s']))  # without start-up, checkpoint
+        return s
 
     def close(self):
         for ps in self.procs.values():
@@ -141,14 +149,16 @@ def evaluate_theta(policy, theta, M: int, H: int, noise_seed: int) -> float:
     return float(ev(Generation(0, M, [-1], theta, [0.0]), noise_seed)[0])
 
 
-def compare_optimizers(work: Path, T: int, N: int, M: int = 121, H: int = 1000) -> dict:
+def compare_optimizers(work: Path, T: int, N: int, M: int = 121, H: int = 1000,
+                       sigma_sq: float = 0.01) -> dict:
     """CEPS vs sep-CMA-ES at equal episode budget (T N M), in-process, on a small XCSF
     population (<= 300 classifiers, 30,000 iterations on the QOPS demonstrations), and
     both final policies re-evaluated on fresh episode noise beside the start policy."""
     from arm_sim_node.task import learning_targets
     from ceps_node.optimizers import CEPSConfig
     from ceps_node.policies import XCSFVariantPolicy
-    from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
+    from ceps_node.search import (InProcessEvaluator, run_search, summary, target_set,
+                                  trial_targets)
     from qops_node.dataset import generate_demonstrations
     from xcsf_policy_node.config import paper
     from xcsf_policy_node.policy import normalise_states
@@ -159,16 +169,19 @@ def compare_optimizers(work: Path, T: int, N: int, M: int = 121, H: int = 1000) 
     policy = XCSFVariantPolicy(model)
     theta0 = model.get_theta()
     fresh = 2 ** 40 + 7  # a noise seed no iteration draws
-    out = {'budget_episodes': T * N * M, 'T': T, 'N': N, 'M': M, 'H': H, 'D': int(theta0.size),
+    out = {'budget_episodes': T * (N + 1) * M, 'T': T, 'N': N, 'M': M, 'H': H,
+           'sigma0_sq = sigma_bar_sq': sigma_sq, 'D': int(theta0.size),
            'start_J_fresh_noise': evaluate_theta(policy, theta0, M, H, fresh)}
     for name in ('ceps', 'sep_cma'):
-        cfg = CEPSConfig(optimizer=name, T=T, N=N, M=M, H=H, seed=0)
+        cfg = CEPSConfig(optimizer=name, T=T, N=N, M=M, H=H, seed=0, sigma0_sq=sigma_sq,
+                         sigma_bar_sq=sigma_sq)
         ev = InProcessEvaluator(policy, trial_targets(M, target_set('test')), horizon=H)
         t0 = time.perf_counter()
         opt = run_search(cfg, theta0, ev)
+        sm = summary(opt)
         out[name] = {'best_J': opt.best_J, 'seconds': time.perf_counter() - t0,
-                     'best_J_curve': np.maximum.accumulate(opt.history_J.max(1)).tolist(),
-                     'mean_J_curve': opt.history_J.mean(1).tolist(),
+                     'best_J_curve': sm['curve']['best_J'], 'mean_J_curve': sm['curve']['mean_J'],
+                     'mu_J_curve': sm['curve']['mu_J'],
                      'best_J_fresh_noise': evaluate_theta(policy, opt.best_theta, M, H, fresh)}
     return out
 
@@ -182,51 +195,78 @@ def run() -> dict:
     probe_n = int(os.environ.get('CEPS_BENCH_PROBE_N', '2'))
     h_short = int(os.environ.get('CEPS_BENCH_H', '300'))
     full = os.environ.get('CEPS_BENCH_FULL') == '1'
+    parts = os.environ.get('CEPS_BENCH_PARTS', 'probe,scaling,linearity,compare').split(',')
     res: dict = {'ceps_bench_population': pop_note}
-    base = _in_process(population, probe_n, 121, 1000)
     cl = Cluster(population, work)
     try:
-        # -- paper iteration probe (or the whole protocol) through one worker pair
-        if full:
-            s = cl.run(1, T=40, N=100, M=121, H=1000)
-            res['ceps_paper_protocol_s'] = {'seconds': s['seconds'], 'measured': 'whole run'}
-        s = cl.run(1, T=1, N=probe_n, M=121, H=1000)
-        wall = s['seconds']
-        steps = base['steps']
-        if not full:
-            res['ceps_paper_protocol_s'] = {
-                'seconds': wall * (100 / probe_n) * 40,
-                'measured': f'extrapolated from {probe_n} of the 100 samples of one paper '
-                            f'iteration (M=121, H=1000) through 1 worker pair: {wall:.1f} s '
-                            f'x {100 / probe_n:g} x 40 iterations',
-                'probe_s': wall}
-        res['ceps_plant_steps_per_s'] = {'through_processes': steps / wall,
-                                         'in_process_baseline': steps / base['wall'],
-                                         'steps_probe': steps}
-        res['ceps_time_split_s'] = {
-            'simulation': base['simulation'], 'policy_prediction': base['policy'],
-            'messaging_and_rest': max(0.0, wall - base['simulation'] - base['policy']),
-            'through_processes_total': wall, 'in_process_total': base['wall'],
-            'how': 'simulation and prediction timed in-process on the same episodes; '
-                   'messaging = process wall time - both'}
-        # -- scaling: the same iteration on 1, 2, 4 worker pairs
-        scal = {}
-        for k in (1, 2, 4):
-            scal[str(k)] = cl.run(k, T=1, N=4, M=121, H=h_short)['seconds']
-        res['ceps_scaling_throughput_ratio'] = {
-            'seconds': scal, 'ratio': {k: scal['1'] / v for k, v in scal.items()},
-            'iteration': f'N=4, M=121, H={h_short}', 'cores': os.cpu_count()}
-        # -- linearity in N and M (1 worker pair)
-        lin = {f'N={n},M={m}': cl.run(1, T=1, N=n, M=m, H=h_short)['seconds']
-               for n, m in ((2, 61), (4, 61), (2, 122))}
-        b = lin['N=2,M=61']
-        res['ceps_iteration_linearity'] = {'seconds': lin, 'ratio_N_doubled': lin['N=4,M=61'] / b,
-                                           'ratio_M_doubled': lin['N=2,M=122'] / b,
-                                           'H': h_short}
+        if 'probe' in parts:
+            _probe(cl, res, population, probe_n, full)
+        if 'scaling' in parts:
+            _scaling(cl, res, h_short)
+        if 'linearity' in parts:
+            _linearity(cl, res, h_short)
     finally:
         cl.close()
-    ct, cn = int(os.environ.get('CEPS_BENCH_COMPARE_T', '10')), \
-        int(os.environ.get('CEPS_BENCH_COMPARE_N', '10'))
-    res['ceps_vs_sep_cma'] = compare_optimizers(work, ct, cn)
+    if 'compare' in parts:
+        ct, cn = int(os.environ.get('CEPS_BENCH_COMPARE_T', '10')), \
+            int(os.environ.get('CEPS_BENCH_COMPARE_N', '10'))
+        sq = float(os.environ.get('CEPS_BENCH_COMPARE_SIGMA_SQ', '0.01'))
+        res['ceps_vs_sep_cma'] = compare_optimizers(work, ct, cn, sigma_sq=sq)
     (work / 'ceps_bench.json').write_text(json.dumps(res, indent=1))
     return res
+
+
+def _per_step(s: dict) -> dict:
+    st = s['workers']
+    return {'seconds': s['iteration_total_s'], 'plant_steps': st['plant_steps'],
+            'us_per_step': 1e6 * s['iteration_total_s'] / max(1, st['plant_steps'])}
+
+
+def _probe(cl: Cluster, res: dict, population: str, probe_n: int, full: bool) -> None:
+    base = _in_process(population, probe_n, 121, 1000)
+    # -- paper iteration probe (or the whole protocol) through one worker pair
+    if full:
+        s = cl.run(1, T=40, N=100, M=121, H=1000)
+        res['ceps_paper_protocol_s'] = {'seconds': s['seconds'], 'measured': 'whole run',
+                                        'best_J': s['best_J']}
+    s = cl.run(1, T=1, N=probe_n, M=121, H=1000)
+    wall = s['iteration_total_s']
+    steps = base['steps']
+    if not full:
+        scale = 101 / (probe_n + 1)  # variants: the samples + the mean (eval_mean)
+        res['ceps_paper_protocol_s'] = {
+            'seconds': wall * scale * 40,
+            'measured': f'extrapolated: {probe_n} samples + the mean of one paper '
+                        f'iteration (M=121, H=1000) through 1 worker pair took {wall:.1f} s;'
+                        f' x {scale:.1f} (101 variants) x 40 iterations',
+            'probe_s': wall}
+    res['ceps_plant_steps_per_s'] = {'through_processes': steps / wall,
+                                     'in_process_baseline': steps / base['wall'],
+                                     'steps_probe': steps}
+    res['ceps_time_split_s'] = {
+        'simulation': base['simulation'], 'policy_prediction': base['policy'],
+        'messaging_and_rest': max(0.0, wall - base['simulation'] - base['policy']),
+        'through_processes_total': wall, 'in_process_total': base['wall'],
+        'how': 'simulation and prediction timed in-process on the same episodes; '
+               'messaging = process wall time - both'}
+
+
+def _scaling(cl: Cluster, res: dict, h: int) -> None:
+    """The same iteration on 1, 2 and 4 worker pairs."""
+    scal = {str(k): _per_step(cl.run(k, T=1, N=4, M=121, H=h, eval_mean=False))
+            for k in (1, 2, 4)}
+    res['ceps_scaling_throughput_ratio'] = {
+        'runs': scal, 'ratio': {k: scal['1']['seconds'] / v['seconds'] for k, v in scal.items()},
+        'iteration': f'N=4, M=121, H={h}', 'cores': os.cpu_count()}
+
+
+def _linearity(cl: Cluster, res: dict, h: int) -> None:
+    """Per-iteration time as N and M double (1 worker pair)."""
+    lin = {f'N={n},M={m}': _per_step(cl.run(1, T=1, N=n, M=m, H=h, eval_mean=False))
+           for n, m in ((2, 60), (4, 60), (2, 120))}
+    b = lin['N=2,M=60']['seconds']
+    res['ceps_iteration_linearity'] = {
+        'runs': lin, 'ratio_N_doubled': lin['N=4,M=60']['seconds'] / b,
+        'ratio_M_doubled': lin['N=2,M=120']['seconds'] / b, 'H': h,
+        'note': 'M=60 plays every other test target, M=120 every target but one: the '
+                'episodes differ in length and cost, see us_per_step'}

@@ -180,15 +180,17 @@ class DistributedEvaluator:
         return [lk for lk in self.links.values() if lk.alive()]
 
     def wait_for_workers(self, timeout: float, settle: float = 0.5) -> list[WorkerLink]:
-        """Live worker links, waiting up to `timeout` for one. A new link then waits
+        """Live worker links, waiting up to `timeout` for one (for all, when the workers are
+        named; the missing ones join when they come up). A new link then waits
         `settle` s, so that the latched generation_ready of an earlier run (TRANSIENT_LOCAL)
         has arrived before the next generation resets it: only readiness announced
         after a generation is published counts for it."""
         end = time.monotonic() + timeout
+        fresh = [ns for ns in self.worker_names() if ns not in self.links]
         while True:
-            fresh = [ns for ns in self.worker_names() if ns not in self.links]
             live = self.refresh()
-            if live or time.monotonic() > end:
+            enough = len(live) == len(self.fixed) if self.fixed is not None else bool(live)
+            if enough or time.monotonic() > end:  # named workers: wait for all of them
                 break
             time.sleep(0.1)
         if any(lk.ns in fresh for lk in live):
@@ -218,6 +220,8 @@ class DistributedEvaluator:
                 self.links[ns].cancel_batch()
         self.stats['requeued_episodes'] += disp.requeued
         res = disp.table()
+        self.stats['plant_steps'] = self.stats.get('plant_steps', 0) + int(res[:, 3].sum())
+        self.stats['episodes'] = self.stats.get('episodes', 0) + len(res)
         return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
 
     def _fail(self, disp: Dispatcher, ns: str, why: str) -> None:

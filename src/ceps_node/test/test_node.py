@@ -190,3 +190,30 @@ def test_worker_killed_mid_iteration_same_result(start_node, client, population,
     ref = expected(population, **kw)
     assert np.allclose(summ['curve']['mean_J'], ref.history_J.mean(1), rtol=0, atol=1e-9)
     assert summ['best_J'] == pytest.approx(ref.best_J, abs=1e-9)
+
+
+@needs_policy_node
+def test_stop_and_resume_through_the_node(start_node, client, population, tmp_path):
+    start_worker(start_node, '/w0', population)
+    kw = dict(T=3, N=4, M=3, H=150)
+    ceps = start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0'], **kw))
+    progress = []
+    client.create_subscription(__import__('std_msgs.msg').msg.String, '/ceps/progress',
+                               lambda m: progress.append(json.loads(m.data)), 10)
+    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request()).success,
+                    30, period=1.0)
+    assert wait_for(lambda: len(progress) >= 1, 60,
+                    spin=lambda t: rclpy.spin_once(client, timeout_sec=t))
+    ok, _ = trigger(client, '/ceps/stop')
+    st = wait_done(client, proc=ceps)
+    assert st['state'] == 'stopped' and st['progress']['iteration'] < 3, st
+    assert (tmp_path / 'checkpoint.npz').exists()
+    ok, msg = trigger(client, '/ceps/start')  # resume:=true: from the checkpoint
+    assert ok, msg
+    st = wait_done(client, proc=ceps)
+    assert st['state'] == 'done', st
+    ok, summ = trigger(client, '/ceps/summary')
+    ref = expected(population, **kw)
+    assert summ['iterations'] == 3
+    assert np.allclose(summ['curve']['mean_J'], ref.history_J.mean(1), rtol=0, atol=1e-9)
+    assert summ['best_J'] == pytest.approx(ref.best_J, abs=1e-9)
