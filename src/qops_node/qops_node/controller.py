@@ -69,8 +69,13 @@ class ArmController:
 
     def set_start_plan(self, plan: Plans, goal_epoch: int) -> None:
         """Plan from the start posture for the goal of `goal_epoch` (ignored if stale)."""
-        if goal_epoch == self.goal_epoch:
-            self.start_plan = plan
+        if goal_epoch != self.goal_epoch:
+            return
+        self.start_plan = plan
+        x, qs = self.last_x, self.q_start
+        if self.plan is None and self.next is None and x is not None \
+                and not _far(x, qs, 0.05) and abs(x[2]) < 2.0 and abs(x[3]) < 2.0:
+            self.plan, self.t0 = plan, self.last_stamp   # reset before the plan was ready
 
     def set_plan(self, plan: Plans, stamp: float) -> None:
         """Plan (of one target) from the state at time `stamp` [s] (measured, or predicted
