@@ -367,7 +367,8 @@ class Qops(Node):
         st = {**self.count, 'active': self.active, 'planning': self.planning,
               'free_running_sim': self.free_running, 'plan_delay_s': round(self.plan_delay, 3),
               'goal': None if self.arm.goal_xy is None else self.arm.goal_xy.tolist(),
-              'reached': self.arm.reached, 'batch_groups': len(self.batch.groups),
+              'reached': self.arm.reached, 'start_plan_ready': self.arm.start_plan is not None,
+              'batch_groups': len(self.batch.groups),
               'step_ms': {'n': int(lat.size), 'p50': pct(lat, 50), 'p99': pct(lat, 99),
                           'cpu_p50': pct(cpu, 50), 'cpu_p99': pct(cpu, 99)}}
         resp.success, resp.message = True, json.dumps(st)

@@ -35,7 +35,8 @@ def _drive_one_episode(ros, sim, qops, mode, attempts=1):
         assert ros.until(lambda: stats()['free_running_sim'] and stats()['states'] > 500,
                          20.0), qops.output()
     cl.set_goal(*GOAL)
-    assert ros.until(lambda: stats()['goal'] is not None, 10.0)
+    # the goal's plan from the start posture is ready: an episode starts without delay
+    assert ros.until(lambda: stats()['start_plan_ready'], 10.0)
     for _ in range(attempts):
         n = len(cl.episodes)
         r = cl.call('reset')
@@ -53,8 +54,9 @@ def test_processes_reach_the_goal(ros, start_node, mode):
     # real time on a shared 2-core machine can starve a step loop: one more episode allowed
     cl, res = _drive_one_episode(ros, sim, qops, mode, attempts=2 if mode == 'realtime' else 1)
     assert res['reached'] and res['final_distance'] <= 0.01, res
-    # real time: reaching is required; J depends on how much CPU the 500 Hz loops get on a
-    # shared machine (31..33 when they get enough, much less under heavy load)
+    # real time: the plan made in advance runs from the reset on, but J depends on how much
+    # CPU the 500 Hz loops get on a shared machine (31..33 when they get enough, far less
+    # at load 10 on 2 cores): reaching is required, the score only in lock-step
     if mode == 'lockstep':
         assert res['J'] > 20, (res, qops.output(), sim.output())
     st = json.loads(cl.call('stats').message)
