@@ -72,10 +72,13 @@ class ArmController:
         if goal_epoch != self.goal_epoch:
             return
         self.start_plan = plan
-        x, qs = self.last_x, self.q_start
-        if self.plan is None and self.next is None and x is not None \
-                and not _far(x, qs, 0.05) and abs(x[2]) < 2.0 and abs(x[3]) < 2.0:
+        x = self.last_x
+        if self.plan is None and self.next is None and x is not None and self._at_start(x):
             self.plan, self.t0 = plan, self.last_stamp   # reset before the plan was ready
+
+    def _at_start(self, x) -> bool:
+        """Near rest at the start posture (where the start plan applies)."""
+        return not _far(x, self.q_start, 0.05) and abs(x[2]) < 2.0 and abs(x[3]) < 2.0
 
     def set_plan(self, plan: Plans, stamp: float) -> None:
         """Plan (of one target) from the state at time `stamp` [s] (measured, or predicted
@@ -139,6 +142,8 @@ class ArmController:
             return None, None
         if self.next is not None and stamp >= self.next[1] - 0.5 * self.params.dt:
             (self.plan, self.t0), self.next = self.next, None
+        if self.plan is None and self.start_plan is not None and self._at_start(x):
+            self.plan, self.t0 = self.start_plan, float(stamp)
         if self.plan is None:
             return None, 'new goal or reset'
         t = int(round((stamp - self.t0) / self.params.dt))

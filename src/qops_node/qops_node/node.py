@@ -114,6 +114,12 @@ class Qops(Node):
         self.get_logger().info(f"goal ({msg.point.x:.4f}, {msg.point.y:.4f}) m")
         if self.latest is not None and self.active:
             self.control(*self.latest)
+        elif self.active:   # no state yet: plan from the start posture for the next reset
+            with self.lock:
+                if not self.planning:
+                    self.planning = True
+                    self.arm_pool.submit(self._plan_arm, None, 0.0, 'new goal',
+                                         self.arm.epoch, self.arm.goal_epoch, True)
 
     def on_state(self, msg: JointState) -> None:
         t_in = (time.perf_counter(), time.thread_time())
@@ -168,20 +174,21 @@ class Qops(Node):
         plan(np.array([[0.0, 0.45]]), settings=self.settings, durations=(5,))
         self.get_logger().info(f"planner kernels ready in {time.perf_counter() - t0:.1f} s")
 
-    def _plan_arm(self, x: np.ndarray, stamp: float, why: str, epoch: int, goal_epoch: int,
-                  with_start: bool) -> None:
-        """Plan from x (time `stamp`); for a new goal also from the start posture (one
-        batch), kept for the next reset of the arm."""
+    def _plan_arm(self, x: np.ndarray | None, stamp: float, why: str, epoch: int,
+                  goal_epoch: int, with_start: bool) -> None:
+        """Plan from x (time `stamp`; None: no state known yet); for a new goal also from
+        the start posture (one batch), kept for the next reset of the arm."""
         try:
             goal = self.arm.goal_xy
             t0 = time.perf_counter()
-            x0 = np.vstack([x, start_state(1)]) if with_start else x[None]
+            x0 = start_state(1) if x is None else \
+                np.vstack([x, start_state(1)]) if with_start else x[None]
             both = plan(np.repeat(goal[None], len(x0), 0), x0, self.settings)
             wall = time.perf_counter() - t0
             p = both.take([0])
             if with_start:
                 with self.lock:
-                    self.arm.set_start_plan(both.take([1]), goal_epoch)
+                    self.arm.set_start_plan(both.take([len(x0) - 1]), goal_epoch)
             self.plan_delay = 0.5 * self.plan_delay + 0.5 * (1.3 * wall + 0.01)
             self.count['plans'] += 1
             msg = f"planned ({why}): N={int(p.N[0])} steps in {wall:.2f} s"
@@ -191,7 +198,7 @@ class Qops(Node):
             else:
                 self.get_logger().info(f"{msg}, predicted J={p.J[0]:.2f}")
             with self.lock:   # not if the goal changed or the arm was reset meanwhile
-                if self.arm.epoch == epoch:
+                if self.arm.epoch == epoch and x is not None:
                     self.arm.set_plan(p, stamp)
         except Exception as e:  # a failed plan must not kill the worker
             self.count['plan_failures'] += 1
