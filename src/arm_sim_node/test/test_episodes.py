@@ -109,7 +109,7 @@ def test_batch_of_B_equals_B_single_runs():
 
 
 def test_large_batch_threaded_kernel_equals_small_batches():
-    q = np.tile(grid_targets().q, (6, 1))   # 726 >= PARALLEL_MIN_BATCH
+    q = np.tile(grid_targets().q, (18, 1))   # 2178 >= PARALLEL_MIN_BATCH: threads
     keys = episode_keys(2, np.arange(len(q)))
     big = run_episodes(pd_policy, q, keys=keys, horizon=60)
     small = [run_episodes(lambda s, idx, o=o: pd_policy(s, idx + o), q[o:o + 121],

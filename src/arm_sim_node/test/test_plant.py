@@ -133,7 +133,7 @@ def _kernel_step(x, u, eps_std=0.0, keys=None, t=0):
 
 def test_numba_kernel_equals_numpy_step_with_the_same_noise():
     rng = np.random.default_rng(1)
-    B = 700    # above PARALLEL_MIN_BATCH: the threaded kernel
+    B = plant.PARALLEL_MIN_BATCH + 52   # split over threads
     x = np.column_stack([rng.uniform(-0.5, 2.5, B), rng.uniform(-0.1, 2.9, B), rng.normal(0, 3, (B, 2))])
     u = rng.uniform(-0.2, 1.2, (B, 6))
     keys = episode_keys(5, np.arange(B))
