@@ -67,6 +67,8 @@ class Pipeline:
         self.cache.mkdir(parents=True, exist_ok=True)
         self.timeout = self.e.stage_timeout_s
         self.timings: dict[str, float] = {}
+        self.test = test_targets()
+        self.learning = learning_targets(self.e.learning_seed)
 
     def remember(self, output: Path, timings: dict) -> None:
         """Mark a stage output complete, with its timings (sidecar JSON)."""
@@ -81,8 +83,6 @@ class Pipeline:
         self.timings.update(json.loads(side.read_text()))
         print(f"[experiment] cached: {output.name}", flush=True)
         return True
-        self.test = test_targets()
-        self.learning = learning_targets(self.e.learning_seed)
 
     # -- processes
     def start_nodes(self) -> None:
