@@ -43,7 +43,7 @@ def _quality(p, targets, seed: int, noise_std: float, settings) -> dict:
     return out
 
 
-def _node_step_latency(episodes: int = 6) -> dict:
+def _node_step_latency(episodes: int = 13) -> dict:
     """p50/p99 of the qops node's state callback (JointState in -> Float64MultiArray out,
     its ~/stats), with arm_sim (lock-step) and qops as their own processes."""
     import os
