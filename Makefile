@@ -8,7 +8,7 @@ ENV := . ros_ws/env.sh &&
 CONFIG ?= ros_ws/config/default.yaml
 PYTEST_ARGS ?=
 
-.PHONY: setup build test bench experiment clean
+.PHONY: setup build test bench experiment clean clean-numba
 
 setup: $(STAMP) $(BUILD_STAMP)
 
@@ -35,5 +35,10 @@ bench: setup
 experiment: setup
 	$(ENV) python -m ceps_node.experiment --config $(CONFIG)
 
-clean:
+# numba's on-disk cache tracks only each kernel's own file: after editing a module whose
+# kernels others inline (e.g. arm_sim_node/plant.py), drop the cache.
+clean-numba:
+	find src ros_ws/build -name '*.nbi' -delete -o -name '*.nbc' -delete 2>/dev/null || true
+
+clean: clean-numba
 	rm -rf ros_ws/build ros_ws/install ros_ws/log
