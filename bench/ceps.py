@@ -211,7 +211,8 @@ def run() -> dict:
         ct, cn = int(os.environ.get('CEPS_BENCH_COMPARE_T', '10')), \
             int(os.environ.get('CEPS_BENCH_COMPARE_N', '10'))
         sq = float(os.environ.get('CEPS_BENCH_COMPARE_SIGMA_SQ', '0.01'))
-        res['ceps_vs_sep_cma'] = compare_optimizers(work, ct, cn, sigma_sq=sq)
+        key = 'ceps_vs_sep_cma' if sq == 0.01 else f'ceps_vs_sep_cma_sigma_sq_{sq:g}'
+        res[key] = compare_optimizers(work, ct, cn, sigma_sq=sq)
     (work / 'ceps_bench.json').write_text(json.dumps(res, indent=1))
     return res
 
@@ -262,8 +263,10 @@ def _scaling(cl: Cluster, res: dict, h: int) -> None:
 
 def _linearity(cl: Cluster, res: dict, h: int) -> None:
     """Per-iteration time as N and M double (1 worker pair)."""
-    lin = {f'N={n},M={m}': _per_step(cl.run(1, T=1, N=n, M=m, H=h, eval_mean=False))
-           for n, m in ((2, 60), (4, 60), (2, 120))}
+    lin = {}
+    for n, m in ((2, 60), (4, 60), (2, 120)):  # best of 2: the machine is shared
+        runs = [_per_step(cl.run(1, T=1, N=n, M=m, H=h, eval_mean=False)) for _ in range(2)]
+        lin[f'N={n},M={m}'] = min(runs, key=lambda r: r['seconds'])
     b = lin['N=2,M=60']['seconds']
     res['ceps_iteration_linearity'] = {
         'runs': lin, 'ratio_N_doubled': lin['N=4,M=60']['seconds'] / b,

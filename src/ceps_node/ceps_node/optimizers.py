@@ -283,7 +283,8 @@ class SepCMA(_SearchBase):
 
     The samples theta_i = m + sigma * sqrt(diag C) * eps(seed_i) are told to `cma` as they
     are (check_points=False) with f = -J. `cma` insists on an ask() before each tell; its
-    own draws are discarded, so they never influence the search."""
+    own draws are discarded, so they never influence the search. Step size by CSA (the
+    TPA rule that cma picks in large dimensions needs its own mirrored samples)."""
 
     kind = 'sep_cma'
 
@@ -293,7 +294,9 @@ class SepCMA(_SearchBase):
         self.es = cma.CMAEvolutionStrategy(self.theta0, float(np.sqrt(cfg.sigma0_sq)), {
             'CMA_diagonal': True, 'popsize': cfg.N, 'seed': cfg.seed + 1, 'verbose': -9,
             'maxiter': cfg.T + 1, 'tolfun': 0, 'tolx': 0, 'tolfunhist': 0,
-            'tolstagnation': 10 ** 9, 'CMA_mirrors': 0})
+            'tolstagnation': 10 ** 9, 'CMA_mirrors': 0,
+            # CSA step size: TPA (cma's default in large D) assumes its own mirrored pair
+            'AdaptSigma': cma.sigma_adaptation.CMAAdaptSigmaCSA})
 
     def _mean_sigma(self):
         return np.array(self.es.mean, dtype=np.float64), np.asarray(self.es.stds, dtype=np.float64)
