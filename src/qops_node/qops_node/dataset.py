@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from arm_sim_node.noise import episode_keys
 from arm_sim_node.task import TASK, TargetSet, TaskParams
 
 SCHEMA = 'qops_demonstrations'
@@ -180,22 +181,36 @@ def _validate(ds: Dataset) -> None:
 
 def generate_demonstrations(targets: TargetSet, seed: int = 0, noise_std: float = 0.02,
                             settings=None, horizon: int | None = None,
-                            task: TaskParams = TASK) -> Dataset:
-    """Plan and execute QOPS in-process (no ROS) for a target set; noise keys are
-    episode_keys(seed, target index). Returns the dataset (every step recorded)."""
+                            task: TaskParams = TASK, repeats: int = 1) -> Dataset:
+    """Plan and execute QOPS in-process (no ROS) for a target set; returns the dataset
+    (every step recorded).
+
+    Each target is planned once and executed `repeats` times under independent episode
+    noise: episode e = r E + i (repeat r of target i, E targets) has the noise keys
+    episode_keys(seed, e), so repeats=1 is the plain one-episode-per-target set and the
+    first E episodes of any repeats are that set. With noise_std above the task's
+    (e.g. 0.1, DART-style exploration) the feedback law's actions are recorded in states
+    off the nominal path: demonstrations of how QOPS recovers."""
     from .execute import execute
     from .planner import PlannerSettings, plan
     settings = PlannerSettings() if settings is None else settings
+    repeats = int(repeats)
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    E = len(targets.q)
     t0 = time.perf_counter()
     plans = plan(targets.xy, settings=settings, task=task)
     t_plan = time.perf_counter() - t0
-    res, pol = execute(plans, targets.q, seed=seed, noise_std=noise_std, horizon=horizon,
-                       settings=settings, record=True, task=task)
+    rows = np.tile(np.arange(E), repeats)
+    q, xy = targets.q[rows], targets.xy[rows]
+    res, pol = execute(plans.take(rows), q, keys=episode_keys(seed, np.arange(E * repeats)),
+                       noise_std=noise_std, horizon=horizon, settings=settings, record=True,
+                       task=task)
     meta = {'target_set': targets.name, 'seed': int(seed), 'noise_std': float(noise_std),
             'horizon': int(task.horizon if horizon is None else horizon),
-            'planner': settings.as_dict(), 'plan_durations': plans.N.tolist(),
+            'repeats': repeats, 'planner': settings.as_dict(), 'plan_durations': plans.N.tolist(),
             'replans': pol.replans.tolist(), 'plan_s': round(t_plan, 3),
-            'noise_keys': 'arm_sim_node.noise.episode_keys(seed, target index)',
+            'noise_keys': 'arm_sim_node.noise.episode_keys(seed, r * targets + target index)',
             'created_by': 'qops_node.dataset.generate_demonstrations (in-process)'}
-    return Dataset.from_padded(res.states, res.actions, res.steps, targets.q, targets.xy, res.J,
+    return Dataset.from_padded(res.states, res.actions, res.steps, q, xy, res.J,
                                res.reached, res.final_distance, meta, task)

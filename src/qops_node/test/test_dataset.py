@@ -120,3 +120,19 @@ def test_bag_written_and_readable(demo, tmp_path):
     assert np.all(np.diff(stamps) > 0)
     assert 'transient_local' in (out / 'metadata.yaml').read_text()
     json.dumps(demo.metadata)
+
+
+def test_repeats_execute_each_plan_under_independent_noise(demo):
+    tt = task.test_targets()
+    sel = np.array([60, 64, 5])
+    rep = dsm.generate_demonstrations(TargetSet('test-subset', tt.q[sel], tt.xy[sel]),
+                                      seed=11, settings=FAST, repeats=2)
+    assert rep.n_episodes == 6 and rep.metadata['repeats'] == 2 and rep.reached.all()
+    np.testing.assert_array_equal(rep.target_q, np.tile(demo.target_q, (2, 1)))
+    # the first repeat is the plain dataset (same keys), the second differs by its noise
+    first = rep.episode < 3
+    np.testing.assert_allclose(rep.states[first], demo.states, atol=1e-12)
+    np.testing.assert_allclose(rep.J[:3], demo.J, atol=1e-12)
+    assert not np.allclose(rep.J[3:], rep.J[:3])
+    with pytest.raises(ValueError, match='repeats'):
+        dsm.generate_demonstrations(TargetSet('t', tt.q[:1], tt.xy[:1]), repeats=0)
