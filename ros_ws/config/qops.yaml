@@ -25,4 +25,5 @@ qops:
     dataset_file: ''      # '' = demos_<target_set>.npz
     bag_dir: ''           # '' = no bag; else an MCAP bag directory (must not exist)
     record_seed: 0        # noise seed of the recorded batch (episode ids 0..n-1)
+    record_repeats: 1     # executions per target (episode id r * targets + i)
     record_timeout_s: 600.0

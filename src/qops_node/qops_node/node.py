@@ -29,6 +29,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
 from arm_sim_node.plant import forward_kinematics, start_state
+from arm_sim_node.task import TargetSet
 
 from .bag import write_bag
 from .controller import ArmController, BatchController, Recorder
@@ -335,17 +336,20 @@ class Qops(Node):
         if not self.active:
             raise ValueError("qops is inactive: call ~/active true first (one controller only)")
         ts, t0 = targets_from(self.p), time.perf_counter()
-        ids = np.arange(len(ts))
         p = plan(ts.xy, settings=self.settings)
-        self.get_logger().info(f"recording {len(ts)} '{ts.name}' targets: planned in "
+        R = int(self.p['record_repeats'])
+        rows = np.tile(np.arange(len(ts)), R)      # episode id r * E + i: repeat r of target i
+        ids, name = np.arange(len(rows)), ts.name
+        self.get_logger().info(f"recording {len(ts)} '{name}' targets x {R}: planned in "
                                f"{time.perf_counter() - t0:.1f} s")
+        ts = TargetSet(name, ts.q[rows], ts.xy[rows])
         rec = Recorder(ts, self.p['record_seed'], {
-            'noise_keys': 'episode_keys(record_seed, episode id = target index)',
-            'planner': self.settings.as_dict(), 'plan_durations': p.N.tolist(),
+            'noise_keys': 'episode_keys(record_seed, episode id = repeat * targets + index)',
+            'repeats': R, 'planner': self.settings.as_dict(), 'plan_durations': p.N.tolist(),
             'created_by': 'qops node ~/record_demonstrations (arm_sim batch topics)'},
             self.p['horizon'])
         with self.batch_lock:
-            self.batch.add(ids, p)
+            self.batch.add(ids, p.take(rows))
             self.recorder = rec
         end = time.monotonic() + float(self.p['record_timeout_s'])
         while self.pub_req.get_subscription_count() == 0:

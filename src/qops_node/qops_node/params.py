@@ -55,6 +55,10 @@ PARAMS: dict[str, Spec] = {
     'dataset_file': Spec('', "file ~/record_demonstrations writes ('' = demos_<target_set>.npz)"),
     'bag_dir': Spec('', "also write the recorded trajectories as an MCAP bag here ('' = no bag)"),
     'record_seed': Spec(0, 'noise seed of the recorded batch (episode ids 0..n-1)', 0, 2 ** 31 - 1),
+    'record_repeats': Spec(1, 'executions of each target\'s plan in a recording: episode id '
+                           'r * targets + i is repeat r of target i (noise episode_keys(record_seed, '
+                           'id)); set arm_sim noise_std higher (e.g. 0.2) for exploratory demos',
+                           1, 1000),
     'record_timeout_s': Spec(600.0, 'give up a recording after this long [s]', 1.0, 86400.0),
 }
 

@@ -96,7 +96,7 @@ def test_plan_targets_and_record_demonstrations(ros, tmp_path):
     xy = grid_targets().xy[[60, 5]]
     q = ros.qops(target_set='custom', targets_xy=[float(v) for v in xy.ravel()],
                  plans_file=str(tmp_path / 'plans.npz'), dataset_file=str(tmp_path / 'demo.npz'),
-                 bag_dir=str(tmp_path / 'bag'), record_seed=4, **FAST)
+                 bag_dir=str(tmp_path / 'bag'), record_seed=4, record_repeats=2, **FAST)
     cl = ros.client()
     connect(ros, sim, q, cl)
     r = cl.call('plan_targets')
@@ -108,16 +108,17 @@ def test_plan_targets_and_record_demonstrations(ros, tmp_path):
     r = cl.call('record_demonstrations', timeout=60.0)
     info = json.loads(r.message)
     assert r.success, info
-    assert info['episodes'] == 2 and info['reached'] == 1.0 and Path(info['bag']).is_dir()
+    assert info['episodes'] == 4 and info['reached'] == 1.0 and Path(info['bag']).is_dir()
     ds = dsm.load(tmp_path / 'demo.npz')
-    # the ROS recording equals the in-process generation with the same seed
+    # the ROS recording (2 repeats per target) equals the in-process generation
     ref = dsm.generate_demonstrations(TargetSet('custom', targets_from_xy(xy).q, xy), seed=4,
-                                      settings=settings_from(FAST))
+                                      settings=settings_from(FAST), repeats=2)
     np.testing.assert_allclose(ds.J, ref.J, atol=1e-9)
     np.testing.assert_array_equal(ds.steps, ref.steps)
     np.testing.assert_allclose(ds.states, ref.states, atol=1e-9)
     np.testing.assert_allclose(ds.actions, ref.actions, atol=1e-9)
-    assert ds.metadata['seed'] == 4
+    assert ds.metadata['seed'] == 4 and ds.metadata['repeats'] == 2
+    np.testing.assert_allclose(ds.target_xy, np.tile(xy, (2, 1)))
 
 
 def test_bad_inputs_are_rejected_and_counted(ros):
