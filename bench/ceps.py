@@ -47,9 +47,10 @@ def _population(work: Path) -> tuple[str, str]:
     t1 = time.perf_counter()
     model = XCSF(6, 6, paper()).fit(normalise_states(ds.states), ds.actions, rng=0)
     path = population_file.save(model, work / 'population.npz')
+    t2 = time.perf_counter()
     return str(path), (f'trained in the bench: QOPS demonstrations of the 100 learning '
-                       f'targets ({t1 - t0:.0f} s), XCSF paper preset ({time.perf_counter() - t1:.0f}'
-                       f' s), {model.pop.size} classifiers, D = {model.n_theta}')
+                       f'targets ({t1 - t0:.0f} s), XCSF paper preset ({t2 - t1:.0f} s), '
+                       f'{model.pop.size} classifiers, D = {model.n_theta}')
 
 
 class Cluster:
@@ -87,8 +88,13 @@ class Cluster:
         return names
 
     def run(self, k: int, **params) -> dict:
-        """One CEPS run on k workers; returns the summary (with 'seconds')."""
+        """One CEPS run on k workers; returns the summary (with 'seconds'). Workers new to
+        this cluster first play a tiny warm-up run (JIT compilation out of the figures)."""
+        fresh = any(f'/w{i}' not in self.procs for i in range(k))
         names = self.workers(k)
+        if fresh and not params.get('_warm'):
+            self.run(k, T=1, N=2, M=2 * k, H=20, eval_mean=False, _warm=True)
+        params.pop('_warm', None)
         if self.ceps is None:
             self.ceps = self._start('ceps_node', 'ceps', '--ros-args', '-p',
                                     f'population_file:={self.population}')

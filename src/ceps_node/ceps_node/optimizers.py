@@ -201,7 +201,8 @@ class _SearchBase:
         self._update(gen, X[:N], J[:N])
         b = int(np.argmax(J))
         if J[b] > self.best_J:
-            self.best_J, self.best_theta, self.best_iteration = float(J[b]), X[b].copy(), gen.iteration
+            self.best_J, self.best_theta = float(J[b]), X[b].copy()
+            self.best_iteration = gen.iteration
         self.history_J = np.vstack([self.history_J, J[None, :N]])
         self.history_mean_J = np.append(self.history_mean_J, J[N] if gen.N > N else np.nan)
         self.iteration += 1
@@ -246,7 +247,8 @@ class _SearchBase:
 
 
 class CEPS(_SearchBase):
-    """Cross-Entropy Policy Search, Algorithm 1: mu <- mean(S_rho), sigma^2 <- spread + sigma_bar^2."""
+    """Cross-Entropy Policy Search, Algorithm 1: mu <- mean(S_rho),
+    sigma^2 <- spread(S_rho) + sigma_bar^2."""
 
     kind = 'ceps'
 
@@ -303,7 +305,7 @@ class SepCMA(_SearchBase):
 
     def _update(self, gen, X, J):
         """X (N, D) the samples, J (N,) their performance."""
-        state = np.random.get_state()  # cma's ask() draws from numpy's global RNG: leave it as found
+        state = np.random.get_state()  # cma's ask() draws from numpy's global RNG: restore it
         try:
             self.es.ask()
         finally:

@@ -20,8 +20,8 @@ class Clock:
 
 def setup(N=5, M=4):
     q = trial_targets(M, np.array([[1.0, 1.2], [0.6, 1.8], [1.4, 0.9], [0.3, 2.2]]))
-    opt = CEPS(CEPSConfig(N=N, M=M, T=1, H=120, seed=4, eval_mean=False), np.random.default_rng(1).normal(
-        0, 0.3, LinearPolicy.dim))
+    opt = CEPS(CEPSConfig(N=N, M=M, T=1, H=120, seed=4, eval_mean=False),
+               np.random.default_rng(1).normal(0, 0.3, LinearPolicy.dim))
     gen = opt.ask()
     ev = InProcessEvaluator(LinearPolicy(), q, horizon=120)
     return gen, ev, request_table(gen, q, opt.noise_seed), ev(gen, opt.noise_seed)
