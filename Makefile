@@ -20,10 +20,12 @@ $(STAMP): requirements.txt constraints.txt
 
 $(BUILD_STAMP): $(STAMP) $(wildcard src/*/setup.py src/*/setup.cfg src/*/package.xml)
 	$(ENV) cd ros_ws && colcon build --symlink-install --event-handlers console_cohesion- summary-
+	$(ENV) python tools/warm_numba.py
 	touch $@
 
 build: $(STAMP)
 	$(ENV) cd ros_ws && colcon build --symlink-install
+	$(ENV) python tools/warm_numba.py
 	touch $(BUILD_STAMP)
 
 test: setup
