@@ -9,7 +9,7 @@ experiment:
     demo_seed: 0             # noise seed of the QOPS demonstration episodes
     eval_seed: 7             # noise seed of the policies' test episodes
     run_ceps: true
-    figure_targets: 12       # test targets drawn in Fig. 5
+    figure_targets: 16       # test targets drawn in Fig. 5 (a 4 x 4 sub-grid)
     stage_timeout_s: 3600.0
 /**/arm_sim:
   ros__parameters:
@@ -32,12 +32,12 @@ experiment:
 /**/ceps:
   ros__parameters:
     optimizer: ceps
-    T: 6                     # quick: 6 iterations (paper: 40)
-    N: 16                    # quick: 16 samples per iteration (paper: 100)
+    T: 4                     # quick: 4 iterations (paper: 40)
+    N: 8                     # quick: 8 samples per iteration (paper: 100)
     M: 121                   # one episode per test target, as in the paper
-    rho: 0.0625              # one elite of 16, as the paper's 1 of 100
-    sigma0_sq: 0.01
-    sigma_bar_sq: 0.01
+    rho: 0.125               # one elite of 8, as the paper's 1 of 100
+    sigma0_sq: 0.0001         # beyond the paper: at 0.01 every sample of our ~230k weights is worse than the start policy (src/ceps_node/README.md)
+    sigma_bar_sq: 0.0001
     H: 1000
     noise_std: 0.02
     seed: 0

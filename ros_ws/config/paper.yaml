@@ -9,7 +9,7 @@ experiment:
     demo_seed: 0             # noise seed of the QOPS demonstration episodes
     eval_seed: 7             # noise seed of the policies' test episodes
     run_ceps: true
-    figure_targets: 12       # test targets drawn in Fig. 5
+    figure_targets: 16       # test targets drawn in Fig. 5 (a 4 x 4 sub-grid)
     stage_timeout_s: 3600.0
 /**/arm_sim:
   ros__parameters:

@@ -147,6 +147,7 @@ class Pipeline:
     def evaluate(self, label: str, population: Path) -> dict:
         """The XCSF policy of `population` on the 121 test targets through /w0's topics."""
         key = self.cfg.key(f'eval_{label}', str(population.relative_to(self.cache)), self.e.eval_seed,
+                           self.figure_ids(),
                            self.cfg.node('arm_sim').get('noise_std', 0.02))
         path = self.cache / f'{key}.npz'
         if not self.recall(path):
@@ -205,8 +206,13 @@ class Pipeline:
         return s.get('state') in ('done', 'failed', 'stopped')
 
     def figure_ids(self) -> list[int]:
+        """Test targets drawn in Fig. 5: a sub-grid spread over the 11 x 11 joint grid."""
         n = self.e.figure_targets
-        return np.linspace(0, len(self.test) - 1, n).round().astype(int).tolist() if n else []
+        if not n:
+            return []
+        side = int(np.ceil(np.sqrt(n)))
+        g = np.linspace(1, 9, side).round().astype(int)
+        return [int(i * 11 + j) for i in g for j in g][:n]
 
 
 def trajectories(ds: demos.Dataset, ids) -> list[dict]:

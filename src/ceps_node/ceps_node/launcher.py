@@ -90,8 +90,10 @@ class Launcher:
             raise ValueError(f"node {spec.label} already launched")
         log = open(self.log_dir / (spec.label.strip('/').replace('/', '.') + '.log'), 'wb')
         cmd = [str(executable_path(spec.package, spec.executable)), *spec.ros_args()]
+        # several nodes share the cores: BLAS thread pools of their own only fight each other
+        env = {**os.environ, 'OPENBLAS_NUM_THREADS': os.environ.get('OPENBLAS_NUM_THREADS', '1')}
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
+                                start_new_session=True, env=env)
         self.procs[spec.label] = (spec, proc, log)
         if self.echo:
             print(f"[launch] started {spec.label} (pid {proc.pid})", file=sys.stderr, flush=True)
