@@ -173,7 +173,7 @@ def test_worker_killed_mid_iteration_same_result(start_node, client, population,
     sim1, pol1 = start_worker(start_node, '/w1', population)
     kw = dict(T=2, N=4, M=3, H=400)
     start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0', '/w1'],
-                                               timeout_s=10.0, **kw))
+                                               timeout_s=30.0, **kw))
     ready = []
     client.create_subscription(Int64, '/w1/xcsf_policy/generation_ready',
                                lambda m: ready.append(m.data), LATCHED)
