@@ -41,6 +41,7 @@ because its samples are functions of (state, seeds) only.
 from __future__ import annotations
 
 import json
+from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -148,7 +149,7 @@ def sample_matrix(gen: Generation) -> np.ndarray:
     return gen.thetas(np.arange(gen.N))
 
 
-class _SearchBase:
+class _SearchBase(ABC):
     """Iteration counter, seeds, best-so-far and history shared by the optimisers."""
 
     kind = ''
@@ -174,8 +175,9 @@ class _SearchBase:
     def stop(self) -> bool:
         return self.iteration >= self.cfg.T
 
+    @abstractmethod
     def _mean_sigma(self) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """Mean (D,) and scale (D,) or (1,) of the current sampling distribution."""
 
     def ask(self) -> Generation:
         """The generation of the current iteration (the same object until tell)."""
@@ -208,8 +210,9 @@ class _SearchBase:
         self.iteration += 1
         self._pending = None
 
+    @abstractmethod
     def _update(self, gen: Generation, X: np.ndarray, J: np.ndarray) -> None:
-        raise NotImplementedError
+        """Update the distribution from the N samples X (N, D) and their J (N,)."""
 
     def progress(self) -> dict:
         """Summary of the last iteration: iteration, best J so far, mean and max J."""
