@@ -6,20 +6,13 @@ tests); `declare_all` declares every parameter with a ParameterDescriptor.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
+from .param_table import Spec, check_value, declare_table
 from .sim_core import validate_goal
 
 MODES = ('realtime', 'lockstep')
 
 
-@dataclass(frozen=True)
-class Spec:
-    default: object
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    choices: tuple = ()
 
 
 PARAMS: dict[str, Spec] = {
@@ -49,16 +42,10 @@ def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
     for name in (only if only is not None else list(PARAMS)):
         if name not in PARAMS:
             continue
-        spec, v = PARAMS[name], values.get(name)
-        want = type(spec.default)
-        if want is float and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        if not isinstance(v, want) or isinstance(v, bool):
-            errors[name] = f"must be a {want.__name__}, got {v!r}"
-        elif spec.choices and v not in spec.choices:
-            errors[name] = f"must be one of {spec.choices}, got {v!r}"
-        elif spec.lo is not None and not (spec.lo <= v <= spec.hi):
-            errors[name] = f"must be in [{spec.lo}, {spec.hi}], got {v!r}"
+        v = values.get(name)
+        err = check_value(PARAMS[name], v)
+        if err:
+            errors[name] = err
         elif name.startswith('goal_') and math.isinf(v):
             errors[name] = f"must be finite or NaN, got {v!r}"
     gx, gy = values.get('goal_x'), values.get('goal_y')
@@ -73,25 +60,5 @@ def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
 
 
 def declare_all(node) -> tuple[dict, dict[str, str]]:
-    """Declare every parameter on an rclpy node with its descriptor.
-
-    Returns (values, errors): an override (YAML, --ros-args -p) of the wrong type or out of
-    range is ignored (the default is declared) and reported in errors."""
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-
-    out, errors = {}, {}
-    for name, spec in PARAMS.items():
-        d = ParameterDescriptor(description=spec.description)
-        if spec.choices:
-            d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
-        elif isinstance(spec.default, int) and spec.lo is not None:
-            d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
-        elif spec.lo is not None:
-            d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
-                                                         to_value=float(spec.hi), step=0.0)]
-        try:
-            out[name] = node.declare_parameter(name, spec.default, d).value
-        except Exception as e:  # rclpy's type / range checks of an override
-            errors[name] = f"override ignored ({type(e).__name__}: {e})"
-            out[name] = node.declare_parameter(name, spec.default, d, ignore_override=True).value
-    return out, errors
+    """Declare every parameter (param_table.declare_table): (values, override errors)."""
+    return declare_table(node, PARAMS)

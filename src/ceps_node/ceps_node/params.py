@@ -1,19 +1,13 @@
 """Parameters of the ceps node: one table (default, range, meaning) and a pure validator."""
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
+
+from arm_sim_node.param_table import Spec, check_value, declare_table
 
 from .optimizers import OPTIMIZERS, CEPSConfig
 
 
-@dataclass(frozen=True)
-class Spec:
-    default: object
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    choices: tuple = ()
 
 
 PARAMS: dict[str, Spec] = {
@@ -61,19 +55,11 @@ def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
         if name not in PARAMS:
             continue
         spec, v = PARAMS[name], values.get(name)
-        want = type(spec.default)
-        if want is float and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        if want is list:
+        if isinstance(spec.default, list):
             if not isinstance(v, (list, tuple)) or not all(isinstance(s, str) for s in v):
                 errors[name] = f"must be a list of strings, got {v!r}"
-            continue
-        if not isinstance(v, want) or (isinstance(v, bool) and want is not bool):
-            errors[name] = f"must be a {want.__name__}, got {v!r}"
-        elif spec.choices and v not in spec.choices:
-            errors[name] = f"must be one of {spec.choices}, got {v!r}"
-        elif spec.lo is not None and not (spec.lo <= v <= spec.hi):
-            errors[name] = f"must be in [{spec.lo}, {spec.hi}], got {v!r}"
+        elif (err := check_value(spec, v)):
+            errors[name] = err
     return errors
 
 
@@ -94,23 +80,5 @@ def checkpoint_path(p: dict) -> Path:
 
 
 def declare_all(node) -> tuple[dict, dict[str, str]]:
-    """Declare every parameter with its descriptor; returns (values, start-up errors)."""
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-
-    out, errors = {}, {}
-    for name, spec in PARAMS.items():
-        d = ParameterDescriptor(description=spec.description)
-        if spec.choices:
-            d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
-        elif isinstance(spec.default, int) and spec.lo is not None:
-            d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi),
-                                            step=1)]
-        elif spec.lo is not None:
-            d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
-                                                         to_value=float(spec.hi), step=0.0)]
-        try:
-            out[name] = node.declare_parameter(name, spec.default, d).value
-        except Exception as e:  # rclpy's type / range checks of an override: keep the default
-            errors[name] = f"override ignored ({type(e).__name__}: {e})"
-            out[name] = node.declare_parameter(name, spec.default, d, ignore_override=True).value
-    return out, errors
+    """Declare every parameter (param_table.declare_table): (values, override errors)."""
+    return declare_table(node, PARAMS)

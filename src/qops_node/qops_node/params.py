@@ -5,10 +5,9 @@ by tests; `settings_from` builds the PlannerSettings of the current values.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from arm_sim_node.param_table import Spec, check_value, declare_table
 from arm_sim_node.task import TargetSet, learning_targets, targets_from_xy, test_targets
 
 from .planner import PlannerSettings
@@ -17,13 +16,6 @@ _D = PlannerSettings()
 TARGET_SETS = ('test', 'learning', 'custom')
 
 
-@dataclass(frozen=True)
-class Spec:
-    default: object
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    choices: tuple = ()
 
 
 PARAMS: dict[str, Spec] = {
@@ -70,10 +62,7 @@ def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
         if name not in PARAMS:
             continue
         spec, v = PARAMS[name], values.get(name)
-        want = type(spec.default)
-        if want is float and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        if want is list:
+        if isinstance(spec.default, list):
             if not isinstance(v, (list, tuple)) or len(v) == 0:
                 errors[name] = f"must be a non-empty array, got {v!r}"
                 continue
@@ -83,12 +72,8 @@ def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
                     errors[name] = f"must be [x, y, ...] pairs of finite floats (|v| < 1 m), got {v}"
             elif not all(isinstance(a, int) and spec.lo <= a <= spec.hi for a in v):
                 errors[name] = f"must be integers in [{spec.lo}, {spec.hi}], got {v}"
-        elif not isinstance(v, want) or (isinstance(v, bool) and want is not bool):
-            errors[name] = f"must be a {want.__name__}, got {v!r}"
-        elif spec.choices and v not in spec.choices:
-            errors[name] = f"must be one of {spec.choices}, got {v!r}"
-        elif spec.lo is not None and not (spec.lo <= v <= spec.hi):
-            errors[name] = f"must be in [{spec.lo}, {spec.hi}], got {v!r}"
+        elif (err := check_value(spec, v)):
+            errors[name] = err
     if not errors:
         try:
             settings_from(values)
@@ -108,20 +93,10 @@ def settings_from(values: dict) -> PlannerSettings:
 
 
 def declare_all(node) -> tuple[dict, dict[str, str]]:
-    """Declare every parameter on an rclpy node with a ParameterDescriptor (description,
-    ranges); returns (values, validation errors of the start-up values)."""
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-    values = {}
-    for name, s in PARAMS.items():
-        d = ParameterDescriptor(description=s.description + (f" {s.choices}" if s.choices else ''))
-        if isinstance(s.default, bool) or s.lo is None or isinstance(s.default, list):
-            pass
-        elif isinstance(s.default, int):
-            d.integer_range = [IntegerRange(from_value=int(s.lo), to_value=int(s.hi), step=1)]
-        else:
-            d.floating_point_range = [FloatingPointRange(from_value=float(s.lo), to_value=float(s.hi))]
-        values[name] = node.declare_parameter(name, s.default, d).value
-    return values, validate(values)
+    """Declare every parameter (param_table.declare_table); returns (values, errors of
+    refused overrides and of the start-up values)."""
+    values, errors = declare_table(node, PARAMS)
+    return values, {**errors, **validate(values)}
 
 
 def targets_from(values: dict) -> TargetSet:

@@ -14,8 +14,7 @@ from collections import deque
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
@@ -29,7 +28,7 @@ from arm_sim_node.generation import Generation
 from arm_sim_node.task import targets_from_xy
 
 from . import population_file
-from .params import PARAMS, validate
+from .params import PARAMS, declare_all, validate
 from .policy import XCSFPolicy, normalise_states
 from .variants import VariantTable
 from .xcsf import XCSF
@@ -76,18 +75,8 @@ class XCSFPolicyNode(Node):
 
     # ------------------------------------------------------------ parameters
     def _declare(self) -> dict:
-        values = {}
-        for name, s in PARAMS.items():
-            d = ParameterDescriptor(description=s.description)
-            if isinstance(s.default, bool) or s.lo is None:
-                pass
-            elif isinstance(s.default, int):
-                d.integer_range = [IntegerRange(from_value=int(s.lo), to_value=int(s.hi), step=1)]
-            else:
-                d.floating_point_range = [FloatingPointRange(from_value=float(s.lo),
-                                                             to_value=float(s.hi))]
-            values[name] = self.declare_parameter(name, s.default, d).value
-        for name, err in validate(values).items():
+        values, errors = declare_all(self)
+        for name, err in errors.items():
             self.count['rejected_params'] += 1
             self.get_logger().error(f"parameter {name}: {err}; using its default")
             values[name] = PARAMS[name].default

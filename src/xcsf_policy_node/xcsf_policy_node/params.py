@@ -2,17 +2,9 @@
 their validation (pure; used by the node's set-parameters callback and by tests)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from arm_sim_node.param_table import Spec, check_value, declare_table
 
 from .config import XCSFConfig, paper
-
-
-@dataclass(frozen=True)
-class Spec:
-    default: object
-    description: str
-    lo: float | None = None
-    hi: float | None = None
 
 
 _P = paper()
@@ -37,15 +29,17 @@ def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
     for name in (only if only is not None else list(PARAMS)):
         if name not in PARAMS:
             continue
-        spec, v = PARAMS[name], values.get(name)
-        want = type(spec.default)
-        if want is float and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        if not isinstance(v, want) or (isinstance(v, bool) and want is not bool):
-            errors[name] = f"must be a {want.__name__}, got {v!r}"
-        elif spec.lo is not None and not (spec.lo <= v <= spec.hi):
-            errors[name] = f"must be in [{spec.lo}, {spec.hi}], got {v!r}"
+        err = check_value(PARAMS[name], values.get(name))
+        if err:
+            errors[name] = err
     return errors
+
+
+def declare_all(node) -> tuple[dict, dict[str, str]]:
+    """Declare every parameter (param_table.declare_table); returns (values, errors of
+    refused overrides and of the start-up values)."""
+    values, errors = declare_table(node, PARAMS)
+    return values, {**errors, **validate(values)}
 
 
 def train_config(values: dict) -> XCSFConfig:

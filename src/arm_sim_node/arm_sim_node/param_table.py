@@ -1,0 +1,63 @@
+"""Parameter tables shared by every node: one Spec per parameter, its check, its declaration.
+
+Each package keeps its own table (name -> Spec) and validator; the per-value check and
+the rclpy declaration (descriptor with description and range; an override of the wrong
+type or out of range falls back to the default and is reported) live here once.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A parameter: default (its type is the parameter's), meaning, range or choices."""
+
+    default: object
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple = ()
+
+
+def check_value(spec: Spec, v) -> str | None:
+    """Why scalar value v does not fit spec (type, choices, range), or None if it does.
+
+    An int is accepted for a float parameter; a bool only for a bool parameter."""
+    want = type(spec.default)
+    if want is float and isinstance(v, int) and not isinstance(v, bool):
+        v = float(v)
+    if not isinstance(v, want) or (isinstance(v, bool) and want is not bool):
+        return f"must be a {want.__name__}, got {v!r}"
+    if spec.choices and v not in spec.choices:
+        return f"must be one of {spec.choices}, got {v!r}"
+    if spec.lo is not None and not (spec.lo <= v <= spec.hi):
+        return f"must be in [{spec.lo}, {spec.hi}], got {v!r}"
+    return None
+
+
+def declare_table(node, table: dict[str, Spec]) -> tuple[dict, dict[str, str]]:
+    """Declare every parameter of `table` on an rclpy node with its descriptor.
+
+    Returns (values, errors): an override (YAML, --ros-args -p) that rclpy refuses (wrong
+    type, out of range) is ignored, the default declared, and the reason reported."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    out, errors = {}, {}
+    for name, spec in table.items():
+        d = ParameterDescriptor(description=spec.description)
+        if spec.choices:
+            d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
+        elif isinstance(spec.default, bool) or isinstance(spec.default, list) or spec.lo is None:
+            pass
+        elif isinstance(spec.default, int):
+            d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
+                                                         to_value=float(spec.hi), step=0.0)]
+        try:
+            out[name] = node.declare_parameter(name, spec.default, d).value
+        except Exception as e:  # rclpy's type / range checks of an override
+            errors[name] = f"override ignored ({type(e).__name__}: {e})"
+            out[name] = node.declare_parameter(name, spec.default, d, ignore_override=True).value
+    return out, errors
