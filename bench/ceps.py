@@ -8,8 +8,10 @@ baseline of the time split is the same episodes played in this process (ArmBatch
 same XCSF policy), timed per part: simulation, policy prediction; messaging = the rest.
 
 Sizes (environment, to fit the machine): CEPS_BENCH_PROBE_N samples of a paper iteration
-(M = 121, H = 1000; default 2) are played through the processes, and the paper protocol
-time is extrapolated from them (x 100/N x 40) unless CEPS_BENCH_FULL=1 runs it whole.
+(M = 121, H = 1000; default 100: one whole paper iteration, 12,100 states per step) are
+played through the processes, and the paper protocol time is extrapolated from them
+(x 101/(N+1) x 40; a small N overstates it, the per-step messaging then being shared by
+fewer states) unless CEPS_BENCH_FULL=1 runs it whole.
 Scaling and linearity use H = CEPS_BENCH_H (default 300) to stay short.
 """
 from __future__ import annotations
@@ -198,7 +200,7 @@ def run() -> dict:
     work = Path(tempfile.mkdtemp(prefix='ceps_bench_', dir=ROOT / 'bench' / 'work'
                                  if (ROOT / 'bench' / 'work').is_dir() else None))
     population, pop_note = _population(work)
-    probe_n = int(os.environ.get('CEPS_BENCH_PROBE_N', '2'))
+    probe_n = int(os.environ.get('CEPS_BENCH_PROBE_N', '100'))
     h_short = int(os.environ.get('CEPS_BENCH_H', '300'))
     full = os.environ.get('CEPS_BENCH_FULL') == '1'
     parts = os.environ.get('CEPS_BENCH_PARTS', 'probe,scaling,linearity,compare').split(',')

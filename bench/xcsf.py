@@ -26,7 +26,8 @@ TARGETS = {
     'xcsf_predict_10k_s': '>= 10x faster than xcsf_predict_10k_s_preen',
     'xcsf_rmse': '<= 1.1 x xcsf_rmse_preen on each function',
     'xcsf_predict_p99_ms': '< 0.2 ms (single state)',
-    'xcsf_ceps_step_s': 'time per step of 12,100 states x 100 theta variants',
+    'xcsf_ceps_policy_us_per_state': 'CEPS episodes (100 variants x 121 targets): matching '
+                                     'sliced per target vs all classifiers (before)',
     'xcsf_policy_paper': 'reduced set >= 99% of QOPS; full set far above 12% of QOPS',
 }
 
@@ -178,8 +179,46 @@ def policy_table(model, demos_test) -> dict:
     return out
 
 
+def ceps_policy_cost(model, K: int = 100, H: int = 60) -> dict:
+    """Policy time per state while playing CEPS episodes (K theta variants x the 121 test
+    targets: one batch of K x 121 states per step, H steps): matching sliced per target
+    against the quadratic-form test over all classifiers (the path before) as the baseline;
+    both play the same episodes (same predictions up to rounding)."""
+    from arm_sim_node.episodes import run_episodes
+    from arm_sim_node.task import test_targets
+    from xcsf_policy_node.policy import XCSFPolicy, normalise_states
+    rng = np.random.default_rng(3)
+    q = np.tile(test_targets().q, (K, 1))
+    thetas = model.get_theta() + 0.01 * rng.standard_normal((K, model.n_theta))
+    variant_of = lambda e: np.asarray(e) // 121
+    timed = {}
+
+    def clock(name, policy):
+        spent = [0.0, 0]
+
+        def timed_policy(S, e):
+            t0 = time.perf_counter()
+            u = policy(S, e)
+            spent[0] += time.perf_counter() - t0
+            spent[1] += len(S)
+            return u
+        r = run_episodes(timed_policy, q, seed=1, horizon=H)
+        timed[name] = {'us_per_state': spent[0] / spent[1] * 1e6, 'states': spent[1],
+                       'mean_J': float(r.J.mean())}
+
+    run_episodes(XCSFPolicy(model, thetas, variant_of), q[:2], seed=1, horizon=5)   # compile
+    clock('sliced_per_target', XCSFPolicy(model, thetas, variant_of))
+    clock('all_classifiers', lambda S, e: np.clip(model.predict_variants(
+        normalise_states(S), variant_of(e), thetas), 0.0, 1.0))
+    base = timed['all_classifiers']['us_per_state']
+    for v in timed.values():
+        v['speed-up'] = base / v['us_per_state']
+    return {'K': K, 'H': H, **timed}
+
+
 def policy_figures() -> dict:
-    """Single-state latency and one CEPS batch step (N = 6400), on the population trained
+    """Single-state latency (no match cache: the worst case) and the policy cost in CEPS
+    episodes (ceps_policy_cost), on the population (N = 6400) trained
     with the paper preset on the learning demonstrations (else a synthetic 6-D map); with
     demonstrations also the policy's scores on the test targets (paper preset and a tuned
     epsilon0)."""
@@ -211,22 +250,9 @@ def policy_figures() -> dict:
         t0 = time.perf_counter()
         pol.actions(s)
         lat.append(time.perf_counter() - t0)
-    q = test_targets().q
-    B, K = 12_100, 100
-    S = np.concatenate([np.repeat(q, K, 0), np.tile([0.5, 0.59, 0.0, 0.0], (B, 1))], 1)
-    S[:, 2:4] += rng.normal(0, 0.3, (B, 2))
-    S[:, 4:6] = rng.normal(0, 3.0, (B, 2))
-    thetas = model.get_theta() + 0.01 * rng.standard_normal((K, model.n_theta))
-    variant = np.arange(B) % K
-    vpol = XCSFPolicy(model, thetas, lambda e: variant[e])
-    vpol(S, np.arange(B))
-    t0 = time.perf_counter()
-    reps = 5
-    for _ in range(reps):
-        vpol(S, np.arange(B))
-    step = (time.perf_counter() - t0) / reps
+    res['xcsf_ceps_policy_us_per_state'] = ceps_policy_cost(model)
     res.update({'xcsf_predict_p50_ms': float(np.percentile(lat, 50) * 1e3),
                 'xcsf_predict_p99_ms': float(np.percentile(lat, 99) * 1e3),
-                'xcsf_ceps_step_s': step, 'xcsf_policy_population': model.pop.size,
+                'xcsf_policy_population': model.pop.size,
                 'xcsf_policy_data': 'demonstrations' if files is not None else 'synthetic 6-D'})
     return res

@@ -41,13 +41,12 @@ class XCSFVariantPolicy:
         from xcsf_policy_node.policy import XCSFPolicy
         self.model = model
         self.dim = int(model.n_theta)
-        self._policy = XCSFPolicy(model, np.zeros((1, self.dim)), lambda e: e)
+        self._policy = XCSFPolicy(model)
 
     def __call__(self, states: np.ndarray, variants: np.ndarray, thetas: np.ndarray
                  ) -> np.ndarray:
-        if self._policy.thetas is not thetas:
-            self._policy.thetas = np.ascontiguousarray(thetas, dtype=np.float64)
-        return self._policy.actions(states, np.asarray(variants, dtype=np.int64))
+        return self._policy.actions(states, np.asarray(variants, dtype=np.int64),
+                                    np.ascontiguousarray(thetas, dtype=np.float64))
 
 
 def load_population(path: str):

@@ -151,10 +151,14 @@ def grid_cells(X, g, cells, lo, hi):
 
 # -- quadratic-form matching: d^2(x) = phi(x) . q_i, phi(x) = (x_j x_k (j <= k), x, 1)
 def quad_coefficients(center: np.ndarray, inv: np.ndarray) -> np.ndarray:
-    """q (C, F), F = n(n+1)/2 + n + 1, with d^2 = q_i . phi(x) for Q_i = inv_i^T inv_i:
-    x^T Q x - 2 (Q c)^T x + c^T Q c."""
+    """q (C, F), F = n(n+1)/2 + n + 1, with d^2 = q_i . phi(x) for Q_i = inv_i^T inv_i."""
+    return form_coefficients(center, np.einsum('crj,crk->cjk', inv, inv))
+
+
+def form_coefficients(center: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """q (C, F) with (x - c_i)^T Q_i (x - c_i) = q_i . phi(x):
+    x^T Q x - 2 (Q c)^T x + c^T Q c; center (C, n), Q (C, n, n) symmetric."""
     n = center.shape[1]
-    Q = np.einsum('crj,crk->cjk', inv, inv)
     j, k = np.triu_indices(n)
     quad = Q[:, j, k] * np.where(j == k, 1.0, 2.0)
     Qc = np.einsum('cjk,ck->cj', Q, center)
@@ -252,3 +256,4 @@ def predict_gemm(Phi, X, variant, coefT, fit, Wtab, x0, m, chunk=256):
         out[rows[ok]] = Y[ok] / fsum[:r][ok, None]
         covered[rows] = ok
     return out, covered
+

@@ -29,7 +29,7 @@ from arm_sim_node.task import targets_from_xy
 
 from . import population_file
 from .params import PARAMS, declare_all, validate
-from .policy import XCSFPolicy, normalise_states
+from .policy import XCSFPolicy
 from .variants import VariantTable
 from .xcsf import XCSF
 
@@ -167,8 +167,7 @@ class XCSFPolicyNode(Node):
             try:
                 if self.p['use_generation']:
                     v, thetas = self.variants.lookup(tab[:, 0])
-                    u = np.clip(self.model.predict_variants(normalise_states(tab[:, 2:8]), v,
-                                                            thetas), 0.0, 1.0)
+                    u = policy.actions(tab[:, 2:8], v, thetas)
                 else:
                     u = policy.actions(tab[:, 2:8])
             except ValueError as e:

@@ -39,7 +39,8 @@ class XCSFPolicy:
 
     thetas (K, D) with variant_of(episode_indices) -> (A,) rows: per-episode theta variants
     (CEPS); without them the population's own weights. Matching is pruned per target q*
-    (constant during an episode): candidate lists are computed once per distinct target."""
+    (constant during an episode): the match data of each distinct target
+    (XCSF.candidates) is computed once, when the target is first seen."""
 
     def __init__(self, model: XCSF, thetas: np.ndarray | None = None,
                  variant_of: Callable[[np.ndarray], np.ndarray] | None = None,
@@ -50,34 +51,42 @@ class XCSFPolicy:
         self.thetas = None if thetas is None else np.ascontiguousarray(np.atleast_2d(thetas))
         if self.thetas is not None and self.thetas.shape[1] != model.n_theta:
             raise ValueError(f"thetas have D = {self.thetas.shape[1]}, model {model.n_theta}")
-        self._cache: dict[bytes, int] = {}
-        self._G = np.zeros((0, 2))
-        self._cand = None
+        self._model_key = None
+        self._group_ids: dict[bytes, int] = {}
+        self._cand: tuple | None = None
 
     def _groups(self, Z: np.ndarray) -> tuple:
-        """(group (A,), offsets, indices) over the distinct targets in Z[:, :2]."""
+        """(group (A,), *match data) over the distinct targets in Z[:, :2]; everything is
+        recomputed after the population has learned."""
+        key = (self.model.pop.time, self.model.pop.size)
+        if key != self._model_key:
+            self._model_key, self._group_ids, self._cand = key, {}, None
         G, inv = np.unique(Z[:, :2], axis=0, return_inverse=True)
         keys = [g.tobytes() for g in G]
-        new = [k for k in keys if k not in self._cache]
-        if new or self._cand is None:
+        new = [k for k in keys if k not in self._group_ids]
+        if new:
             for k in new:
-                self._cache[k] = len(self._cache)
-            allG = np.zeros((len(self._cache), 2))
-            for k, j in self._cache.items():
-                allG[j] = np.frombuffer(k, dtype=np.float64)
-            self._G = allG
-            self._cand = self.model.candidates(allG)
-        ids = np.array([self._cache[k] for k in keys], np.int64)
-        return ids[inv.ravel()], self._cand[0], self._cand[1]
+                self._group_ids[k] = len(self._group_ids)
+            if self.model.n_in > 2 and self._cand is not None:   # slice tables extend
+                more = self.model.candidates(np.array([np.frombuffer(k) for k in new]))
+                self._cand = (self._cand[0].extend(more[0]),)
+            else:
+                allG = np.array([np.frombuffer(k) for k in self._group_ids])
+                self._cand = self.model.candidates(allG)
+        ids = np.array([self._group_ids[k] for k in keys], np.int64)
+        return (ids[inv.ravel()], *self._cand)
 
-    def actions(self, states: np.ndarray, variant: np.ndarray | None = None) -> np.ndarray:
-        """Activations (A, 6) for policy states (A, 6); variant (A,) rows of thetas."""
+    def actions(self, states: np.ndarray, variant: np.ndarray | None = None,
+                thetas: np.ndarray | None = None) -> np.ndarray:
+        """Activations (A, 6) for policy states (A, 6); variant (A,) rows of thetas (K, D)
+        (default: the thetas given at construction), none: the population's own weights."""
         Z = normalise_states(states, self.params)
-        groups = self._groups(Z) if self.model.n_in <= 2 else None
+        groups = self._groups(Z)
         if variant is None:
             Y, _ = self.model.predict(Z, groups)
         else:
-            Y = self.model.predict_variants(Z, variant, self.thetas, groups)
+            Y = self.model.predict_variants(Z, variant, self.thetas if thetas is None else thetas,
+                                            groups)
         return np.clip(Y, 0.0, 1.0)
 
     def __call__(self, states: np.ndarray, episode_indices: np.ndarray) -> np.ndarray:

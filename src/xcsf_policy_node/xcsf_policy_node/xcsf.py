@@ -10,6 +10,7 @@ import numpy as np
 from numba import njit
 
 from . import batch_predict as bp
+from . import sliced_match as sm
 from .conditions import cover, set_shape
 from .config import (H_ALPHA, H_BETA, H_EPS0, H_ERR0, H_FIT0, H_LAMBDA, H_NU, H_RLS0, H_THGA,
                      H_X0, XCSFConfig)
@@ -156,10 +157,16 @@ class XCSF:
         p, s = self.pop, self.pop.size
         return (p.center[:s], p.inv[:s], p.hw[:s], p.fit[:s])
 
-    def candidates(self, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """CSR candidate lists (offsets (E+1,), indices) of groups whose leading g inputs are
-        G (E, g): the classifiers whose bounding box contains them."""
+    def candidates(self, G: np.ndarray) -> tuple:
+        """Match data of groups of states sharing their leading g inputs G (E, g), for
+        predict_with(groups=(group (B,), *candidates(G))): up to 2 inputs, CSR lists
+        (offsets (E+1,), indices) of the classifiers whose bounding box contains G[e];
+        above, (sliced_match.SliceTable,): the match test restricted to the free inputs."""
         G = np.ascontiguousarray(np.atleast_2d(G), dtype=np.float64)
+        if self.n_in > 2:
+            if G.shape[1] >= self.n_in:
+                raise ValueError(f"groups fix {G.shape[1]} of {self.n_in} inputs")
+            return (sm.slice_table(G, self.pop.view('center'), self.pop.view('inv')),)
         return bp.candidates(G, self.pop.center, self.pop.hw, self.pop.size)
 
     def _groups(self, X, groups):
@@ -177,10 +184,11 @@ class XCSF:
     def predict_with(self, X: np.ndarray, Wtab: np.ndarray, variant: np.ndarray,
                      groups: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (2) of states X (B, n) with weight table Wtab (K, D), state b using row
-        variant[b]. Up to 2 inputs: matching through a grid index of bounding boxes, or
-        groups = (group (B,), offsets, indices) of candidate lists (see candidates); above
-        2 inputs: the quadratic-form test on all classifiers (matrix products from GEMM_FROM
-        states on), groups ignored. Returns (Y_hat (B, m), covered (B,))."""
+        variant[b]. groups = (group (B,), *candidates(G)) when the states come in groups
+        sharing their leading inputs (episodes of one target: above 2 inputs, the sliced
+        match test of sliced_match). Without groups: up to 2 inputs a grid index of bounding boxes, above 2 the quadratic-form
+        test on all classifiers (matrix products from GEMM_FROM states on). Returns
+        (Y_hat (B, m), covered (B,))."""
         X = np.ascontiguousarray(np.atleast_2d(X), dtype=np.float64)
         if X.shape[1] != self.n_in:
             raise ValueError(f"expected states (B, {self.n_in}), got {X.shape}")
@@ -188,7 +196,11 @@ class XCSF:
         variant = np.ascontiguousarray(variant, np.int64)
         center, inv, hw, fit = self._tables()
         x0 = self.config.prediction_offset
-        if self.n_in > 2:   # boxes prune little in higher dimensions: quadratic forms
+        if self.n_in > 2 and groups is not None:
+            group, table = groups
+            return sm.predict_sliced(X, group, table, fit, Wtab, variant, x0, self.n_out,
+                                     parallel=B >= SERIAL_BELOW)
+        if self.n_in > 2:
             coefT = self._quad()
             if B >= GEMM_FROM:
                 return bp.predict_gemm(bp.features(X), X, variant, coefT, fit, Wtab, x0,
@@ -216,14 +228,15 @@ class XCSF:
 
     def predict(self, X: np.ndarray, groups: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Fitness-weighted prediction (Eq. 2) of X (B, n) -> (Y_hat (B, m), covered (B,));
-        Y_hat = 0 where no classifier matches."""
+        Y_hat = 0 where no classifier matches; groups as for predict_with."""
         X = np.atleast_2d(X)
         return self.predict_with(X, self._wtab(), np.zeros(len(X), np.int64), groups)
 
     def predict_variants(self, X: np.ndarray, variant: np.ndarray, thetas: np.ndarray,
                          groups: tuple | None = None) -> np.ndarray:
         """State b predicted with theta thetas[variant[b]]: X (B, n), variant (B,) int,
-        thetas (K, D) -> Y_hat (B, m) (zeros where nothing matches)."""
+        thetas (K, D) -> Y_hat (B, m) (zeros where nothing matches); groups as for
+        predict_with."""
         thetas = np.ascontiguousarray(np.atleast_2d(thetas), dtype=np.float64)
         variant = np.asarray(variant, dtype=np.int64)
         if thetas.shape[1] != self.n_theta:

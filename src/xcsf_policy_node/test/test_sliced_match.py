@@ -1,0 +1,74 @@
+"""Sliced matching per target (sliced_match): exact against a numpy reference of Eq. (2),
+with theta variants, on one thread and in parallel, and when matches overflow the buffer."""
+import numpy as np
+import pytest
+
+from xcsf_policy_node import sliced_match as sm
+from xcsf_policy_node.conditions import MATCH_ACTIVITY, activity
+from xcsf_policy_node.config import XCSFConfig
+from xcsf_policy_node.xcsf import XCSF
+
+
+@pytest.fixture(scope='module')
+def model6():
+    rng = np.random.default_rng(6)
+    Z = rng.uniform(-1, 1, (3000, 6))
+    Y = 0.5 + 0.3 * np.tanh(Z[:, :6] - Z[:, ::-1])
+    return XCSF(6, 6, XCSFConfig(max_size=300)).fit(Z, Y, iterations=4000, rng=0)
+
+
+def reference(m, X, W):
+    """Eq. (2) with exact distances, per-state weights W (B, C, 7, 6)."""
+    p = m.pop
+    match = activity(X, p.view('center'), p.view('inv')) > MATCH_ACTIVITY
+    pred = np.einsum('bj,bcjm->bcm', np.concatenate([np.ones((len(X), 1)), X], 1), W)
+    w = match * p.view('fit')
+    with np.errstate(invalid='ignore'):
+        Y = np.where(w.sum(1, keepdims=True) > 0,
+                     np.einsum('bc,bcm->bm', w, pred) / w.sum(1, keepdims=True), 0.0)
+    return Y, match.any(1)
+
+
+def grouped_states(rng, E=7, per=40):
+    """(E per, 6) states: E targets (first 2 inputs) with `per` free-input draws each, some
+    beyond [-1, 1]; and their group ids."""
+    G = rng.uniform(-0.8, 0.8, (E, 2))
+    B = rng.uniform(-1.3, 1.3, (E * per, 4))
+    return np.concatenate([np.repeat(G, per, 0), B], 1), np.repeat(np.arange(E), per), G
+
+
+def test_sliced_prediction_equals_reference(model6):
+    m = model6
+    X, group, G = grouped_states(np.random.default_rng(1))
+    groups = (group, *m.candidates(G))
+    Y, cov = m.predict(X, groups)
+    W = np.broadcast_to(m.pop.view('W'), (len(X),) + m.pop.view('W').shape)
+    Yr, cr = reference(m, X, W)
+    np.testing.assert_array_equal(cov, cr)
+    np.testing.assert_allclose(Y, Yr, atol=1e-10)
+    assert 0.3 < cr.mean() < 1.0
+    one = np.concatenate([m.predict(X[b:b + 1], (group[b:b + 1], *groups[1:]))[0]
+                          for b in range(0, len(X), 23)])           # serial, one by one
+    np.testing.assert_allclose(one, Y[::23], atol=1e-12)
+    with pytest.raises(ValueError, match='groups fix'):
+        m.candidates(np.zeros((1, 6)))
+
+
+def test_sliced_variants_and_overflowing_matches(model6):
+    m = model6
+    rng = np.random.default_rng(2)
+    X, group, G = grouped_states(rng, E=5, per=30)
+    thetas = m.get_theta() + 0.05 * rng.standard_normal((3, m.n_theta))
+    variant = np.arange(len(X)) % 3
+    (table,) = m.candidates(G)
+    Y = m.predict_variants(X, variant, thetas, (group, table))
+    ref = m.predict_variants(X, variant, thetas)          # ungrouped quadratic-form path
+    np.testing.assert_allclose(Y, ref, atol=1e-10)
+    W = thetas.reshape(3, m.pop.size, 7, 6)[variant]
+    np.testing.assert_allclose(Y, reference(m, X, W)[0], atol=1e-10)
+    p = m.pop
+    for parallel in (True, False):                        # 2 kept, the rest spill over
+        Ys, cs = sm.predict_sliced(X, group, table, p.view('fit'), thetas, variant,
+                                   m.config.prediction_offset, 6, parallel=parallel,
+                                   hit_cap=2)
+        np.testing.assert_allclose(Ys, Y, atol=1e-12)

@@ -1,0 +1,216 @@
+"""Eq. (2) for states that come in groups sharing their leading inputs (the target q* of an
+episode): the match test sliced per group, matrix products per group, then the predictions
+in the weight table's order.
+
+Slicing. Write Q = [[Qaa, Qab], [Qba, Qbb]] for a classifier's shape (d^2 = (x - c)^T Q (x - c)
+< 1 matches), a = x[:g] the fixed inputs, b = x[g:] the f free ones. Then
+d^2 = dmin + (b - b*)^T Qbb (b - b*) with the Schur complement S = Qaa - Qab Qbb^-1 Qba,
+dmin = (a - ca)^T S (a - ca) and b* = cb - Qbb^-1 Qba (a - ca): in group a only classifiers
+with dmin < 1 can match, and they match b iff phi(b) . q < 1, q the coefficients of the
+quadratic form (b - b*)^T Qbb / (1 - dmin) (b - b*) (15 for f = 4, not 28; about 70% of the
+classifiers of the arm policy are candidates of a target).
+
+Two passes. (1) per group (its coefficient block stays in cache): D2 = Phi_rows @ coef_e, one
+BLAS product per chunk of states, and each state's matched candidates; (2) per state in
+variant order (one variant's weights stay in cache): the fitness-weighted predictions.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from .batch_predict import form_coefficients
+
+PAD = 16
+"""Coefficients per candidate (15 for 4 free inputs, zero-padded)."""
+HIT_CAP = 512
+"""Matched candidates kept per state for pass 2 (a state with more is predicted in pass 1)."""
+ROWS = 32
+"""States per matrix product in pass 1 (D2 block of ROWS x candidates stays in cache)."""
+
+
+@dataclass(frozen=True)
+class SliceTable:
+    """Group e's candidates are classifier rows cand[off[e]:off[e+1]]; their sliced
+    quadratic-form coefficients (against features(b)) are the (PAD, C_e) block
+    coef[PAD off[e] : PAD off[e+1]] (feature-major)."""
+
+    g: int
+    off: np.ndarray
+    """(E + 1,) int64."""
+    cand: np.ndarray
+    """(P,) int64 classifier rows, ascending within a group."""
+    coef: np.ndarray
+    """(PAD P,) float64."""
+
+    def extend(self, other: 'SliceTable') -> 'SliceTable':
+        """This table's groups, then other's (same g)."""
+        return SliceTable(self.g, np.concatenate([self.off, self.off[-1] + other.off[1:]]),
+                          np.concatenate([self.cand, other.cand]),
+                          np.concatenate([self.coef, other.coef]))
+
+
+def slice_table(G: np.ndarray, center: np.ndarray, inv: np.ndarray) -> SliceTable:
+    """SliceTable of groups G (E, g) for classifiers (center (C, n), inv (C, n, n))."""
+    G = np.atleast_2d(np.asarray(G, dtype=np.float64))
+    g = G.shape[1]
+    f = center.shape[1] - g
+    F = f * (f + 1) // 2 + f + 1
+    if F > PAD:
+        raise ValueError(f"{f} free inputs need {F} > {PAD} coefficients")
+    Q = np.einsum('crj,crk->cjk', inv, inv)
+    Qab, Qbb = Q[:, :g, g:], Q[:, g:, g:]
+    K = np.linalg.solve(Qbb, np.swapaxes(Qab, 1, 2))          # Qbb^-1 Qba (C, f, g)
+    S = Q[:, :g, :g] - Qab @ K
+    off, cand, coef = [0], [], []
+    for a in G:
+        da = a - center[:, :g]
+        dmin = np.einsum('ci,cij,cj->c', da, S, da)
+        sel = np.flatnonzero(dmin < 1.0)
+        bstar = center[sel, g:] - np.einsum('cij,cj->ci', K[sel], da[sel])
+        q = np.zeros((PAD, len(sel)))
+        q[:F] = form_coefficients(bstar, Qbb[sel] / (1.0 - dmin[sel])[:, None, None]).T
+        off.append(off[-1] + len(sel))
+        cand.append(sel)
+        coef.append(q.ravel())
+    return SliceTable(g, np.asarray(off, np.int64), np.concatenate(cand).astype(np.int64),
+                      np.ascontiguousarray(np.concatenate(coef)))
+
+
+@njit(cache=True, nogil=True)
+def _features(X, g, Phi):
+    """Phi (B, PAD) <- (b_j b_k (j <= k), b, 1, 0...) of the free inputs b = X[:, g:]."""
+    f = X.shape[1] - g
+    for r in range(X.shape[0]):
+        p = 0
+        for j in range(f):
+            for k in range(j, f):
+                Phi[r, p] = X[r, g + j] * X[r, g + k]
+                p += 1
+        for j in range(f):
+            Phi[r, p + j] = X[r, g + j]
+        Phi[r, p + f] = 1.0
+        for q in range(p + f + 1, Phi.shape[1]):
+            Phi[r, q] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def _predict_one(s, X, k, hits, nh, cand, fit, Wtab, x0, out):
+    """out[s] <- Eq. (2) over the matched candidates hits[:nh] with weights Wtab[k]."""
+    n, m = X.shape[1], out.shape[1]
+    stride = (n + 1) * m
+    for o in range(m):
+        out[s, o] = 0.0
+    fsum = 0.0
+    for h in range(nh):
+        c = cand[hits[h]]
+        fi = fit[c]
+        fsum += fi
+        w = c * stride
+        for o in range(m):
+            v = x0 * Wtab[k, w + o]
+            for j in range(n):
+                v += Wtab[k, w + (j + 1) * m + o] * X[s, j]
+            out[s, o] += fi * v
+    if fsum > 0.0:
+        for o in range(m):
+            out[s, o] /= fsum
+    return fsum > 0.0
+
+
+@njit(cache=True, nogil=True)
+def _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0,
+                 hits, nhit, out, covered):
+    """Pass 1 for group e: matched candidates of its states (order[gstart[e]:gstart[e+1]])."""
+    a, b = gstart[e], gstart[e + 1]
+    c0 = off[e]
+    C = off[e + 1] - c0
+    if a == b or C == 0:
+        for t in range(a, b):
+            nhit[order[t]] = 0
+        return
+    cT = coef[PAD * c0:PAD * (c0 + C)].reshape(PAD, C)
+    cap = hits.shape[1]
+    P = np.empty((min(ROWS, b - a), PAD))
+    spill = np.empty(C, np.int64)
+    for r0 in range(a, b, ROWS):
+        r1 = min(r0 + ROWS, b)
+        for r in range(r0, r1):
+            P[r - r0] = Phi[order[r]]
+        D2 = np.dot(P[:r1 - r0], cT)
+        for r in range(r0, r1):
+            s = order[r]
+            nh = 0
+            for i in range(C):
+                if D2[r - r0, i] < 1.0:
+                    if nh < cap:
+                        hits[s, nh] = c0 + i
+                    else:
+                        if nh == cap:
+                            spill[:cap] = hits[s]
+                        spill[nh] = c0 + i
+                    nh += 1
+            if nh > cap:            # too many to keep: predict now
+                covered[s] = _predict_one(s, X, variant[s], spill, nh, cand, fit, Wtab, x0,
+                                          out)
+                nhit[s] = -1
+            else:
+                nhit[s] = nh
+
+
+@njit(parallel=True, cache=True)
+def _pass1(Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits, nhit, out,
+           covered):
+    for e in prange(len(gstart) - 1):
+        _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits,
+                     nhit, out, covered)
+
+
+@njit(parallel=True, cache=True)
+def _pass2(vorder, X, variant, hits, nhit, cand, fit, Wtab, x0, out, covered):
+    for t in prange(len(vorder)):
+        s = vorder[t]
+        if nhit[s] >= 0:
+            covered[s] = _predict_one(s, X, variant[s], hits[s], nhit[s], cand, fit, Wtab, x0,
+                                      out)
+
+
+@njit(cache=True, nogil=True)
+def _serial(Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits, nhit, out,
+            covered):
+    """Both passes on one thread (small batches: no thread start-up)."""
+    for e in range(len(gstart) - 1):
+        _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits,
+                     nhit, out, covered)
+    for s in range(X.shape[0]):
+        if nhit[s] >= 0:
+            covered[s] = _predict_one(s, X, variant[s], hits[s], nhit[s], cand, fit, Wtab, x0,
+                                      out)
+
+
+def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.ndarray,
+                   Wtab: np.ndarray, variant: np.ndarray, x0: float, n_out: int,
+                   parallel: bool = True, hit_cap: int = HIT_CAP
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (2) of states X (B, n) in groups group (B,) of `table`, state b with weights
+    Wtab[variant[b]] (K, D). Returns (Y_hat (B, m), covered (B,))."""
+    B = len(X)
+    Phi = np.empty((B, PAD))
+    _features(X, table.g, Phi)
+    group = np.ascontiguousarray(group, np.int64)
+    order = np.argsort(group, kind='stable')
+    gstart = np.searchsorted(group[order], np.arange(len(table.off)))
+    hits = np.empty((B, max(hit_cap, 1)), np.int64)
+    nhit = np.zeros(B, np.int64)
+    out, covered = np.zeros((B, n_out)), np.zeros(B, np.bool_)
+    args = (Phi, order, gstart, table.off, table.cand, table.coef, X, variant, fit, Wtab, x0,
+            hits, nhit, out, covered)
+    if parallel:
+        _pass1(*args)
+        _pass2(np.argsort(variant, kind='stable'), X, variant, hits, nhit, table.cand, fit,
+               Wtab, x0, out, covered)
+    else:
+        _serial(*args)
+    return out, covered
