@@ -37,7 +37,8 @@ def main() -> None:
     thetas = np.stack([model.get_theta()] * 2)
     model.predict_variants(X, np.arange(len(X)) % 2, thetas)
     pol = XCSFPolicy(model)
-    episodes.run_episodes(pol, tt.q[:4], horizon=3)
+    episodes.run_episodes(pol, tt.q[:4], horizon=3)                       # serial sliced
+    episodes.run_episodes(pol, np.repeat(tt.q[:4], 20, 0), horizon=2)     # parallel sliced
     XCSF(2, 1, XCSFConfig(max_size=20, iterations=100)).fit(
         np.random.default_rng(0).uniform(-1, 1, (50, 2)), np.zeros((50, 1)), rng=0).predict(
         np.zeros((3, 2)))
