@@ -19,7 +19,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg.cython_blas  # noqa: F401  (the BLAS behind numba's np.dot, for the limit)
 from numba import njit, prange
+from threadpoolctl import ThreadpoolController
 
 from .batch_predict import form_coefficients
 
@@ -190,6 +192,16 @@ def _serial(Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits
                                       out)
 
 
+_CONTROLLER: list = []
+
+
+def _one_blas_thread():
+    """Context limiting BLAS to one thread (the controller is built once)."""
+    if not _CONTROLLER:
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1, user_api='blas')
+
+
 def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.ndarray,
                    Wtab: np.ndarray, variant: np.ndarray, x0: float, n_out: int,
                    parallel: bool = True, hit_cap: int = HIT_CAP
@@ -208,7 +220,8 @@ def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.
     args = (Phi, order, gstart, table.off, table.cand, table.coef, X, variant, fit, Wtab, x0,
             hits, nhit, out, covered)
     if parallel:
-        _pass1(*args)
+        with _one_blas_thread():    # numba's threads call BLAS: no threads inside it
+            _pass1(*args)
         _pass2(np.argsort(variant, kind='stable'), X, variant, hits, nhit, table.cand, fit,
                Wtab, x0, out, covered)
     else:
