@@ -4,13 +4,14 @@
 experiment:
   ros__parameters:
     name: paper              # results/<name>/
-    workers: 2               # CEPS evaluation workers /w0, /w1 (arm_sim + xcsf_policy each)
+    workers: 1               # CEPS evaluation workers /w0.. (arm_sim + xcsf_policy each; one
+                             # pair with 2 numba threads beats two on 2 cores)
     learning_seed: 0         # seed of the 100 learning targets
     demo_seed: 0             # noise seed of the QOPS demonstration episodes
     eval_seed: 7             # noise seed of the policies' test episodes
     run_ceps: true
     figure_targets: 16       # test targets drawn in Fig. 5 (a 4 x 4 sub-grid)
-    stage_timeout_s: 3600.0
+    stage_timeout_s: 10800.0  # CEPS at paper scale takes about 1.5 h here
 /**/arm_sim:
   ros__parameters:
     mode: lockstep           # the pipeline runs everything as fast as the loop goes
