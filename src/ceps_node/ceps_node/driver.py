@@ -54,14 +54,19 @@ class SystemDriver:
     # -- waiting
     def spin_until(self, predicate, timeout: float, what: str, period: float = 0.05,
                    check=None) -> None:
-        """Spin until predicate() is true; `check()` (e.g. Launcher.check) runs every period."""
+        """Spin until predicate() is true; `check()` (e.g. Launcher.check) runs every period.
+        A spin that returns at once (nothing to wait for) is followed by a short sleep, so
+        the loop never busy-waits."""
         end = time.monotonic() + timeout
         while not predicate():
             if time.monotonic() > end:
                 raise DriverError(f"timed out after {timeout:.0f} s waiting for {what}")
             if check is not None:
                 check()
+            t0 = time.monotonic()
             self.executor.spin_once(timeout_sec=period)
+            if time.monotonic() - t0 < 1e-3:
+                time.sleep(min(period, 0.005))
 
     def _client(self, srv_type, name: str):
         key = (srv_type, name)

@@ -185,10 +185,24 @@ class Pipeline:
                     self.drv.set_bool(f'/w{k}/xcsf_policy/active', True)
                 self.drv.set_parameters('/ceps', {'population_file': str(population),
                                                   'output_dir': str(out)})
+                progress, sub = self.drv.subscribe_json('/ceps/progress')
+                shown = [0]
+
+                def check() -> None:    # the process check, and each iteration as it ends
+                    st.check()
+                    for pr in progress[shown[0]:]:
+                        if isinstance(pr, dict) and 'iteration' in pr:
+                            print(f"[experiment]   CEPS iteration {pr['iteration']}/{pr['T']}:"
+                                  f" best J {pr['best_J']:.3f}, mean J {pr['mean_J']:.3f}, "
+                                  f"{pr['episodes_per_s']:.0f} episodes/s", flush=True)
+                    shown[0] = len(progress)
                 self.drv.trigger('/ceps/start', 60.0, st.check)
                 status = {}
-                self.drv.spin_until(lambda: self._ceps_done(status), self.timeout,
-                                    'CEPS to finish', period=1.0, check=st.check)
+                try:
+                    self.drv.spin_until(lambda: self._ceps_done(status), self.timeout,
+                                        'CEPS to finish', period=1.0, check=check)
+                finally:
+                    self.drv.node.destroy_subscription(sub)
                 if status.get('state') != 'done':
                     raise DriverError(f"CEPS failed: {status}")
                 summary = json.loads((out / 'summary.json').read_text())
@@ -199,11 +213,14 @@ class Pipeline:
                                                               curve.get('mean_J', []))]
         return final, history
 
-    def _ceps_done(self, status: dict) -> bool:
-        s = self.drv.trigger('/ceps/status', 30.0)
-        status.clear()
-        status.update(s)
-        return s.get('state') in ('done', 'failed', 'stopped')
+    def _ceps_done(self, status: dict, every: float = 1.0) -> bool:
+        """CEPS finished? Asks ~/status at most once per `every` seconds."""
+        now = time.monotonic()
+        if now - status.get('_asked', -every) >= every:
+            s = self.drv.trigger('/ceps/status', 30.0)
+            status.clear()
+            status.update(s, _asked=now)
+        return status.get('state') in ('done', 'failed', 'stopped')
 
     def figure_ids(self) -> list[int]:
         """Test targets drawn in Fig. 5: a sub-grid spread over the 11 x 11 joint grid."""
