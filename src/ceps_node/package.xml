@@ -17,6 +17,9 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>arm_sim_node</exec_depend>
   <exec_depend>xcsf_policy_node</exec_depend>
+  <exec_depend>qops_node</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
