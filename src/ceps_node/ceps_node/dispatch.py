@@ -45,6 +45,7 @@ class Dispatcher:
         self.failed: dict[str, str] = {}
         self.held: dict[str, tuple[np.ndarray, float]] = {}  # worker -> (row positions, sent at)
         self.requeued = 0
+        self.timeouts: dict[str, int] = {}  # worker -> timed-out shares (retried)
         self.lock = threading.Lock()
 
     @property
@@ -111,6 +112,17 @@ class Dispatcher:
             if not self.live and not self.done.all():
                 raise AllWorkersFailed(f"every worker failed ({self.failed}); "
                                        f"{int((~self.done).sum())} episodes unplayed")
+            return int(back.size)
+
+    def retry(self, worker: str) -> int:
+        """A live worker's share timed out: put its unanswered rows back in its own part of
+        the queue (it is handed them again when idle) and count the timeout. Returns the
+        number of rows."""
+        with self.lock:
+            pos, _ = self.held.pop(worker, (np.zeros(0, dtype=np.int64), 0.0))
+            back = pos[~self.done[pos]]
+            self.queued[back] = True
+            self.timeouts[worker] = self.timeouts.get(worker, 0) + 1
             return int(back.size)
 
     def overdue(self) -> list[str]:

@@ -48,6 +48,11 @@ def discover_workers(node: Node) -> list[str]:
     return sorted(ns for ns, names in by_ns.items() if {'arm_sim', 'xcsf_policy'} <= names)
 
 
+SHARE_RETRIES = 2
+"""A worker still on the graph whose share times out gets it again this often before it is
+declared failed (a lost message must not end a run with one worker)."""
+
+
 class WorkerLink:
     """Publishers/subscriptions of one worker namespace; results go to a callback."""
 
@@ -103,8 +108,9 @@ class DistributedEvaluator:
         self.links: dict[str, WorkerLink] = {}
         self.cv = threading.Condition()
         self.disp: Dispatcher | None = None
+        self.retries = SHARE_RETRIES
         self.stats = {'requeued_episodes': 0, 'failed_workers': [], 'rejected_results': 0,
-                      'shares_sent': 0, 'workers': []}
+                      'shares_sent': 0, 'retried_shares': 0, 'workers': []}
         self.log = node.get_logger()
 
     def reset(self, q_trials: np.ndarray, workers: list[str] | None, timeout_s: float,
@@ -119,7 +125,7 @@ class DistributedEvaluator:
         self.fixed = list(workers) if workers else None
         self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
         self.stats = {'requeued_episodes': 0, 'failed_workers': [], 'rejected_results': 0,
-                      'shares_sent': 0, 'workers': []}
+                      'shares_sent': 0, 'retried_shares': 0, 'workers': []}
 
     # -- callbacks (executor thread)
     def _on_result(self, link: WorkerLink, msg) -> None:
@@ -252,8 +258,17 @@ class DistributedEvaluator:
                         self._fail(disp, ns, f'not ready for iteration {gen.iteration} '
                                    f'within {self.ready_timeout_s} s')
                 for ns in disp.overdue():
-                    self._fail(disp, ns, f'no result within timeout_s = {self.timeout_s}')
                     self.links[ns].cancel_batch()
+                    if disp.timeouts.get(ns, 0) < self.retries:   # still on the graph: again
+                        n = disp.retry(ns)
+                        self.stats['retried_shares'] += 1
+                        self.log.warning(f"worker {ns}: no result within timeout_s = "
+                                         f"{self.timeout_s}; its batch cancelled and its {n} "
+                                         f"episodes sent again (retry {disp.timeouts[ns]} of "
+                                         f"{self.retries})")
+                    else:
+                        self._fail(disp, ns, f'no result within timeout_s = {self.timeout_s} '
+                                   f'({self.retries} retries)')
             with self.cv:
                 if not disp.finished:
                     self.cv.wait(0.05)

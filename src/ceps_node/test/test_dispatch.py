@@ -106,3 +106,21 @@ def test_all_workers_failed_and_bad_tables():
     assert d2.on_result(w, foreign) == 0 and not d2.finished
     with pytest.raises(RuntimeError):
         d2.table()
+
+
+def test_retry_of_a_single_worker_that_lost_its_share():
+    gen, ev, rows, J = setup()
+    clock = Clock()
+    d = Dispatcher(rows, ['/w0'], timeout_s=5, clock=clock)
+    (w, s), = d.assign()
+    part = ev.play(s[:3], gen)
+    d.on_result(w, part)                       # some rows answered, then silence
+    clock.t = 6.0
+    assert d.overdue() == ['/w0']
+    assert d.retry('/w0') == len(s) - 3 and d.timeouts == {'/w0': 1}
+    assert d.live == ['/w0'] and not d.overdue()
+    (w2, s2), = d.assign()                     # the same worker gets the rest again
+    assert w2 == '/w0' and len(s2) == len(s) - 3
+    d.on_result(w2, ev.play(s2, gen))
+    res = d.table()
+    assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
