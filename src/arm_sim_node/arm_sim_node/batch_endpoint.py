@@ -50,6 +50,7 @@ class BatchEndpoint:
             return
         self.count['batch_requests'] += 1
         self.session, self.t0 = sess, time.perf_counter()
+        self.node.get_logger().info(f"batch of {len(sess.ids)} episodes started")
         self.pub_states.publish(bp.to_msg(Float64MultiArray, sess.states_table()))
 
     def on_command(self, msg: Float64MultiArray) -> None:
@@ -77,6 +78,8 @@ class BatchEndpoint:
         self.pub_result.publish(bp.to_msg(Float64MultiArray, sess.result_table()))
         self.last = {**sess.summary(), 'wall_s': time.perf_counter() - self.t0}
         self.node.pub_ep.publish(String(data=json.dumps(self.last)))
+        self.node.get_logger().info(f"batch of {len(sess.ids)} episodes done in "
+                                    f"{self.last['wall_s']:.1f} s")
 
     def srv_cancel(self, req, resp):
         sess, self.session = self.session, None
