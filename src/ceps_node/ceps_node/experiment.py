@@ -20,6 +20,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -49,6 +50,19 @@ class Stage:
         if el - self.last >= 15.0:
             self.last = el
             print(f"[experiment]   {self.name}: {el:.0f} s", flush=True)
+
+    def follow(self, messages: list, line: Callable[[dict], str | None]) -> Callable[[], None]:
+        """A check() that also prints line(msg) for each new message (None: skipped)."""
+        shown = [0]
+
+        def check() -> None:
+            self.check()
+            for msg in messages[shown[0]:]:
+                text = line(msg) if isinstance(msg, dict) else None
+                if text:
+                    print(f"[experiment]   {self.name}: {text}", flush=True)
+            shown[0] = len(messages)
+        return check
 
     @property
     def elapsed(self) -> float:
@@ -131,11 +145,14 @@ class Pipeline:
                 self.drv.set_parameters('/w0/xcsf_policy', {'dataset_file': str(demo_path),
                                                            'population_file': str(path)})
                 progress, sub = self.drv.subscribe_json('/w0/xcsf_policy/progress')
+                check = st.follow(progress, lambda p: 'iteration' in p and (
+                    f"{p['iteration']}/{p['iterations']} iterations, {p['size']} classifiers, "
+                    f"error {p['mean_error']:.4f}"))
                 try:
                     self.drv.trigger('/w0/xcsf_policy/train', 60.0, st.check)
                     self.drv.spin_until(lambda: progress and ('done' in progress[-1] or
                                                               'error' in progress[-1]),
-                                        self.timeout, 'XCSF training', period=0.5, check=st.check)
+                                        self.timeout, 'XCSF training', period=0.5, check=check)
                 finally:
                     self.drv.node.destroy_subscription(sub)
                 if 'error' in progress[-1]:
@@ -186,16 +203,9 @@ class Pipeline:
                 self.drv.set_parameters('/ceps', {'population_file': str(population),
                                                   'output_dir': str(out)})
                 progress, sub = self.drv.subscribe_json('/ceps/progress')
-                shown = [0]
-
-                def check() -> None:    # the process check, and each iteration as it ends
-                    st.check()
-                    for pr in progress[shown[0]:]:
-                        if isinstance(pr, dict) and 'iteration' in pr:
-                            print(f"[experiment]   CEPS iteration {pr['iteration']}/{pr['T']}:"
-                                  f" best J {pr['best_J']:.3f}, mean J {pr['mean_J']:.3f}, "
-                                  f"{pr['episodes_per_s']:.0f} episodes/s", flush=True)
-                    shown[0] = len(progress)
+                check = st.follow(progress, lambda pr: 'iteration' in pr and (
+                    f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, "
+                    f"mean J {pr['mean_J']:.3f}, {pr['episodes_per_s']:.0f} episodes/s"))
                 self.drv.trigger('/ceps/start', 60.0, st.check)
                 status = {}
                 try:
