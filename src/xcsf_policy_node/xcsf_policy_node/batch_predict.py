@@ -46,12 +46,24 @@ def candidates(G, center, hw, size):
     return off, idx
 
 
+@njit(inline='always')
+def add_prediction(out, b, X, Wtab, k, c, f, x0):
+    """out[b] += f (x~^T W) with W classifier c's (n+1, m) block of weight row Wtab[k]
+    (classifier-major, bias row first) and x~ = (x0, X[b])."""
+    n, m = X.shape[1], out.shape[1]
+    base = c * (n + 1) * m
+    for o in range(m):
+        v = x0 * Wtab[k, base + o]
+        for j in range(n):
+            v += Wtab[k, base + (j + 1) * m + o] * X[b, j]
+        out[b, o] += f * v
+
+
 @njit(cache=True)
 def _one(X, b, k, off, idx, g, center, inv, hw, fit, Wtab, x0, out):
     """Eq. (2) for state b with weights Wtab[k]; returns coverage."""
     n = X.shape[1]
     m = out.shape[1]
-    stride = (n + 1) * m
     for o in range(m):
         out[b, o] = 0.0
     fsum = 0.0
@@ -74,12 +86,7 @@ def _one(X, b, k, off, idx, g, center, inv, hw, fit, Wtab, x0, out):
             continue
         f = fit[i]
         fsum += f
-        base = i * stride
-        for o in range(m):
-            v = x0 * Wtab[k, base + o]
-            for j in range(n):
-                v += Wtab[k, base + (j + 1) * m + o] * X[b, j]
-            out[b, o] += f * v
+        add_prediction(out, b, X, Wtab, k, i, f, x0)
     if fsum > 0.0:
         for o in range(m):
             out[b, o] /= fsum

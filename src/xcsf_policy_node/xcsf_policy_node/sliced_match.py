@@ -23,7 +23,7 @@ import scipy.linalg.cython_blas  # noqa: F401  (the BLAS behind numba's np.dot, 
 from numba import njit, prange
 from threadpoolctl import ThreadpoolController
 
-from .batch_predict import form_coefficients
+from .batch_predict import add_prediction, form_coefficients
 
 PAD = 16
 """Coefficients per candidate (15 for 4 free inputs, zero-padded)."""
@@ -101,21 +101,14 @@ def _features(X, g, Phi):
 @njit(cache=True, nogil=True)
 def _predict_one(s, X, k, hits, nh, cand, fit, Wtab, x0, out):
     """out[s] <- Eq. (2) over the matched candidates hits[:nh] with weights Wtab[k]."""
-    n, m = X.shape[1], out.shape[1]
-    stride = (n + 1) * m
+    m = out.shape[1]
     for o in range(m):
         out[s, o] = 0.0
     fsum = 0.0
     for h in range(nh):
         c = cand[hits[h]]
-        fi = fit[c]
-        fsum += fi
-        w = c * stride
-        for o in range(m):
-            v = x0 * Wtab[k, w + o]
-            for j in range(n):
-                v += Wtab[k, w + (j + 1) * m + o] * X[s, j]
-            out[s, o] += fi * v
+        fsum += fit[c]
+        add_prediction(out, s, X, Wtab, k, c, fit[c], x0)
     if fsum > 0.0:
         for o in range(m):
             out[s, o] /= fsum
