@@ -217,8 +217,8 @@ def ceps_policy_cost(model, K: int = 100, H: int = 60) -> dict:
 
 
 def policy_figures() -> dict:
-    """Single-state latency (no match cache: the worst case) and the policy cost in CEPS
-    episodes (ceps_policy_cost), on the population (N = 6400) trained
+    """Single-state latency and the policy cost in CEPS episodes (ceps_policy_cost), on the
+    population (N = 6400) trained
     with the paper preset on the learning demonstrations (else a synthetic 6-D map); with
     demonstrations also the policy's scores on the test targets (paper preset and a tuned
     epsilon0)."""

@@ -81,6 +81,7 @@ class Pipeline:
         self.cache.mkdir(parents=True, exist_ok=True)
         self.timeout = self.e.stage_timeout_s
         self.timings: dict[str, float] = {}
+        self._status_asked = -np.inf     # monotonic time of the last ~/status call
         self.test = test_targets()
         self.learning = learning_targets(self.e.learning_seed)
 
@@ -224,12 +225,12 @@ class Pipeline:
         return final, history
 
     def _ceps_done(self, status: dict, every: float = 1.0) -> bool:
-        """CEPS finished? Asks ~/status at most once per `every` seconds."""
+        """CEPS finished? Asks ~/status (into `status`) at most once per `every` seconds."""
         now = time.monotonic()
-        if now - status.get('_asked', -every) >= every:
-            s = self.drv.trigger('/ceps/status', 30.0)
+        if now - self._status_asked >= every:
+            self._status_asked = now
             status.clear()
-            status.update(s, _asked=now)
+            status.update(self.drv.trigger('/ceps/status', 30.0))
         return status.get('state') in ('done', 'failed', 'stopped')
 
     def figure_ids(self) -> list[int]:

@@ -108,7 +108,6 @@ class DistributedEvaluator:
         self.links: dict[str, WorkerLink] = {}
         self.cv = threading.Condition()
         self.disp: Dispatcher | None = None
-        self.retries = SHARE_RETRIES
         self.stats = {'requeued_episodes': 0, 'failed_workers': [], 'rejected_results': 0,
                       'shares_sent': 0, 'retried_shares': 0, 'workers': []}
         self.log = node.get_logger()
@@ -259,16 +258,16 @@ class DistributedEvaluator:
                                    f'within {self.ready_timeout_s} s')
                 for ns in disp.overdue():
                     self.links[ns].cancel_batch()
-                    if disp.timeouts.get(ns, 0) < self.retries:   # still on the graph: again
+                    if disp.timeouts.get(ns, 0) < SHARE_RETRIES:   # still on the graph: again
                         n = disp.retry(ns)
                         self.stats['retried_shares'] += 1
                         self.log.warning(f"worker {ns}: no result within timeout_s = "
                                          f"{self.timeout_s}; its batch cancelled and its {n} "
                                          f"episodes sent again (retry {disp.timeouts[ns]} of "
-                                         f"{self.retries})")
+                                         f"{SHARE_RETRIES})")
                     else:
                         self._fail(disp, ns, f'no result within timeout_s = {self.timeout_s} '
-                                   f'({self.retries} retries)')
+                                   f'({SHARE_RETRIES} retries)')
             with self.cv:
                 if not disp.finished:
                     self.cv.wait(0.05)
