@@ -43,7 +43,8 @@ class BatchEndpoint:
             if self.session is not None:
                 raise ValueError(f"a batch of {len(self.session.ids)} episodes is still running "
                                  "(call ~/cancel_batch to drop it)")
-            sess = BatchSession(bp.from_msg(msg, bp.REQUEST_FIELDS), self.node.cfg())
+            table = bp.from_msg(msg, bp.REQUEST_FIELDS, bp.REQUEST_MIN_FIELDS)
+            sess = BatchSession(table, self.node.cfg())
         except ValueError as e:
             self.count['batch_rejected_requests'] += 1
             self.node.get_logger().error(f"arm/batch/request rejected: {e}")

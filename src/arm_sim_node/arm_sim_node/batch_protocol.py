@@ -11,8 +11,10 @@ table is the episode id (a caller-chosen non-negative integer, exact in float64)
 | arm/batch/muscle_activation (controller -> sim) | A active episodes   | COMMAND_FIELDS |
 | arm/batch/result       (sim -> anyone)          | B finished episodes | RESULT_FIELDS  |
 
-Episode noise keys are noise.episode_keys(seed, episode_id) with the seed of the request
-row, so a result never depends on which worker or batch played the episode. A command
+Episode noise keys are noise.episode_keys(seed, noise_id) with the seed and noise id of
+the request row (the noise id is optional and defaults to the episode id), so a result
+never depends on which worker or batch played the episode; episodes that share (seed,
+noise id) see the same activation noise (common random numbers, for comparing policies). A command
 row (id, t, u) applies to episode id at step t; in lock-step the sim advances the batch
 once a command for every active episode at the current step has arrived.
 """
@@ -22,7 +24,9 @@ import array
 
 import numpy as np
 
-REQUEST_FIELDS = ('episode', 'seed', 'q_target1', 'q_target2')
+REQUEST_FIELDS = ('episode', 'seed', 'q_target1', 'q_target2', 'noise_id')
+REQUEST_MIN_FIELDS = 4
+"""A request may leave out its last field (noise_id = episode id)."""
 STATE_FIELDS = ('episode', 't', 'q_target1', 'q_target2', 'q1', 'q2', 'qdot1', 'qdot2')
 COMMAND_FIELDS = ('episode', 't', 'u1', 'u2', 'u3', 'u4', 'u5', 'u6')
 RESULT_FIELDS = ('episode', 'J', 'reached', 'steps', 'final_distance')
@@ -38,11 +42,14 @@ def table_to_msg_fields(table: np.ndarray) -> tuple[list[tuple[str, int, int]], 
     return [('episode', r, r * k), ('field', k, k)], array.array('d', t.tobytes())
 
 
-def table_from_msg_fields(dims: list[tuple[str, int, int]], data, fields: tuple[str, ...]) -> np.ndarray:
-    """Inverse of table_to_msg_fields, validated: returns a (rows, len(fields)) view.
+def table_from_msg_fields(dims: list[tuple[str, int, int]], data, fields: tuple[str, ...],
+                          min_fields: int | None = None) -> np.ndarray:
+    """Inverse of table_to_msg_fields, validated: returns a (rows, cols) view with
+    min_fields <= cols <= len(fields) (default: exactly len(fields)).
 
     Raises ValueError on a wrong layout, a size mismatch or non-finite values."""
     k = len(fields)
+    lo = k if min_fields is None else int(min_fields)
     buf = np.frombuffer(data, dtype=np.float64) if not isinstance(data, np.ndarray) else \
         np.asarray(data, dtype=np.float64)
     if len(dims) == 2:
@@ -51,8 +58,9 @@ def table_from_msg_fields(dims: list[tuple[str, int, int]], data, fields: tuple[
         rows, cols = buf.size // k, k
     else:
         raise ValueError(f"expected a [rows, {k}] layout, got {len(dims)} dims")
-    if cols != k:
-        raise ValueError(f"expected {k} fields {fields}, got {cols}")
+    if not lo <= cols <= k:
+        want = f"{k}" if lo == k else f"{lo} to {k}"
+        raise ValueError(f"expected {want} fields {fields}, got {cols}")
     if buf.size != rows * cols:
         raise ValueError(f"layout says {rows}x{cols} = {rows * cols} values, data has {buf.size}")
     t = buf.reshape(rows, cols)
@@ -73,7 +81,7 @@ def to_msg(msg_type, table: np.ndarray):
     return m
 
 
-def from_msg(msg, fields: tuple[str, ...]) -> np.ndarray:
-    """Validated (rows, len(fields)) table of a Float64MultiArray (see table_from_msg_fields)."""
+def from_msg(msg, fields: tuple[str, ...], min_fields: int | None = None) -> np.ndarray:
+    """Validated (rows, cols) table of a Float64MultiArray (see table_from_msg_fields)."""
     dims = [(d.label, d.size, d.stride) for d in msg.layout.dim]
-    return table_from_msg_fields(dims, msg.data, fields)
+    return table_from_msg_fields(dims, msg.data, fields, min_fields)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .batch_protocol import COMMAND_FIELDS, REQUEST_FIELDS
+from .batch_protocol import COMMAND_FIELDS, REQUEST_FIELDS, REQUEST_MIN_FIELDS
 from .episodes import ArmBatch
 from .noise import episode_keys
 from .plant import DEFAULT, ArmParams, batch_step_inplace, forward_kinematics, start_state
@@ -151,8 +151,9 @@ class BatchSession:
     def __init__(self, request: np.ndarray, cfg: EpisodeConfig, params: ArmParams = DEFAULT,
                  task: TaskParams = TASK):
         req = np.asarray(request, dtype=float)
-        if req.ndim != 2 or req.shape[1] != len(REQUEST_FIELDS):
-            raise ValueError(f"request must be (B, {len(REQUEST_FIELDS)}), got {req.shape}")
+        if req.ndim != 2 or not REQUEST_MIN_FIELDS <= req.shape[1] <= len(REQUEST_FIELDS):
+            raise ValueError(f"request must be (B, {REQUEST_MIN_FIELDS} or "
+                             f"{len(REQUEST_FIELDS)}), got {req.shape}")
         if not 0 < len(req) <= MAX_BATCH:
             raise ValueError(f"request must have 1..{MAX_BATCH} rows, got {len(req)}")
         order = np.argsort(req[:, 0], kind='stable')
@@ -160,8 +161,11 @@ class BatchSession:
         ids, seeds = req[:, 0].astype(np.int64), req[:, 1]
         if np.any(ids[1:] == ids[:-1]):
             raise ValueError("episode ids of a request must be unique")
-        if np.any(seeds < 0) or np.any(seeds != np.floor(seeds)) or np.any(seeds >= 2 ** 53):
-            raise ValueError("seeds must be non-negative integers")
+        noise = req[:, 4] if req.shape[1] > 4 else req[:, 0]
+        for name, v in (('seeds', seeds), ('noise ids', noise)):
+            if np.any(v < 0) or np.any(v != np.floor(v)) or np.any(v >= 2 ** 53):
+                raise ValueError(f"{name} must be non-negative integers below 2**53")
+        noise = noise.astype(np.int64)
         q = req[:, 2:4]
         lo, hi = np.asarray(params.q_min), np.asarray(params.q_max)
         if np.any((q < lo) | (q > hi)):
@@ -169,7 +173,7 @@ class BatchSession:
         keys = np.empty(len(req), dtype=np.uint64)
         for s in np.unique(seeds):   # loop over distinct seeds, not over episodes
             m = seeds == s
-            keys[m] = episode_keys(int(s), ids[m])
+            keys[m] = episode_keys(int(s), noise[m])
         self.ids, self.seeds = ids, seeds.astype(np.int64)
         self.env = ArmBatch(params, task, cfg.noise_std, cfg.horizon)
         self.env.reset(q, keys)

@@ -152,3 +152,27 @@ def test_noise_independent_of_batching():
     with pytest.raises(ValueError):
         episode_keys(-1, [0])
     assert np.array_equal(gaussian_vector(5, 10), gaussian_vector(5, 10))
+
+
+def test_batch_session_noise_ids_give_common_random_numbers():
+    """Request rows (id, seed, q*, noise id): episodes sharing (seed, noise id) see the same
+    noise whatever their ids; without the column the noise id is the episode id."""
+    from arm_sim_node.sim_core import BatchSession, EpisodeConfig
+
+    def play(req):
+        sess = BatchSession(req, EpisodeConfig(horizon=200))
+        while not sess.done:
+            st = sess.states_table()
+            u = pd_policy(st[:, 2:], np.zeros(len(st), dtype=int))
+            sess.add_commands(np.column_stack([st[:, :2], u]))
+            sess.step()
+        return sess.result_table()
+
+    q = grid_targets().q[40]
+    five = play(np.array([[3, 7, *q, 11], [8, 7, *q, 11], [9, 7, *q, 12], [5, 7, *q, 3]]))
+    # results in id order: 3 (noise id 11), 5 (3), 8 (11), 9 (12)
+    assert five[0, 1] == five[2, 1] != five[3, 1]
+    four = play(np.array([[3, 7, *q], [5, 7, *q]]))
+    assert four[0, 1] == five[1, 1]  # id 3 without the column: noise id 3, as id 5 above
+    with pytest.raises(ValueError, match='noise ids'):
+        BatchSession(np.array([[0, 7, *q, -1]]), EpisodeConfig())

@@ -93,7 +93,7 @@ def test_batch_bad_requests_and_stale_rows(ros, policy):
     bad = [np.array([[0, 1, 9.0, 0.0]]),                  # target outside the joint box
            np.array([[1, 1, *q0], [1, 2, *q0]]),           # duplicate ids
            np.array([[0, -3, *q0]]),                       # negative seed
-           np.array([[0, 1, *q0, 0.0]])]                   # wrong number of fields
+           np.array([[0, 1, *q0, 0.0, 0.0]])]              # wrong number of fields
     for tab in bad:
         cl.pub_req.publish(bp.to_msg(Float64MultiArray, tab))
     nan = bp.to_msg(Float64MultiArray, np.array([[0.0, 1.0, *q0]]))

@@ -217,7 +217,9 @@ class Pipeline:
                 if status.get('state') != 'done':
                     raise DriverError(f"CEPS failed: {status}")
                 summary = json.loads((out / 'summary.json').read_text())
-                self.remember(final, {'ceps_total': summary.get('seconds', st.elapsed)})
+                self.remember(final, {'ceps_total': summary.get('seconds', st.elapsed),
+                                      'ceps_total_estimated': summary.get('seconds_estimated',
+                                                                          False)})
         summary = json.loads((out / 'summary.json').read_text())
         curve = summary.get('curve', {})
         history = [{'best_J': b, 'mean_J': m} for b, m in zip(curve.get('best_J', []),

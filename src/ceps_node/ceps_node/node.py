@@ -12,7 +12,6 @@ import faulthandler
 import json
 import signal
 import threading
-import time
 from pathlib import Path
 
 import rclpy
@@ -122,7 +121,7 @@ class CepsNode(Node):
         self.evaluator.reset(q, worker_list(self.p), self.p['timeout_s'],
                              self.p['ready_timeout_s'],
                              {'horizon': int(cfg.H), 'noise_std': float(cfg.noise_std)}
-                             if self.p['configure_workers'] else None)
+                             if self.p['configure_workers'] else None, cfg.common_noise)
         live = self.evaluator.wait_for_workers(5.0)
         if not live:
             named = worker_list(self.p)
@@ -144,7 +143,7 @@ class CepsNode(Node):
             f"{len(pr['workers'])} worker(s)")
 
     def run(self, job: dict) -> None:
-        cfg, t0 = job['cfg'], time.perf_counter()
+        cfg = job['cfg']
         try:
             opt = run_search(cfg, job['theta0'], self.evaluator, checkpoint=job['checkpoint'],
                              resume=job['resume'], on_progress=self.progress,
@@ -152,7 +151,7 @@ class CepsNode(Node):
             out = job['out']
             out.mkdir(parents=True, exist_ok=True)
             pop = save_population(job['model'], opt.best_theta, out / 'population_ceps.npz')
-            self.result = summary(opt, population_file=pop, seconds=time.perf_counter() - t0,
+            self.result = summary(opt, population_file=pop,
                                   workers=self.evaluator.stats)
             (out / 'summary.json').write_text(json.dumps(self.result, indent=1))
             self.state.update(state='done')

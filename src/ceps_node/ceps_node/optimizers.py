@@ -82,6 +82,10 @@ class CEPSConfig:
     eval_mean: bool = True
     """Also evaluate the current mean mu_t each iteration (one more variant, seed -1, M
     more episodes): it competes for the best policy so far, not for the elite."""
+    common_noise: bool = False
+    """Common random numbers: every sample (and the mean) of an iteration meets the same
+    activation noise on trial j, so their J differ by their parameters alone (the noise
+    still changes from iteration to iteration). False: every episode has its own noise."""
 
     def __post_init__(self):
         self.validate()
@@ -165,6 +169,8 @@ class _SearchBase(ABC):
         self.best_iteration = -1
         self.history_J = np.zeros((0, cfg.N))
         self.history_mean_J = np.zeros(0)
+        self.iteration_s = np.zeros(0)
+        """Wall time of each finished iteration [s] (NaN: untimed, from an older checkpoint)."""
         self._pending: Generation | None = None
         self.noise_seed = 0
 
@@ -231,7 +237,7 @@ class _SearchBase(ABC):
                 'theta0': self.theta0, 'iteration': np.array(self.iteration),
                 'best_theta': self.best_theta, 'best_J': np.array(self.best_J),
                 'best_iteration': np.array(self.best_iteration), 'history_J': self.history_J,
-                'history_mean_J': self.history_mean_J}
+                'history_mean_J': self.history_mean_J, 'iteration_s': self.iteration_s}
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         if str(state['kind']) != self.kind:
@@ -246,6 +252,8 @@ class _SearchBase(ABC):
         self.best_iteration = int(state['best_iteration'])
         self.history_J = np.array(state['history_J'], dtype=np.float64).reshape(-1, self.cfg.N)
         self.history_mean_J = np.array(state['history_mean_J'], dtype=np.float64).ravel()
+        t = np.array(state.get('iteration_s', []), dtype=np.float64).ravel()[:self.iteration]
+        self.iteration_s = np.concatenate([np.full(self.iteration - t.size, np.nan), t])
         self._pending = None
 
 

@@ -130,9 +130,13 @@ def table1_markdown(report: dict) -> str:
     lines += ['', f"Full set: {n_full} test targets; reduced set: {n_red} targets within 0.2 m of "
               "(-0.059, 0.44). J: discounted performance (higher is better), mean ± sd over targets.",
               '', '| timing | ours | paper |', '|---|---|---|']
+    estimated = {'ceps_total'} if report.get('timings_extra_s', {}).get('ceps_total_estimated') \
+        else set()
     for k in TIMING_KEYS:
         v = report['timings_s'].get(k)
-        lines.append(f"| {k} | {'n/a' if v is None else f'{v:.3g} s'} | {PAPER_TIMINGS[k]} |")
+        ours = 'n/a' if v is None else f'{v:.3g} s' + (
+            ' (T x the mean of the timed iterations: a resumed run)' if k in estimated else '')
+        lines.append(f"| {k} | {ours} | {PAPER_TIMINGS[k]} |")
     return '\n'.join(lines) + '\n'
 
 

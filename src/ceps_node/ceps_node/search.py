@@ -2,8 +2,11 @@
 
 An evaluator is `evaluate(gen: Generation, noise_seed: int) -> J (N,)`: it plays the
 N x M episodes of a generation (episode id e = i M + j: sample i, trial j) and returns
-J_i = mean_j J_{i,j}. Every episode's noise key is noise.episode_keys(noise_seed, e), so
-the result does not depend on how the episodes are split across batches or workers.
+J_i = mean_j J_{i,j}. Every episode's noise key is noise.episode_keys(noise_seed, n_e)
+with noise id n_e = e, or n_e = j with common noise (every sample of an iteration meets
+the same noise on trial j: common random numbers, so samples are compared on equal
+terms), so the result does not depend on how the episodes are split across batches or
+workers.
 `InProcessEvaluator` plays them with ArmBatch in this process; the ceps node's
 distributed evaluator sends the same request table to worker processes.
 """
@@ -50,12 +53,15 @@ def target_set(name: str) -> np.ndarray:
     raise ValueError(f"unknown target set {name!r}; expected 'test' or 'learning'")
 
 
-def request_table(gen: Generation, q_trials: np.ndarray, noise_seed: int) -> np.ndarray:
-    """Batch request rows (N M, 4) = (episode id, noise seed, q*1, q*2), id e = i M + j."""
+def request_table(gen: Generation, q_trials: np.ndarray, noise_seed: int,
+                  common_noise: bool = False) -> np.ndarray:
+    """Batch request rows (N M, 5) = (episode id, noise seed, q*1, q*2, noise id), id
+    e = i M + j; noise id e, or j with common_noise."""
     N, M = gen.N, gen.M
     q = np.asarray(q_trials, dtype=np.float64).reshape(M, 2)
     e = np.arange(N * M)
-    return np.column_stack([e, np.full(N * M, float(noise_seed)), q[e % M]])
+    return np.column_stack([e, np.full(N * M, float(noise_seed)), q[e % M],
+                            e % M if common_noise else e])
 
 
 def sample_means(ids: np.ndarray, J: np.ndarray, N: int, M: int) -> np.ndarray:
@@ -76,15 +82,19 @@ class InProcessEvaluator:
     ('policy'), and counts plant steps ('steps'), for the benchmark."""
 
     def __init__(self, policy: VariantPolicy, q_trials: np.ndarray, *, horizon: int = 1000,
-                 noise_std: float = 0.02, max_batch: int | None = None):
+                 noise_std: float = 0.02, max_batch: int | None = None,
+                 common_noise: bool = False):
         self.policy, self.q_trials = policy, np.asarray(q_trials, dtype=np.float64)
+        self.common_noise = bool(common_noise)
         self.horizon, self.noise_std, self.max_batch = int(horizon), float(noise_std), max_batch
         self.timings = {'simulation': 0.0, 'policy': 0.0, 'steps': 0}
 
     def play(self, rows: np.ndarray, gen: Generation, thetas: np.ndarray | None = None
              ) -> np.ndarray:
-        """Play request rows (E, 4); returns result rows (E, 5) = (id, J, reached, steps, dist)."""
+        """Play request rows (E, 4 or 5); returns result rows (E, 5) = (id, J, reached,
+        steps, dist)."""
         ids = rows[:, 0].astype(np.int64)
+        noise_ids = rows[:, 4].astype(np.int64) if rows.shape[1] > 4 else ids
         variants = gen.variant_of(ids)
         if thetas is None:
             thetas = gen.thetas(np.arange(gen.N))
@@ -92,7 +102,7 @@ class InProcessEvaluator:
         keys = np.empty(len(rows), dtype=np.uint64)
         for seed in np.unique(rows[:, 1]):  # one noise seed per iteration, as a rule
             sel = rows[:, 1] == seed
-            keys[sel] = episode_keys(int(seed), ids[sel])
+            keys[sel] = episode_keys(int(seed), noise_ids[sel])
         s = env.reset(rows[:, 2:4], keys)
         tm = self.timings
         while not env.done:
@@ -108,7 +118,7 @@ class InProcessEvaluator:
         return np.column_stack([ids, r.J, r.reached, r.steps, r.final_distance])
 
     def __call__(self, gen: Generation, noise_seed: int) -> np.ndarray:
-        rows = request_table(gen, self.q_trials, noise_seed)
+        rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
         thetas = gen.thetas(np.arange(gen.N))
         step = self.max_batch or len(rows)
         res = np.concatenate([self.play(rows[a:a + step], gen, thetas)
@@ -184,7 +194,6 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
     else:
         opt = make_optimizer(cfg, theta0)
     done = 0
-    opt.iteration_s = []
     while not opt.stop() and (max_iterations is None or done < max_iterations):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before iteration {opt.iteration}")
@@ -192,11 +201,11 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
         gen = opt.ask()
         J = evaluate(gen, opt.noise_seed)
         opt.tell(J)
+        opt.iteration_s = np.append(opt.iteration_s, time.perf_counter() - t0)
         if checkpoint is not None:
             save_checkpoint(checkpoint, opt)
         done += 1
-        dt = time.perf_counter() - t0
-        opt.iteration_s.append(dt)
+        dt = opt.iteration_s[-1]
         if on_progress is not None:
             on_progress({**opt.progress(), 'seconds': dt,
                          'episodes_per_s': gen.N * gen.M / dt if dt > 0 else None})
@@ -218,4 +227,17 @@ def summary(opt: CEPS | SepCMA, **extra) -> dict:
                       'best_J': np.maximum(best, np.fmax.accumulate(np.nan_to_num(
                           opt.history_mean_J, nan=-np.inf))).tolist() if len(h) else []},
             'episodes': int(opt.iteration * opt.cfg.variants * opt.cfg.M),
-            'iteration_s': list(getattr(opt, 'iteration_s', [])), **extra}
+            'iteration_s': [None if np.isnan(v) else float(v) for v in opt.iteration_s],
+            **search_seconds(opt.iteration_s, opt.cfg.T), **extra}
+
+
+def search_seconds(iteration_s: np.ndarray, T: int) -> dict:
+    """'seconds': wall time of the search, the sum of its iteration times (over resumes);
+    where some iterations are untimed (older checkpoint), their mean times T instead, with
+    'seconds_estimated': True."""
+    t = np.asarray(iteration_s, dtype=np.float64)
+    timed = t[~np.isnan(t)]
+    if timed.size == t.size:
+        return {'seconds': float(timed.sum()), 'seconds_estimated': False}
+    return {'seconds': float(timed.mean() * T) if timed.size else None,
+            'seconds_estimated': True}

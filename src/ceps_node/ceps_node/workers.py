@@ -104,6 +104,7 @@ class DistributedEvaluator:
         self.should_stop = should_stop or (lambda: False)
         self.group = group
         self.sim_params, self.configured = {}, {}
+        self.common_noise = False
         self.pub_gen = node.create_publisher(Float64MultiArray, GENERATION_TOPIC, LATCHED)
         self.links: dict[str, WorkerLink] = {}
         self.cv = threading.Condition()
@@ -113,7 +114,8 @@ class DistributedEvaluator:
         self.log = node.get_logger()
 
     def reset(self, q_trials: np.ndarray, workers: list[str] | None, timeout_s: float,
-              ready_timeout_s: float, sim_params: dict | None = None) -> None:
+              ready_timeout_s: float, sim_params: dict | None = None,
+              common_noise: bool = False) -> None:
         """New settings and fresh statistics for the next run (links are kept).
 
         sim_params (e.g. horizon, noise_std) are set on every worker's arm_sim before it
@@ -121,6 +123,7 @@ class DistributedEvaluator:
         self.sim_params = dict(sim_params or {})
         self.configured: dict[str, dict] = {}
         self.q_trials = np.asarray(q_trials, dtype=np.float64)
+        self.common_noise = bool(common_noise)
         self.fixed = list(workers) if workers else None
         self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
         self.stats = {'requeued_episodes': 0, 'failed_workers': [], 'rejected_results': 0,
@@ -208,7 +211,7 @@ class DistributedEvaluator:
         if not live:
             raise RuntimeError("no live worker (arm_sim + xcsf_policy pair) to evaluate on")
         self.stats['workers'] = [lk.ns for lk in live]
-        rows = request_table(gen, self.q_trials, noise_seed)
+        rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
         disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s)
         with self.cv:
             self.disp = disp

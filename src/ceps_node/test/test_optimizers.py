@@ -8,7 +8,8 @@ from arm_sim_node.noise import gaussian_vector
 
 from ceps_node.optimizers import CEPS, CEPSConfig, iteration_seeds, make_optimizer, paper
 from ceps_node.search import (InProcessEvaluator, load_checkpoint, request_table,
-                              run_search, sample_means, save_checkpoint, trial_targets)
+                              run_search, sample_means, save_checkpoint, summary,
+                              trial_targets)
 from ceps_node.policies import LinearPolicy
 
 
@@ -120,6 +121,16 @@ def test_checkpoint_resume_equals_uninterrupted(tmp_path, name):
     assert np.array_equal(res.history_J, full.history_J)
     assert np.array_equal(res.best_theta, full.best_theta) and res.best_J == full.best_J
     assert list(tmp_path.iterdir()) == [ck]  # no temporary files left
+    # iteration times survive the resumes: the search's wall time is their sum
+    assert res.iteration_s.shape == (6,) and np.all(res.iteration_s > 0)
+    s = summary(res)
+    assert s['seconds'] == pytest.approx(res.iteration_s.sum()) and not s['seconds_estimated']
+    with np.load(ck) as z:  # a checkpoint of an older version, without times
+        old = {k: z[k] for k in z.files if k != 'iteration_s'}
+    opt = make_optimizer(cfg, np.zeros(10))
+    opt.load_state(old)
+    opt.iteration_s = np.append(opt.iteration_s, 2.0)
+    assert summary(opt)['seconds'] == 12.0 and summary(opt)['seconds_estimated']
     with pytest.raises(ValueError, match='different configuration'):
         load_checkpoint(ck, CEPSConfig(optimizer=name, T=7, N=8, M=1, seed=5), np.zeros(10))
     ck.write_bytes(ck.read_bytes()[:100])
@@ -157,3 +168,21 @@ def test_in_process_evaluator_split_invariance():
     assert np.array_equal(sample_means(res[:, 0], res[:, 1], 5, 3), J)
     with pytest.raises(ValueError):
         sample_means(res[1:, 0], res[1:, 1], 5, 3)
+
+
+def test_common_noise_samples_meet_the_same_noise_per_trial():
+    q = trial_targets(3, np.array([[1.0, 1.2], [0.6, 1.8], [1.4, 0.9]]))
+    theta = np.random.default_rng(1).normal(0, 0.3, LinearPolicy.dim)
+    gen = Generation(0, 3, [-1, -1, 5], theta, [0.1])  # the mean twice, then a sample
+    rows = request_table(gen, q, 9, common_noise=True)
+    assert rows.shape == (9, 5) and rows[:, 4].tolist() == [0, 1, 2] * 3
+    assert request_table(gen, q, 9)[:, 4].tolist() == list(range(9))
+    crn = InProcessEvaluator(LinearPolicy(), q, horizon=150, noise_std=0.2, common_noise=True)
+    own = InProcessEvaluator(LinearPolicy(), q, horizon=150, noise_std=0.2)
+    Jc, Jo = crn(gen, 9), own(gen, 9)
+    assert Jc[0] == Jc[1] != Jc[2]   # the same policy, the same noise: the same J
+    assert Jo[0] != Jo[1]            # its own noise per episode
+    # split invariance holds with common noise too
+    split = InProcessEvaluator(LinearPolicy(), q, horizon=150, noise_std=0.2, max_batch=4,
+                               common_noise=True)
+    assert np.array_equal(split(gen, 9), Jc)

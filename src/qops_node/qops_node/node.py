@@ -210,16 +210,17 @@ class Qops(Node):
             self.control(*self.latest)
 
     # ------------------------------------------------------------ batch mode
-    def _table(self, msg, fields, topic):
+    def _table(self, msg, fields, topic, min_fields=None):
         try:
-            return bp.from_msg(msg, fields)
+            return bp.from_msg(msg, fields, min_fields)
         except ValueError as e:
             self.count['batch_rejected'] += 1
             self.get_logger().error(f"{topic} rejected: {e}", throttle_duration_sec=1.0)
             return None
 
     def on_batch_request(self, msg: Float64MultiArray) -> None:
-        tab = self._table(msg, bp.REQUEST_FIELDS, 'arm/batch/request')
+        tab = self._table(msg, bp.REQUEST_FIELDS, 'arm/batch/request',
+                          bp.REQUEST_MIN_FIELDS)
         if tab is not None and self.active:
             with self.batch_lock:
                 new = self._to_plan(tab[:, 0])
