@@ -1,8 +1,9 @@
 """QOPS benchmarks: planning time per trajectory (duration search included), quality on the
 121 test targets (full / reduced) and the controller's cost per step.
 
-Keys: qops_plan_s_per_trajectory, qops_quality, qops_step_p99_ms (+ p50 and the ROS-free
-baseline beside it). The baseline of the planning time is the same batched iLQR run on one
+Keys: qops_plan_s_per_trajectory, qops_quality, qops_step_p99_ms (+ p50, the ROS-free
+baseline beside it, and qops_step_node's publish_p50/p99: the part of the step spent in
+rclpy's publish of the command, the messaging floor). The baseline of the planning time is the same batched iLQR run on one
 thread (numba.set_num_threads(1)); a plain-numpy iLQR was not written (the issue quotes
 ~6 s per trajectory for one).
 """
@@ -62,7 +63,7 @@ def _node_step_latency(episodes: int = 13) -> dict:
                          log=tmp / 'qops.log')]
     ros = ru.Ros()
     try:
-        cl = ros.client()
+        cl = ros.client(listen_commands=False)
         if not (cl.srv['reset'].wait_for_service(timeout_sec=30.0)
                 and cl.srv['stats'].wait_for_service(timeout_sec=30.0)
                 and ros.until(lambda: cl.pub_goal.get_subscription_count() >= 2, 20.0)):

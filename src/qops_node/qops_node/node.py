@@ -60,6 +60,7 @@ class Qops(Node):
         self.arm_pool.submit(self._warm_up)
         self.latency = deque(maxlen=20000)   # state in -> command out [s], wall clock
         self.latency_cpu = deque(maxlen=20000)   # the same in this thread's CPU time [s]
+        self.latency_pub = deque(maxlen=20000)   # of which in pub_u.publish [s], wall clock
         topics, self.services_cb = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              reliability=ReliabilityPolicy.RELIABLE)
@@ -162,12 +163,15 @@ class Qops(Node):
             return
         m = Float64MultiArray()
         m.data = array.array('d', u.tobytes())
+        t_pub = time.perf_counter()
         self.pub_u.publish(m)
+        t_out = time.perf_counter()
         self.u_last, self.t_cmd = u, time.monotonic()
         self.count['commands'] += 1
         if t_in is not None:
-            self.latency.append(time.perf_counter() - t_in[0])
+            self.latency.append(t_out - t_in[0])
             self.latency_cpu.append(time.thread_time() - t_in[1])
+            self.latency_pub.append(t_out - t_pub)
 
     def _warm_up(self) -> None:
         """Load the compiled kernels before the first goal (seconds in a fresh process)."""
@@ -376,13 +380,15 @@ class Qops(Node):
     def srv_stats(self, req, resp):
         pct = lambda d, q: float(np.percentile(d, q)) if d.size else None  # noqa: E731
         lat, cpu = np.array(self.latency) * 1e3, np.array(self.latency_cpu) * 1e3
+        pub = np.array(self.latency_pub) * 1e3
         st = {**self.count, 'active': self.active, 'planning': self.planning,
               'free_running_sim': self.free_running, 'plan_delay_s': round(self.plan_delay, 3),
               'goal': None if self.arm.goal_xy is None else self.arm.goal_xy.tolist(),
               'reached': self.arm.reached, 'start_plan_ready': self.arm.start_plan is not None,
               'batch_groups': len(self.batch.groups),
               'step_ms': {'n': int(lat.size), 'p50': pct(lat, 50), 'p99': pct(lat, 99),
-                          'cpu_p50': pct(cpu, 50), 'cpu_p99': pct(cpu, 99)}}
+                          'cpu_p50': pct(cpu, 50), 'cpu_p99': pct(cpu, 99),
+                          'publish_p50': pct(pub, 50), 'publish_p99': pct(pub, 99)}}
         resp.success, resp.message = True, json.dumps(st)
         return resp
 

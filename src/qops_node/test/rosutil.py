@@ -21,7 +21,7 @@ from tests.support import wait_for
 class Client(Node):
     """Sets goals, calls services, listens to episode and batch results."""
 
-    def __init__(self, context, ns: str = ''):
+    def __init__(self, context, ns: str = '', listen_commands: bool = True):
         super().__init__('qops_test_client', namespace=ns, context=context)
         self.episodes: list[dict] = []
         self.batch_results: list[np.ndarray] = []
@@ -32,7 +32,9 @@ class Client(Node):
         self.pub_req = self.create_publisher(Float64MultiArray, 'arm/batch/request', 10)
         self.create_subscription(String, 'arm/episode', self._on_episode, 10)
         self.create_subscription(Float64MultiArray, 'arm/batch/result', self._on_result, 10)
-        self.create_subscription(Float64MultiArray, 'arm/muscle_activation', self._on_cmd, 100)
+        if listen_commands:  # (a benchmark leaves the commands to the simulator alone)
+            self.create_subscription(Float64MultiArray, 'arm/muscle_activation', self._on_cmd,
+                                     100)
         self.srv = {'reset': self.create_client(Trigger, 'arm_sim/reset'),
                     'sim_stats': self.create_client(Trigger, 'arm_sim/stats')}
         for n in ('plan_targets', 'record_demonstrations', 'stats'):
