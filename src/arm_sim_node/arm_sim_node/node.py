@@ -101,7 +101,8 @@ class ArmSim(Node):
             js = self._js
             js.header.stamp, js.position, js.velocity = stamp, x[:2], x[2:]
             self.pub_js.publish(js)
-            self.pub_clock.publish(Clock(clock=stamp))
+            if self.pub_clock.get_subscription_count():  # nobody listening: skip the work
+                self.pub_clock.publish(Clock(clock=stamp))
 
     def advance(self, u: np.ndarray) -> None:
         """One step of the live arm (lock held by nobody); publishes state and results."""

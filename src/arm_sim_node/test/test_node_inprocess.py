@@ -27,9 +27,13 @@ def connect(ros, sim, cl) -> None:
 
 
 def test_lockstep_episode_to_the_end_matches_run_episodes(ros, policy):
+    from rosgraph_msgs.msg import Clock
     sim = ros.sim(mode='lockstep', seed=3, goal_x=GOAL[0], goal_y=GOAL[1])
     cl = ros.client()
+    clock: list = []
+    cl.create_subscription(Clock, 'clock', clock.append, 1000)
     connect(ros, sim, cl)
+    assert ros.until(lambda: sim.pub_clock.get_subscription_count() > 0)
     ros.spin(0.2)
     cl.armed = True
     r = ros.call(cl.srv['reset'])
@@ -47,6 +51,9 @@ def test_lockstep_episode_to_the_end_matches_run_episodes(ros, policy):
     assert len(st) >= res['steps']
     assert st[0].name == ['shoulder', 'elbow']
     assert np.diff([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in st]) == pytest.approx(0.002)
+    # /clock (published while someone listens) is the states' sim time
+    want = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in st}
+    assert ros.until(lambda: {(c.clock.sec, c.clock.nanosec) for c in clock} >= want, 5.0)
     last = json.loads(ros.call(cl.srv['last_episode']).message)
     assert last['J'] == res['J'] and last['episode'] == 0
     # a second episode uses the next noise key
