@@ -139,6 +139,11 @@ def test_policy_normalisation_and_callable():
     ref, _ = m.predict(normalise_states(S))
     np.testing.assert_allclose(U, np.clip(ref, 0, 1), atol=1e-12)
     assert U.min() >= 0 and U.max() <= 1
+    # one target at a time (a single episode's states, one by one) as within the mixed batch
+    fresh = XCSFPolicy(m)
+    np.testing.assert_allclose(np.concatenate([fresh(S[b:b + 1], [b]) for b in (0, 49, 60)]),
+                               U[[0, 49, 60]], atol=1e-12)
+    np.testing.assert_allclose(fresh(S[50:100], np.arange(50)), U[50:100], atol=1e-12)
     thetas = m.get_theta() + 0.1 * rng.standard_normal((3, m.n_theta))
     vpol = XCSFPolicy(m, thetas, lambda e: e % 3)
     Uv = vpol(S, np.arange(100))

@@ -61,7 +61,11 @@ class XCSFPolicy:
         key = (self.model.pop.time, self.model.pop.size)
         if key != self._model_key:
             self._model_key, self._group_ids, self._cand = key, {}, None
-        G, inv = np.unique(Z[:, :2], axis=0, return_inverse=True)
+        T = Z[:, :2]
+        if len(T) and (T == T[0]).all():  # one target (a single episode): no sort
+            G, inv = T[:1].copy(), np.zeros(len(T), np.int64)
+        else:
+            G, inv = np.unique(T, axis=0, return_inverse=True)
         keys = [g.tobytes() for g in G]
         new = [k for k in keys if k not in self._group_ids]
         if new:
