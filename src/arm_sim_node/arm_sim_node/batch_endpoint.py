@@ -1,7 +1,8 @@
 """Batch mode of the arm_sim node (rclpy): topics of batch_protocol.py over a BatchSession.
 
 A request table on arm/batch/request starts B episodes; states go out on arm/batch/states
-(at once, then after every step); the batch advances when commands for every active
+(at once, then after every step; a big table as several messages of batch_message_rows
+rows, each answered on its own by the controllers); the batch advances when commands for every active
 episode at the current step have arrived on arm/batch/muscle_activation; at the end the
 result table goes out on arm/batch/result and a JSON summary on arm/episode. Counters
 live in the owner node's `count` dict; `~/cancel_batch` drops a running batch.
@@ -11,11 +12,15 @@ from __future__ import annotations
 import json
 import time
 
+import numpy as np
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from . import batch_protocol as bp
 from .sim_core import BatchSession
+
+MAX_PARTS = 8
+"""A table goes out in at most this many messages."""
 
 
 class BatchEndpoint:
@@ -52,7 +57,15 @@ class BatchEndpoint:
         self.count['batch_requests'] += 1
         self.session, self.t0 = sess, time.perf_counter()
         self.node.get_logger().info(f"batch of {len(sess.ids)} episodes started")
-        self.pub_states.publish(bp.to_msg(Float64MultiArray, sess.states_table()))
+        self.publish(self.pub_states, sess.states_table())
+
+    def publish(self, pub, table: np.ndarray) -> None:
+        """Publish a table as messages of batch_message_rows rows (in row order), at most
+        MAX_PARTS of them (more rows per message then: a keep-last reader of depth 10 must
+        not lose any)."""
+        n = max(int(self.node.p['batch_message_rows']), -(-len(table) // MAX_PARTS))
+        for a in range(0, max(len(table), 1), n):
+            pub.publish(bp.to_msg(Float64MultiArray, table[a:a + n]))
 
     def on_command(self, msg: Float64MultiArray) -> None:
         try:
@@ -73,10 +86,10 @@ class BatchEndpoint:
         sess.step()
         self.count['batch_steps'] += 1
         if not sess.done:
-            self.pub_states.publish(bp.to_msg(Float64MultiArray, sess.states_table()))
+            self.publish(self.pub_states, sess.states_table())
             return
         self.session = None
-        self.pub_result.publish(bp.to_msg(Float64MultiArray, sess.result_table()))
+        self.publish(self.pub_result, sess.result_table())
         self.last = {**sess.summary(), 'wall_s': time.perf_counter() - self.t0}
         self.node.pub_ep.publish(String(data=json.dumps(self.last)))
         self.node.get_logger().info(f"batch of {len(sess.ids)} episodes done in "

@@ -31,6 +31,10 @@ PARAMS: dict[str, Spec] = {
     'rt_priority': Spec(20, 'real-time mode: SCHED_FIFO priority of the stepping thread '
                         '(1-99; 0 = normal scheduling; falls back to normal if not permitted)',
                         0, 99),
+    'batch_message_rows': Spec(4096, 'batch mode: a states or result table of more rows goes '
+                               'out as several messages of at most this many rows (Fast DDS '
+                               'moves a message under its 512 KB shared-memory segment ~5x '
+                               'faster than a bigger one)', 1, 1_000_000),
     'goal_x': Spec(math.nan, 'initial / new Cartesian goal x [m] (NaN: none)'),
     'goal_y': Spec(math.nan, 'initial / new Cartesian goal y [m] (NaN: none)'),
 }

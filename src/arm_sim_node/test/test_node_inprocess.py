@@ -68,8 +68,13 @@ def test_lockstep_episode_to_the_end_matches_run_episodes(ros, policy):
 
 
 def test_batch_mode_equals_run_episodes(ros, policy):
-    sim = ros.sim(mode='lockstep', horizon=300)
+    """14 episodes, in messages of 5 rows (batch_message_rows): 3 state messages per step,
+    each answered on its own, and 3 result messages."""
+    sim = ros.sim(mode='lockstep', horizon=300, batch_message_rows=5)
     cl = ros.client()
+    sizes: list[int] = []
+    cl.create_subscription(Float64MultiArray, 'arm/batch/states',
+                           lambda m: sizes.append(m.layout.dim[0].size), 1000)
     connect(ros, sim, cl)
     q = grid_targets().q[::9]
     ids = np.arange(len(q)) * 7 + 2
@@ -77,8 +82,10 @@ def test_batch_mode_equals_run_episodes(ros, policy):
     req = np.column_stack([ids, seeds, q]).astype(float)[::-1]   # any row order
     cl.batch_policy = policy
     cl.pub_req.publish(bp.to_msg(Float64MultiArray, req))
-    assert ros.until(lambda: cl.batch_results, 60.0), "batch did not finish"
-    res = cl.batch_results[0]
+    assert ros.until(lambda: sum(map(len, cl.batch_results)) == len(q), 60.0), \
+        "batch did not finish"
+    assert [len(r) for r in cl.batch_results] == [5, 5, 4] and sizes[:3] == [5, 5, 4]
+    res = np.concatenate(cl.batch_results)
     assert res[:, 0].tolist() == sorted(ids.tolist())
     keys = np.array([episode_keys(int(s), [i])[0] for s, i in zip(seeds, ids)], dtype=np.uint64)
     ref = run_episodes(policy, q, keys=keys, horizon=300)
