@@ -3,14 +3,16 @@
 
 Keys: qops_plan_s_per_trajectory, qops_quality, qops_step_p99_ms (+ p50, the ROS-free
 baseline beside it, and qops_step_node's publish_p50/p99: the part of the step spent in
-rclpy's publish of the command, the messaging floor). The baseline of the planning time is the same batched iLQR run on one
-thread (numba.set_num_threads(1)); a plain-numpy iLQR was not written (the issue quotes
-~6 s per trajectory for one).
+rclpy's publish of the command, the messaging floor). Baselines of the planning time: the
+same batched iLQR on one thread (numba.set_num_threads(1)), and a plain-numpy iLQR
+(bench/ilqr_numpy.py) over the same duration search on QOPS_BENCH_NUMPY_TARGETS (3) test
+targets.
 """
 from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import time
 from pathlib import Path
 
@@ -109,6 +111,19 @@ def _core_step_latency(n: int = 5000) -> dict:
     return {'p50': float(np.percentile(d, 50)), 'p99': float(np.percentile(d, 99)), 'n': n}
 
 
+def _numpy_baseline(test, s: PlannerSettings, n: int) -> dict:
+    """Seconds per trajectory of the plain-numpy iLQR over the planner's duration search
+    on n test targets spread over the grid, and how many it brings within 1 cm."""
+    from bench.ilqr_numpy import solve
+    idx = np.linspace(0, len(test.xy) - 1, n + 2).round().astype(int)[1:-1]
+    t0, within = time.perf_counter(), 0
+    for i in idx:
+        best = min((solve(test.xy[i], int(N), s) for N in s.durations), key=lambda r: r['cost'])
+        within += best['final_distance'] <= 0.01
+    return {'s_per_trajectory': (time.perf_counter() - t0) / n, 'targets': idx.tolist(),
+            'within_1cm': int(within), 'durations_searched': len(s.durations)}
+
+
 def run() -> dict:
     s = PlannerSettings()
     plan(np.array([[0.0, 0.45]]), settings=s, durations=(5,))   # compile / load kernels
@@ -122,13 +137,14 @@ def run() -> dict:
     finally:
         numba.set_num_threads(threads)
     n_problems = len(s.durations)
+    plain = _numpy_baseline(test, s, int(os.environ.get('QOPS_BENCH_NUMPY_TARGETS', '3')))
     timing = {
         'test_121': t_test / len(test), 'learning_100': t_learn / len(learn),
         'test_121_total_s': t_test, 'learning_100_total_s': t_learn,
         'baseline_1_thread_test_121': t_serial / len(test),
         'threads': threads, 'durations_searched': n_problems,
         'ilqr_iterations_mean': float(p_test.iterations.mean()),
-        'note': 'plain-numpy iLQR baseline not implemented (issue: ~6 s per trajectory)'}
+        'baseline_plain_numpy_ilqr': plain}
     quality = {'test_noise_0.02': _quality(p_test, test, 0, 0.02, s),
                'learning_noise_0.02': _quality(p_learn, learn, 0, 0.02, s),
                'test_noise_0.141': _quality(p_test, test, 0, 0.141, s),
