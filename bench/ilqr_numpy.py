@@ -31,7 +31,8 @@ def _terminal_derivs(x: np.ndarray, target: np.ndarray, s) -> tuple[np.ndarray, 
     Hm = np.empty((4, 4))
     for i in range(4):
         for j in range(4):
-            Hm[i, j] = (_terminal(x + e[i] + e[j], target, s) - _terminal(x + e[i] - e[j], target, s)
+            Hm[i, j] = (_terminal(x + e[i] + e[j], target, s)
+                        - _terminal(x + e[i] - e[j], target, s)
                         - _terminal(x - e[i] + e[j], target, s)
                         + _terminal(x - e[i] - e[j], target, s)) / 4e-8
     return g, 0.5 * (Hm + Hm.T)
