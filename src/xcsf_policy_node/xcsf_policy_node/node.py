@@ -16,7 +16,7 @@ import rclpy
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -257,7 +257,10 @@ def main(args=None) -> None:
     node = None
     try:
         node = XCSFPolicyNode()
-        executor = MultiThreadedExecutor(num_threads=4)
+        # one executor thread: a MultiThreadedExecutor's dispatch loop kept ~30% of a core
+        # busy while a worker thread predicted a batch (py-spy), a core numba's threads need;
+        # training runs in its own thread, so services still answer between batches
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
