@@ -20,7 +20,8 @@ import rclpy
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.task import Future
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -305,7 +306,27 @@ class Qops(Node):
             self.control(*self.latest)
         return resp
 
-    def srv_plan_targets(self, req, resp):
+    async def srv_plan_targets(self, req, resp):
+        return await self._off_executor(self._plan_targets, req, resp)
+
+    async def srv_record(self, req, resp):
+        return await self._off_executor(self._record_service, req, resp)
+
+    async def _off_executor(self, work, req, resp):
+        """Run a long service in its own thread and await it: the executor (one thread)
+        goes on serving the topics it needs, e.g. the batch states of a recording."""
+        fut = Future(executor=self.executor)
+        fut.add_done_callback(lambda _: None)  # completing it then wakes the executor
+
+        def run():
+            try:
+                fut.set_result(work(req, resp))
+            except BaseException as e:  # noqa: BLE001 -- handed to the awaiting service
+                fut.set_exception(e)
+        threading.Thread(target=run, daemon=True, name=work.__name__).start()
+        return await fut
+
+    def _plan_targets(self, req, resp):
         try:
             ts, t0 = targets_from(self.p), time.perf_counter()
             p = plan(ts.xy, settings=self.settings)
@@ -321,7 +342,7 @@ class Qops(Node):
         resp.message = json.dumps(info)
         return resp
 
-    def srv_record(self, req, resp):
+    def _record_service(self, req, resp):
         try:
             if not self.record_lock.acquire(blocking=False):
                 raise ValueError("a recording is already running")
@@ -403,7 +424,9 @@ def main(args=None) -> None:
     node = None
     try:
         node = Qops()
-        executor = MultiThreadedExecutor(num_threads=4)
+        # one executor thread (a MultiThreadedExecutor's dispatch loop costs the controller
+        # ~30% of its step time); long services run in threads of their own
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
