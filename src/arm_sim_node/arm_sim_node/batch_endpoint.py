@@ -4,8 +4,8 @@ A request table on arm/batch/request starts B episodes; states go out on arm/bat
 (at once, then after every step; a big table as several messages of batch_message_rows
 rows, each answered on its own by the controllers); the batch advances when commands for
 every active episode at the current step have arrived on arm/batch/muscle_activation; at
-the end the result table goes out on arm/batch/result and a JSON summary on arm/episode. Counters
-live in the owner node's `count` dict; `~/cancel_batch` drops a running batch.
+the end the result table goes out on arm/batch/result and a JSON summary on arm/episode.
+Counters live in the owner node's `count` dict; `~/cancel_batch` drops a running batch.
 """
 from __future__ import annotations
 

@@ -12,10 +12,10 @@ table is the episode id (a caller-chosen non-negative integer, exact in float64)
 | arm/batch/result       (sim -> anyone)          | B finished episodes | RESULT_FIELDS  |
 
 Episode noise keys are noise.episode_keys(seed, noise_id) with the seed and noise id of
-the request row (the noise id is optional and defaults to the episode id), so a result
-never depends on which worker or batch played the episode; episodes that share (seed,
-noise id) see the same activation noise (common random numbers, for comparing policies). A command
-row (id, t, u) applies to episode id at step t; in lock-step the sim advances the batch
+the request row (the noise id is optional and defaults to the episode id; `request_keys`),
+so a result never depends on which worker or batch played the episode; episodes that
+share (seed, noise id) see the same activation noise (common random numbers, for comparing
+policies). A command row (id, t, u) applies to episode id at step t; in lock-step the sim advances the batch
 once a command for every active episode at the current step has arrived.
 """
 from __future__ import annotations
@@ -24,12 +24,27 @@ import array
 
 import numpy as np
 
+from .noise import episode_keys
+
 REQUEST_FIELDS = ('episode', 'seed', 'q_target1', 'q_target2', 'noise_id')
 REQUEST_MIN_FIELDS = 4
 """A request may leave out its last field (noise_id = episode id)."""
 STATE_FIELDS = ('episode', 't', 'q_target1', 'q_target2', 'q1', 'q2', 'qdot1', 'qdot2')
 COMMAND_FIELDS = ('episode', 't', 'u1', 'u2', 'u3', 'u4', 'u5', 'u6')
 RESULT_FIELDS = ('episode', 'J', 'reached', 'steps', 'final_distance')
+
+
+def request_keys(request: np.ndarray) -> np.ndarray:
+    """Noise keys (B,) uint64 of request rows (B, 4 or 5): episode_keys(seed, noise id),
+    the noise id defaulting to the episode id (rows already validated)."""
+    req = np.asarray(request, dtype=np.float64)
+    seeds = req[:, 1]
+    noise = (req[:, 4] if req.shape[1] > 4 else req[:, 0]).astype(np.int64)
+    keys = np.empty(len(req), dtype=np.uint64)
+    for s in np.unique(seeds):   # loop over distinct seeds, not over episodes
+        m = seeds == s
+        keys[m] = episode_keys(int(s), noise[m])
+    return keys
 
 
 def table_to_msg_fields(table: np.ndarray) -> tuple[list[tuple[str, int, int]], array.array]:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .batch_protocol import COMMAND_FIELDS, REQUEST_FIELDS, REQUEST_MIN_FIELDS
+from .batch_protocol import COMMAND_FIELDS, REQUEST_FIELDS, REQUEST_MIN_FIELDS, request_keys
 from .episodes import ArmBatch
 from .noise import episode_keys
 from .plant import DEFAULT, ArmParams, batch_step_inplace, forward_kinematics, start_state
@@ -165,18 +165,13 @@ class BatchSession:
         for name, v in (('seeds', seeds), ('noise ids', noise)):
             if np.any(v < 0) or np.any(v != np.floor(v)) or np.any(v >= 2 ** 53):
                 raise ValueError(f"{name} must be non-negative integers below 2**53")
-        noise = noise.astype(np.int64)
         q = req[:, 2:4]
         lo, hi = np.asarray(params.q_min), np.asarray(params.q_max)
         if np.any((q < lo) | (q > hi)):
             raise ValueError(f"joint targets must lie in the joint box {params.q_min}..{params.q_max}")
-        keys = np.empty(len(req), dtype=np.uint64)
-        for s in np.unique(seeds):   # loop over distinct seeds, not over episodes
-            m = seeds == s
-            keys[m] = episode_keys(int(s), noise[m])
         self.ids, self.seeds = ids, seeds.astype(np.int64)
         self.env = ArmBatch(params, task, cfg.noise_std, cfg.horizon)
-        self.env.reset(q, keys)
+        self.env.reset(q, request_keys(req))
         self.cfg = cfg
         self._new_step()
 

@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 from arm_sim_node.episodes import ArmBatch
 from arm_sim_node.generation import Generation
-from arm_sim_node.noise import episode_keys
+from arm_sim_node.batch_protocol import request_keys
 from arm_sim_node.task import learning_targets, test_targets
 
 from .optimizers import CEPS, CEPSConfig, SepCMA, make_optimizer
@@ -94,16 +94,11 @@ class InProcessEvaluator:
         """Play request rows (E, 4 or 5); returns result rows (E, 5) = (id, J, reached,
         steps, dist)."""
         ids = rows[:, 0].astype(np.int64)
-        noise_ids = rows[:, 4].astype(np.int64) if rows.shape[1] > 4 else ids
         variants = gen.variant_of(ids)
         if thetas is None:
             thetas = gen.thetas(np.arange(gen.N))
         env = ArmBatch(noise_std=self.noise_std, horizon=self.horizon)
-        keys = np.empty(len(rows), dtype=np.uint64)
-        for seed in np.unique(rows[:, 1]):  # one noise seed per iteration, as a rule
-            sel = rows[:, 1] == seed
-            keys[sel] = episode_keys(int(seed), noise_ids[sel])
-        s = env.reset(rows[:, 2:4], keys)
+        s = env.reset(rows[:, 2:4], request_keys(rows))
         tm = self.timings
         while not env.done:
             t0 = time.perf_counter()

@@ -53,6 +53,12 @@ SHARE_RETRIES = 2
 declared failed (a lost message must not end a run with one worker)."""
 
 
+def fresh_stats() -> dict:
+    """The evaluator's counters at the start of a run."""
+    return {'requeued_episodes': 0, 'failed_workers': [], 'rejected_results': 0,
+            'shares_sent': 0, 'retried_shares': 0, 'workers': []}
+
+
 class WorkerLink:
     """Publishers/subscriptions of one worker namespace; results go to a callback."""
 
@@ -109,8 +115,7 @@ class DistributedEvaluator:
         self.links: dict[str, WorkerLink] = {}
         self.cv = threading.Condition()
         self.disp: Dispatcher | None = None
-        self.stats = {'requeued_episodes': 0, 'failed_workers': [], 'rejected_results': 0,
-                      'shares_sent': 0, 'retried_shares': 0, 'workers': []}
+        self.stats = fresh_stats()
         self.log = node.get_logger()
 
     def reset(self, q_trials: np.ndarray, workers: list[str] | None, timeout_s: float,
@@ -126,8 +131,7 @@ class DistributedEvaluator:
         self.common_noise = bool(common_noise)
         self.fixed = list(workers) if workers else None
         self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
-        self.stats = {'requeued_episodes': 0, 'failed_workers': [], 'rejected_results': 0,
-                      'shares_sent': 0, 'retried_shares': 0, 'workers': []}
+        self.stats = fresh_stats()
 
     # -- callbacks (executor thread)
     def _on_result(self, link: WorkerLink, msg) -> None:
