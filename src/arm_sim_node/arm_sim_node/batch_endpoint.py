@@ -5,7 +5,12 @@ A request table on arm/batch/request starts B episodes; states go out on arm/bat
 rows, each answered on its own by the controllers); the batch advances when commands for
 every active episode at the current step have arrived on arm/batch/muscle_activation; at
 the end the result table goes out on arm/batch/result and a JSON summary on arm/episode.
-Counters live in the owner node's `count` dict; `~/cancel_batch` drops a running batch.
+A batch that gets no commands for `batch_resend_s` sends its states again (a table
+published before the controller's subscription had matched is lost: volatile QoS), then
+after twice that wait, and so on until the step is taken (a slow controller gets few
+duplicates). No result changes: a controller answers a state the same way twice, and
+rows for a step already taken are ignored. Counters live in the owner node's `count` dict;
+`~/cancel_batch` drops a running batch.
 """
 from __future__ import annotations
 
@@ -21,6 +26,8 @@ from .sim_core import BatchSession
 
 MAX_PARTS = 8
 """A table goes out in at most this many messages."""
+STALL_CHECK_S = 0.25
+"""Period of the check for a batch without commands [s]."""
 
 
 class BatchEndpoint:
@@ -30,13 +37,15 @@ class BatchEndpoint:
         self.node, self.count = node, node.count
         self.session: BatchSession | None = None
         self.last: dict | None = None
-        self.t0 = 0.0
+        self.t0 = self.t_progress = 0.0
+        self.backoff = 1.0   # the next resend waits backoff x batch_resend_s
         self.pub_states = node.create_publisher(Float64MultiArray, 'arm/batch/states', 10)
         self.pub_result = node.create_publisher(Float64MultiArray, 'arm/batch/result', 10)
         node.create_subscription(Float64MultiArray, 'arm/batch/request', self.on_request, 10)
         node.create_subscription(Float64MultiArray, 'arm/batch/muscle_activation',
                                  self.on_command, 100)
         node.create_service(Trigger, '~/cancel_batch', self.srv_cancel)
+        node.create_timer(STALL_CHECK_S, self.check_stall)
 
     def active(self) -> int | None:
         """Active episodes of the running batch (None: no batch)."""
@@ -55,7 +64,8 @@ class BatchEndpoint:
             self.node.get_logger().error(f"arm/batch/request rejected: {e}")
             return
         self.count['batch_requests'] += 1
-        self.session, self.t0 = sess, time.perf_counter()
+        self.session, self.t0, self.t_progress = sess, time.perf_counter(), time.monotonic()
+        self.backoff = 1.0
         self.node.get_logger().info(f"batch of {len(sess.ids)} episodes started")
         self.publish(self.pub_states, sess.states_table())
 
@@ -84,6 +94,7 @@ class BatchEndpoint:
         if not sess.ready:
             return
         sess.step()
+        self.t_progress, self.backoff = time.monotonic(), 1.0
         self.count['batch_steps'] += 1
         if not sess.done:
             self.publish(self.pub_states, sess.states_table())
@@ -94,6 +105,21 @@ class BatchEndpoint:
         self.node.pub_ep.publish(String(data=json.dumps(self.last)))
         self.node.get_logger().info(f"batch of {len(sess.ids)} episodes done in "
                                     f"{self.last['wall_s']:.1f} s")
+
+    def check_stall(self) -> None:
+        """Timer: send the states again when the running batch has waited batch_resend_s
+        x backoff for the commands of its step (0: never); the back-off doubles."""
+        sess, wait = self.session, float(self.node.p['batch_resend_s']) * self.backoff
+        if sess is None or wait <= 0 or time.monotonic() - self.t_progress < wait:
+            return
+        self.t_progress = time.monotonic()
+        self.backoff *= 2.0
+        self.count['batch_resends'] += 1
+        missing = int(len(sess.active_ids) - np.count_nonzero(sess.have))
+        self.node.warn('resend', f"batch step {sess.t}: no commands for {wait:g} s "
+                       f"({missing} of {len(sess.active_ids)} episodes waiting): states sent "
+                       "again", period_s=10.0)
+        self.publish(self.pub_states, sess.states_table())
 
     def srv_cancel(self, req, resp):
         sess, self.session = self.session, None

@@ -35,7 +35,8 @@ from .sim_core import EpisodeConfig, LatencyStats, SingleArm, validate_command
 COUNTERS = ('steps', 'episodes', 'commands', 'rejected_commands', 'clipped_commands',
             'rejected_goals', 'rejected_params', 'rejected_resets', 'watchdog_trips',
             'paused_commands', 'batch_requests', 'batch_rejected_requests', 'batch_steps',
-            'batch_ignored_rows', 'batch_clipped_rows', 'batch_rejected_messages', 'loop_errors')
+            'batch_ignored_rows', 'batch_clipped_rows', 'batch_rejected_messages', 'batch_resends',
+            'loop_errors')
 
 
 class ArmSim(Node):

@@ -35,6 +35,9 @@ PARAMS: dict[str, Spec] = {
                                'out as several messages of at most this many rows (Fast DDS '
                                'moves a message under its 512 KB shared-memory segment ~5x '
                                'faster than a bigger one)', 1, 1_000_000),
+    'batch_resend_s': Spec(2.0, 'batch mode: a batch without commands for this long [s] sends '
+                           'its states again (a message lost before discovery completed); '
+                           '0 = never', 0.0, 3600.0),
     'goal_x': Spec(math.nan, 'initial / new Cartesian goal x [m] (NaN: none)'),
     'goal_y': Spec(math.nan, 'initial / new Cartesian goal y [m] (NaN: none)'),
 }

@@ -99,8 +99,29 @@ def test_batch_mode_equals_run_episodes(ros, policy):
     assert stats(ros, cl)['batch_steps'] == int(ref.steps.max())
 
 
+def test_batch_states_sent_again_when_no_command_comes(ros, policy):
+    """A controller that missed the first states table (as one whose subscription had not
+    matched yet) gets it again after batch_resend_s; the results are those of run_episodes."""
+    sim = ros.sim(mode='lockstep', horizon=200, batch_resend_s=0.5)
+    cl = ros.client()
+    connect(ros, sim, cl)
+    q = grid_targets().q[::30]
+    ids = np.arange(len(q))
+    cl.pub_req.publish(bp.to_msg(Float64MultiArray, np.column_stack([ids, ids * 0 + 4, q])))
+    assert ros.until(lambda: stats(ros, cl)['batch_active'] == len(q), 5.0)  # nobody answers
+    cl.batch_policy = policy
+    assert ros.until(lambda: sum(map(len, cl.batch_results)) == len(q), 60.0), \
+        "batch did not finish"
+    st = stats(ros, cl)
+    assert st['batch_resends'] >= 1 and st['batch_steps'] > 0
+    res = np.concatenate(cl.batch_results)
+    ref = run_episodes(policy, q, keys=np.array([episode_keys(4, [i])[0] for i in ids],
+                                                dtype=np.uint64), horizon=200)
+    assert res[:, 1] == pytest.approx(ref.J, rel=1e-12)
+
+
 def test_batch_bad_requests_and_stale_rows(ros, policy):
-    sim = ros.sim(mode='lockstep')
+    sim = ros.sim(mode='lockstep', batch_resend_s=0.0)   # no resends: messages are counted
     cl = ros.client()
     connect(ros, sim, cl)
     q0 = grid_targets().q[60]
