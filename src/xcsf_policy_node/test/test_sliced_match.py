@@ -72,3 +72,24 @@ def test_sliced_variants_and_overflowing_matches(model6):
                                    m.config.prediction_offset, 6, parallel=parallel,
                                    hit_cap=2)
         np.testing.assert_allclose(Ys, Y, atol=1e-12)
+
+
+def test_pass2_in_classifier_order_is_bit_identical(model6, monkeypatch):
+    """Pass 2 visits each segment's (classifier, state) pairs in classifier order: every
+    state must get exactly the per-state loop's sums (the serial path), however the
+    variants' states are cut into segments."""
+    m = model6
+    rng = np.random.default_rng(4)
+    X, group, G = grouped_states(rng, E=6, per=50)
+    thetas = m.get_theta() + 0.05 * rng.standard_normal((4, m.n_theta))
+    variant = rng.integers(0, 4, len(X))
+    (table,) = m.candidates(G)
+    args = (X, group, table, m.pop.view('fit'), thetas, variant, m.config.prediction_offset, 6)
+    Y1, c1 = sm.predict_sliced(*args, parallel=False)
+    for seg in (1000, 7, 1):
+        monkeypatch.setattr(sm, 'SEGMENT', seg)
+        Y, c = sm.predict_sliced(*args, parallel=True)
+        np.testing.assert_array_equal(Y, Y1)
+        np.testing.assert_array_equal(c, c1)
+    vorder, cuts = sm._segments(variant, np.zeros(len(X), np.int64))
+    assert np.all(np.diff(variant[vorder]) >= 0) and np.all(np.diff(cuts) <= 1)

@@ -11,8 +11,12 @@ quadratic form (b - b*)^T Qbb / (1 - dmin) (b - b*) (15 for f = 4, not 28; about
 classifiers of the arm policy are candidates of a target).
 
 Two passes. (1) per group (its coefficient block stays in cache): D2 = Phi_rows @ coef_e, one
-BLAS product per chunk of states, and each state's matched candidates; (2) per state in
-variant order (one variant's weights stay in cache): the fitness-weighted predictions.
+BLAS product per chunk of states, and each state's matched candidates; (2) per segment of
+states that share a weight row (variant), at most SEGMENT states: their (classifier,
+state) pairs in classifier order (a counting sort), so each weight block of the row is
+read once, in memory order, instead of ~40 scattered blocks per state (pass 2 was bound by
+memory latency). Each state still sums its classifiers in ascending order: the result is
+bit-identical to a per-state loop.
 """
 from __future__ import annotations
 
@@ -31,6 +35,8 @@ HIT_CAP = 512
 """Matched candidates kept per state for pass 2 (a state with more is predicted in pass 1)."""
 ROWS = 32
 """States per matrix product in pass 1 (D2 block of ROWS x candidates stays in cache)."""
+SEGMENT = 1024
+"""States per pass-2 task at most (a variant's states, split for parallelism)."""
 
 
 @dataclass(frozen=True)
@@ -163,13 +169,67 @@ def _pass1(Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits,
                      nhit, out, covered)
 
 
+@njit(cache=True, nogil=True)
+def _predict_segment(states, X, k, hits, nhit, cand, fit, Wtab, x0, out, covered, first):
+    """Eq. (2) for `states` (all with weight row Wtab[k], none spilled): their matched
+    classifiers visited in ascending order (counting sort into `first` (C + 1,) scratch)."""
+    m, C = out.shape[1], len(first) - 1
+    first[:] = 0
+    n = 0
+    for s in states:
+        for h in range(nhit[s]):
+            first[cand[hits[s, h]] + 1] += 1
+        n += nhit[s]
+    for c in range(C):
+        first[c + 1] += first[c]
+    owner = np.empty(n, np.int64)
+    for s in states:       # states in order: a classifier's owners keep the state order
+        for h in range(nhit[s]):
+            c = cand[hits[s, h]]
+            owner[first[c]] = s
+            first[c] += 1
+    for s in states:
+        for o in range(m):
+            out[s, o] = 0.0
+    lo = 0
+    for c in range(C):     # after the fill, first[c] is the end of classifier c's owners
+        hi = first[c]
+        f = fit[c]
+        for p in range(lo, hi):
+            add_prediction(out, owner[p], X, Wtab, k, c, f, x0)
+        lo = hi
+    for s in states:       # the fitness sum in the same (ascending) order as the weights
+        tot = 0.0
+        for h in range(nhit[s]):
+            tot += fit[cand[hits[s, h]]]
+        covered[s] = tot > 0.0
+        if tot > 0.0:
+            for o in range(m):
+                out[s, o] /= tot
+
+
 @njit(parallel=True, cache=True)
-def _pass2(vorder, X, variant, hits, nhit, cand, fit, Wtab, x0, out, covered):
-    for t in prange(len(vorder)):
-        s = vorder[t]
-        if nhit[s] >= 0:
-            covered[s] = _predict_one(s, X, variant[s], hits[s], nhit[s], cand, fit, Wtab, x0,
-                                      out)
+def _pass2(vorder, seg, X, variant, hits, nhit, cand, fit, Wtab, x0, out, covered):
+    """Pass 2 over the segments vorder[seg[i]:seg[i+1]] (one variant each)."""
+    for i in prange(len(seg) - 1):
+        states = vorder[seg[i]:seg[i + 1]]
+        first = np.empty(len(fit) + 1, np.int64)
+        _predict_segment(states, X, variant[states[0]], hits, nhit, cand, fit, Wtab, x0,
+                         out, covered, first)
+
+
+def _segments(variant: np.ndarray, nhit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vorder, seg): the unspilled states sorted by variant (stable), cut into segments
+    of one variant and at most SEGMENT states."""
+    keep = np.flatnonzero(nhit >= 0)
+    vorder = keep[np.argsort(variant[keep], kind='stable')]
+    v = variant[vorder]
+    cuts = np.flatnonzero(np.diff(v)) + 1
+    starts = np.concatenate([[0], cuts])
+    ends = np.concatenate([cuts, [len(v)]])
+    seg = [np.arange(a, b, SEGMENT) for a, b in zip(starts, ends)]
+    seg = np.concatenate(seg + [np.array([len(v)])]) if len(v) else np.zeros(1, np.int64)
+    return vorder, seg.astype(np.int64)
 
 
 @njit(cache=True, nogil=True)
@@ -215,8 +275,8 @@ def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.
     if parallel:
         with _one_blas_thread():    # numba's threads call BLAS: no threads inside it
             _pass1(*args)
-        _pass2(np.argsort(variant, kind='stable'), X, variant, hits, nhit, table.cand, fit,
-               Wtab, x0, out, covered)
+        vorder, seg = _segments(variant, nhit)
+        _pass2(vorder, seg, X, variant, hits, nhit, table.cand, fit, Wtab, x0, out, covered)
     else:
         _serial(*args)
     return out, covered
