@@ -93,23 +93,3 @@ def test_pass2_in_classifier_order_is_bit_identical(model6, monkeypatch):
         np.testing.assert_array_equal(c, c1)
     vorder, cuts = sm._segments(variant, np.zeros(len(X), np.int64))
     assert np.all(np.diff(variant[vorder]) >= 0) and np.all(np.diff(cuts) <= 1)
-
-
-def test_candidate_boxes_hold_every_matching_state(model6):
-    """Pass 1 skips candidates whose sliced bounding box misses the group's states: every
-    state a candidate matches (exact test) lies inside its box, and the boxes are tight
-    enough to skip some."""
-    m = model6
-    X, group, G = grouped_states(np.random.default_rng(5), E=4, per=400)
-    (table,) = m.candidates(G)
-    p = m.pop
-    match = activity(X, p.view('center'), p.view('inv')) > MATCH_ACTIVITY   # (B, size)
-    skipped = 0
-    for e in range(len(G)):
-        rows = np.arange(table.off[e], table.off[e + 1])
-        b = X[group == e, 2:]
-        inside = np.all((b[:, None] >= table.lo[rows]) & (b[:, None] <= table.hi[rows]), -1)
-        hit = match[group == e][:, table.cand[rows]]
-        assert not np.any(hit & ~inside)
-        skipped += np.count_nonzero(~inside.any(0))
-    assert skipped > 0

@@ -10,11 +10,8 @@ with dmin < 1 can match, and they match b iff phi(b) . q < 1, q the coefficients
 quadratic form (b - b*)^T Qbb / (1 - dmin) (b - b*) (15 for f = 4, not 28; about 70% of the
 classifiers of the arm policy are candidates of a target).
 
-Two passes. (1) per group: the candidates whose sliced ellipsoid's bounding box meets the
-bounding box of the group's states (in CEPS episodes, the 100 variants of a target at one
-step: ~1,300 of ~3,500 candidates), their coefficients gathered into one block (it stays
-in cache), D2 = Phi_rows @ block, one BLAS product per chunk of states, and each state's
-matched candidates (in candidate order); (2) per segment of
+Two passes. (1) per group (its coefficient block stays in cache): D2 = Phi_rows @ coef_e, one
+BLAS product per chunk of states, and each state's matched candidates; (2) per segment of
 states that share a weight row (variant), at most SEGMENT states: their (classifier,
 state) pairs in classifier order (a counting sort), so each weight block of the row is
 read once, in memory order, instead of ~40 scattered blocks per state (pass 2 was bound by
@@ -55,16 +52,12 @@ class SliceTable:
     """(P,) int64 classifier rows, ascending within a group."""
     coef: np.ndarray
     """(PAD P,) float64."""
-    lo: np.ndarray
-    """(P, f) lower corner of each candidate's sliced ellipsoid's bounding box."""
-    hi: np.ndarray
-    """(P, f) upper corner."""
 
     def extend(self, other: 'SliceTable') -> 'SliceTable':
         """This table's groups, then other's (same g)."""
         return SliceTable(self.g, np.concatenate([self.off, self.off[-1] + other.off[1:]]),
-                          *(np.concatenate([getattr(self, k), getattr(other, k)])
-                            for k in ('cand', 'coef', 'lo', 'hi')))
+                          np.concatenate([self.cand, other.cand]),
+                          np.concatenate([self.coef, other.coef]))
 
 
 def slice_table(G: np.ndarray, center: np.ndarray, inv: np.ndarray) -> SliceTable:
@@ -79,7 +72,7 @@ def slice_table(G: np.ndarray, center: np.ndarray, inv: np.ndarray) -> SliceTabl
     Qab, Qbb = Q[:, :g, g:], Q[:, g:, g:]
     K = np.linalg.solve(Qbb, np.swapaxes(Qab, 1, 2))          # Qbb^-1 Qba (C, f, g)
     S = Q[:, :g, :g] - Qab @ K
-    off, cand, coef, lo, hi = [0], [], [], [], []
+    off, cand, coef = [0], [], []
     for a in G:
         da = a - center[:, :g]
         dmin = np.einsum('ci,cij,cj->c', da, S, da)
@@ -90,14 +83,8 @@ def slice_table(G: np.ndarray, center: np.ndarray, inv: np.ndarray) -> SliceTabl
         off.append(off[-1] + len(sel))
         cand.append(sel)
         coef.append(q.ravel())
-        M = Qbb[sel] / (1.0 - dmin[sel])[:, None, None]     # (b - b*)^T M (b - b*) < 1
-        hw = np.sqrt(np.diagonal(np.linalg.inv(M), axis1=1, axis2=2))
-        lo.append(bstar - hw)
-        hi.append(bstar + hw)
     return SliceTable(g, np.asarray(off, np.int64), np.concatenate(cand).astype(np.int64),
-                      np.ascontiguousarray(np.concatenate(coef)),
-                      np.ascontiguousarray(np.concatenate(lo).reshape(-1, f)),
-                      np.ascontiguousarray(np.concatenate(hi).reshape(-1, f)))
+                      np.ascontiguousarray(np.concatenate(coef)))
 
 
 @njit(cache=True, nogil=True)
@@ -135,51 +122,20 @@ def _predict_one(s, X, k, hits, nh, cand, fit, Wtab, x0, out):
 
 
 @njit(cache=True, nogil=True)
-def _near(a, b, order, X, g, c0, C, lo, hi):
-    """Indices i < C (ascending) of group candidates c0 + i whose box meets the bounding box
-    of states order[a:b] in the free inputs X[:, g:]."""
-    f = X.shape[1] - g
-    slo, shi = np.full(f, np.inf), np.full(f, -np.inf)
-    for t in range(a, b):
-        s = order[t]
-        for j in range(f):
-            slo[j] = min(slo[j], X[s, g + j])
-            shi[j] = max(shi[j], X[s, g + j])
-    sel = np.empty(C, np.int64)
-    n = 0
-    for i in range(C):
-        ok = True
-        for j in range(f):
-            if lo[c0 + i, j] > shi[j] or hi[c0 + i, j] < slo[j]:
-                ok = False
-                break
-        if ok:
-            sel[n] = i
-            n += 1
-    return sel[:n]
-
-
-@njit(cache=True, nogil=True)
-def _match_group(e, Phi, order, gstart, off, cand, coef, lo, hi, X, variant, fit, Wtab, x0,
+def _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0,
                  hits, nhit, out, covered):
     """Pass 1 for group e: matched candidates of its states (order[gstart[e]:gstart[e+1]])."""
     a, b = gstart[e], gstart[e + 1]
     c0 = off[e]
     C = off[e + 1] - c0
-    sel = _near(a, b, order, X, X.shape[1] - lo.shape[1], c0, C, lo, hi) \
-        if a < b and C > 0 else np.empty(0, np.int64)
-    K = len(sel)
-    if K == 0:
+    if a == b or C == 0:
         for t in range(a, b):
             nhit[order[t]] = 0
         return
-    cT = np.empty((PAD, K))
-    for k in range(PAD):
-        for q in range(K):
-            cT[k, q] = coef[PAD * c0 + k * C + sel[q]]
+    cT = coef[PAD * c0:PAD * (c0 + C)].reshape(PAD, C)
     cap = hits.shape[1]
     P = np.empty((min(ROWS, b - a), PAD))
-    spill = np.empty(K, np.int64)
+    spill = np.empty(C, np.int64)
     for r0 in range(a, b, ROWS):
         r1 = min(r0 + ROWS, b)
         for r in range(r0, r1):
@@ -188,14 +144,14 @@ def _match_group(e, Phi, order, gstart, off, cand, coef, lo, hi, X, variant, fit
         for r in range(r0, r1):
             s = order[r]
             nh = 0
-            for i in range(K):
+            for i in range(C):
                 if D2[r - r0, i] < 1.0:
                     if nh < cap:
-                        hits[s, nh] = c0 + sel[i]
+                        hits[s, nh] = c0 + i
                     else:
                         if nh == cap:
                             spill[:cap] = hits[s]
-                        spill[nh] = c0 + sel[i]
+                        spill[nh] = c0 + i
                     nh += 1
             if nh > cap:            # too many to keep: predict now
                 covered[s] = _predict_one(s, X, variant[s], spill, nh, cand, fit, Wtab, x0,
@@ -206,11 +162,11 @@ def _match_group(e, Phi, order, gstart, off, cand, coef, lo, hi, X, variant, fit
 
 
 @njit(parallel=True, cache=True)
-def _pass1(Phi, order, gstart, off, cand, coef, lo, hi, X, variant, fit, Wtab, x0, hits, nhit,
-           out, covered):
+def _pass1(Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits, nhit, out,
+           covered):
     for e in prange(len(gstart) - 1):
-        _match_group(e, Phi, order, gstart, off, cand, coef, lo, hi, X, variant, fit, Wtab, x0,
-                     hits, nhit, out, covered)
+        _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits,
+                     nhit, out, covered)
 
 
 @njit(cache=True, nogil=True)
@@ -277,12 +233,12 @@ def _segments(variant: np.ndarray, nhit: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 @njit(cache=True, nogil=True)
-def _serial(Phi, order, gstart, off, cand, coef, lo, hi, X, variant, fit, Wtab, x0, hits, nhit,
-            out, covered):
+def _serial(Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits, nhit, out,
+            covered):
     """Both passes on one thread (small batches: no thread start-up)."""
     for e in range(len(gstart) - 1):
-        _match_group(e, Phi, order, gstart, off, cand, coef, lo, hi, X, variant, fit, Wtab, x0,
-                     hits, nhit, out, covered)
+        _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits,
+                     nhit, out, covered)
     for s in range(X.shape[0]):
         if nhit[s] >= 0:
             covered[s] = _predict_one(s, X, variant[s], hits[s], nhit[s], cand, fit, Wtab, x0,
@@ -314,8 +270,8 @@ def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.
     hits = np.empty((B, max(hit_cap, 1)), np.int64)
     nhit = np.zeros(B, np.int64)
     out, covered = np.zeros((B, n_out)), np.zeros(B, np.bool_)
-    args = (Phi, order, gstart, table.off, table.cand, table.coef, table.lo, table.hi, X,
-            variant, fit, Wtab, x0, hits, nhit, out, covered)
+    args = (Phi, order, gstart, table.off, table.cand, table.coef, X, variant, fit, Wtab, x0,
+            hits, nhit, out, covered)
     if parallel:
         with _one_blas_thread():    # numba's threads call BLAS: no threads inside it
             _pass1(*args)
