@@ -64,8 +64,10 @@ class XCSFPolicy:
         T = Z[:, :2]
         if len(T) and (T == T[0]).all():  # one target (a single episode): no sort
             G, inv = T[:1].copy(), np.zeros(len(T), np.int64)
-        else:
-            G, inv = np.unique(T, axis=0, return_inverse=True)
+        else:   # rows as complex numbers: the same lexicographic unique, ~7x faster
+            v, inv = np.unique(np.ascontiguousarray(T).view(np.complex128).ravel(),
+                               return_inverse=True)
+            G = v.view(np.float64).reshape(-1, 2)
         keys = [g.tobytes() for g in G]
         new = [k for k in keys if k not in self._group_ids]
         if new:
