@@ -106,7 +106,7 @@ class Cluster:
         end = time.monotonic() + 120
         while True:  # the workers need a moment to load their population
             try:
-                self.driver.trigger('/ceps/start')
+                self.driver.trigger('/ceps/start', idempotent=False)
                 break
             except Exception:
                 if time.monotonic() > end:

@@ -25,6 +25,9 @@ class DriverError(RuntimeError):
     """A service refused a request, timed out, or a node is not there."""
 
 
+SETTLE_S = 0.3  # s spun after a service first appears (its response side to match) ...
+SETTLE_ONCE_S = 1.0  # ... before a request that is sent only once
+RESEND_S = 3.0  # s before an unanswered idempotent request is sent again (then doubling)
 RELIABLE = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
                       durability=QoSDurabilityPolicy.VOLATILE)
 
@@ -39,6 +42,7 @@ class SystemDriver:
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self._clients: dict = {}
+        self.resends = 0  # idempotent requests sent again for want of an answer
 
     def close(self) -> None:
         self.executor.shutdown()
@@ -53,13 +57,16 @@ class SystemDriver:
 
     # -- waiting
     def spin_until(self, predicate, timeout: float, what: str, period: float = 0.05,
-                   check=None) -> None:
+                   check=None, quiet: bool = False) -> bool:
         """Spin until predicate() is true; `check()` (e.g. Launcher.check) runs every period.
+        At the timeout: raise DriverError, or return False if `quiet`; True otherwise.
         A spin that returns at once (nothing to wait for) is followed by a short sleep, so
         the loop never busy-waits."""
         end = time.monotonic() + timeout
         while not predicate():
             if time.monotonic() > end:
+                if quiet:
+                    return False
                 raise DriverError(f"timed out after {timeout:.0f} s waiting for {what}")
             if check is not None:
                 check()
@@ -67,6 +74,7 @@ class SystemDriver:
             self.executor.spin_once(timeout_sec=period)
             if time.monotonic() - t0 < 1e-3:
                 time.sleep(min(period, 0.005))
+        return True
 
     def _client(self, srv_type, name: str):
         key = (srv_type, name)
@@ -74,23 +82,49 @@ class SystemDriver:
             self._clients[key] = self.node.create_client(srv_type, name)
         return self._clients[key]
 
-    def wait_for_service(self, srv_type, name: str, timeout: float = 30.0, check=None):
+    def wait_for_service(self, srv_type, name: str, timeout: float = 30.0, check=None,
+                         settle: float = SETTLE_S):
+        """Wait until `name` is there. The first time, spin `settle` s more: service_is_ready
+        only says our request reaches the server; its response writer may not have matched
+        our response reader yet, and a response sent before that is dropped (Fast DDS waits
+        100 ms, then drops it: ros2/rmw_fastrtps#842)."""
         cli = self._client(srv_type, name)
-        self.spin_until(cli.service_is_ready, timeout, f"service {name}", check=check)
+        if not cli.service_is_ready():
+            self.spin_until(cli.service_is_ready, timeout, f"service {name}", check=check)
+            self.spin_until(lambda: False, settle, '', check=check, quiet=True)
         return cli
 
-    def call(self, srv_type, name: str, request, timeout: float = 60.0, check=None):
-        cli = self.wait_for_service(srv_type, name, min(timeout, 30.0), check)
-        fut = cli.call_async(request)
-        self.spin_until(fut.done, timeout, f"the answer of {name}", check=check)
+    def call(self, srv_type, name: str, request, timeout: float = 60.0, check=None,
+             idempotent: bool = True):
+        """Call `name` and return its response. An idempotent request with no answer is
+        sent again after RESEND_S, then after twice as long, ... (a lost response, see
+        wait_for_service); the first answer wins. Others are sent once, after a longer settle."""
+        cli = self.wait_for_service(srv_type, name, min(timeout, 30.0), check,
+                                    SETTLE_S if idempotent else SETTLE_ONCE_S)
+        futures = [cli.call_async(request)]
+        end = time.monotonic() + timeout
+        wait = RESEND_S if idempotent else timeout
+        try:
+            while not self.spin_until(lambda: any(f.done() for f in futures),
+                                      min(wait, end - time.monotonic()), '', check=check, quiet=True):
+                if time.monotonic() >= end:
+                    raise DriverError(f"timed out after {timeout:.0f} s waiting for the answer of {name}")
+                self.resends += 1
+                futures.append(cli.call_async(request))
+                wait *= 2
+        finally:
+            for f in futures:   # the late answers of the others are dropped
+                cli.remove_pending_request(f)
+        fut = next(f for f in futures if f.done())
         if fut.exception() is not None:
             raise DriverError(f"{name} failed: {fut.exception()}")
         return fut.result()
 
     # -- standard services
-    def trigger(self, name: str, timeout: float = 60.0, check=None) -> dict:
-        """Call a Trigger service; returns its JSON message (or {'message': text})."""
-        res = self.call(Trigger, name, Trigger.Request(), timeout, check)
+    def trigger(self, name: str, timeout: float = 60.0, check=None, idempotent: bool = True) -> dict:
+        """Call a Trigger service; returns its JSON message (or {'message': text}). Pass
+        idempotent=False for a request that must not run twice (start a job)."""
+        res = self.call(Trigger, name, Trigger.Request(), timeout, check, idempotent)
         data = _json_or_text(res.message)
         if not res.success:
             raise DriverError(f"{name} refused: {res.message}")

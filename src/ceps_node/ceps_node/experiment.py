@@ -131,7 +131,8 @@ class Pipeline:
                 self.drv.set_parameters('/w0/qops', {
                     'target_set': which, 'learning_seed': self.e.learning_seed,
                     'record_seed': self.e.demo_seed, 'dataset_file': str(path)})
-                info = self.drv.trigger('/w0/qops/record_demonstrations', self.timeout, st.check)
+                info = self.drv.trigger('/w0/qops/record_demonstrations', self.timeout, st.check,
+                                        idempotent=False)
                 wall = info.get('wall_s', st.elapsed)
                 self.remember(path, {f'qops_{which}_s': wall,
                                      f'qops_{which}_per_trajectory': wall / max(1, info.get('episodes', 1))})
@@ -150,7 +151,7 @@ class Pipeline:
                     f"{p['iteration']}/{p['iterations']} iterations, {p['size']} classifiers, "
                     f"error {p['mean_error']:.4f}"))
                 try:
-                    self.drv.trigger('/w0/xcsf_policy/train', 60.0, st.check)
+                    self.drv.trigger('/w0/xcsf_policy/train', 60.0, st.check, idempotent=False)
                     self.drv.spin_until(lambda: progress and ('done' in progress[-1] or
                                                               'error' in progress[-1]),
                                         self.timeout, 'XCSF training', period=0.5, check=check)
@@ -207,7 +208,7 @@ class Pipeline:
                 check = st.follow(progress, lambda pr: 'iteration' in pr and (
                     f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, "
                     f"mean J {pr['mean_J']:.3f}, {pr['episodes_per_s']:.0f} episodes/s"))
-                self.drv.trigger('/ceps/start', 60.0, st.check)
+                self.drv.trigger('/ceps/start', 60.0, st.check, idempotent=False)
                 status = {}
                 try:
                     self.drv.spin_until(lambda: self._ceps_done(status), self.timeout,

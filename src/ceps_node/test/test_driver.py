@@ -1,0 +1,78 @@
+"""SystemDriver.call against a real service in another rclpy context (own DDS participant):
+an unanswered idempotent request is sent again, a non-idempotent one never is."""
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from std_srvs.srv import SetBool
+
+from ceps_node import driver as drv_mod
+from ceps_node.driver import DriverError, SystemDriver
+
+
+class SlowServer:
+    """A SetBool service `/driver_test/slow` whose first answer takes `first_s`."""
+
+    def __init__(self, first_s: float):
+        self.first_s, self.requests = first_s, []
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node('driver_test_server', context=self.ctx)
+        self.node.create_service(SetBool, '/driver_test/slow', self.on_request)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def on_request(self, req, resp):
+        self.requests.append(req.data)
+        if len(self.requests) == 1:
+            time.sleep(self.first_s)
+        resp.success, resp.message = True, f'{{"n": {len(self.requests)}}}'
+        return resp
+
+    def close(self):
+        self.executor.shutdown()
+        self.thread.join(5)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def server():
+    s = SlowServer(first_s=1.5)
+    yield s
+    s.close()
+
+
+def test_unanswered_idempotent_request_is_sent_again(server, monkeypatch):
+    monkeypatch.setattr(drv_mod, 'RESEND_S', 0.3)
+    with SystemDriver('driver_test_client') as d:
+        res = d.call(SetBool, '/driver_test/slow', SetBool.Request(data=True), timeout=20.0)
+        assert res.success and res.message == '{"n": 1}'   # the first answer wins
+        assert d.resends >= 2                               # 0.3 s, then 0.6 s, ... < 1.5 s
+        d.spin_until(lambda: False, 1.0, '', quiet=True)    # the resent requests arrive too
+        assert len(server.requests) == 1 + d.resends
+        assert not d._client(SetBool, '/driver_test/slow')._pending_requests  # answers dropped
+
+
+def test_non_idempotent_request_is_sent_once(server, monkeypatch):
+    monkeypatch.setattr(drv_mod, 'RESEND_S', 0.3)
+    with SystemDriver('driver_test_client') as d:
+        res = d.call(SetBool, '/driver_test/slow', SetBool.Request(data=False), timeout=20.0,
+                     idempotent=False)
+        assert res.success and d.resends == 0 and server.requests == [False]
+
+
+def test_no_answer_is_a_clear_timeout(server, monkeypatch):
+    monkeypatch.setattr(drv_mod, 'RESEND_S', 0.2)
+    server.first_s = 3.0
+    with SystemDriver('driver_test_client') as d:
+        with pytest.raises(DriverError, match=r'timed out after 1 s waiting for the answer of /driver_test/slow'):
+            d.call(SetBool, '/driver_test/slow', SetBool.Request(data=True), timeout=1.0)
+        assert d.resends >= 1
