@@ -17,7 +17,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
 from arm_sim_node.sim_core import validate_goal
-from tests.support import wait_for
+from tests.support import call_service, wait_for
 
 GOAL = (-0.059, 0.44)
 """A reachable goal [m] (the centre of the learning targets)."""
@@ -108,11 +108,8 @@ class Ros:
         return wait_for(pred, timeout, spin=lambda p: self.ex.spin_once(timeout_sec=p))
 
     def call(self, client, req=None, timeout: float = 10.0):
-        assert client.wait_for_service(timeout_sec=timeout), f"{client.srv_name} not available"
-        fut = client.call_async(req if req is not None else client.srv_type.Request())
-        self.ex.spin_until_future_complete(fut, timeout_sec=timeout)
-        assert fut.done(), f"{client.srv_name}: no answer in {timeout} s"
-        return fut.result()
+        return call_service(client, req, timeout, ready_timeout=timeout,
+                            spin=lambda p: self.ex.spin_once(timeout_sec=p))
 
     def close(self) -> None:
         for n in reversed(self.nodes):

@@ -19,7 +19,7 @@ from ceps_node.policies import XCSFVariantPolicy, load_population
 from ceps_node.search import (InProcessEvaluator, run_search, save_checkpoint, target_set,
                               trial_targets)
 from ceps_node.workers import LATCHED
-from tests.support import wait_for
+from tests.support import call_service, wait_for
 
 SMALL = dict(T=2, N=4, M=3, H=150)
 needs_policy_node = pytest.mark.skipif(
@@ -54,20 +54,17 @@ def client():
     rclpy.try_shutdown()
 
 
-def call(node, srv_type, name, req, timeout=20.0):
+def call(node, srv_type, name, req, timeout=20.0, idempotent=True):
     cli = node.create_client(srv_type, name)
     try:
-        assert cli.wait_for_service(timeout_sec=timeout), f"{name} not available"
-        fut = cli.call_async(req)
-        rclpy.spin_until_future_complete(node, fut, timeout_sec=timeout)
-        assert fut.done(), f"{name} did not answer"
-        return fut.result()
+        return call_service(cli, req, timeout, ready_timeout=timeout, idempotent=idempotent,
+                            spin=lambda p: rclpy.spin_once(node, timeout_sec=p))
     finally:
         node.destroy_client(cli)
 
 
-def trigger(node, name, timeout=20.0):
-    r = call(node, Trigger, name, Trigger.Request(), timeout)
+def trigger(node, name, timeout=20.0, idempotent=True):
+    r = call(node, Trigger, name, Trigger.Request(), timeout, idempotent)
     return r.success, json.loads(r.message)
 
 
@@ -122,20 +119,20 @@ def test_bad_input_is_refused_before_work(start_node, client, population, tmp_pa
     for kw in ({'optimizer': 'adam'}, {'N': 1}, {'M': 0}, {'rho': 2.0}):
         (res,) = set_params(client, '/ceps', **kw)
         assert not res.successful and res.reason, kw
-    ok, msg = trigger(client, '/ceps/start')
+    ok, msg = trigger(client, '/ceps/start', idempotent=False)
     assert not ok and 'no worker' in msg['error']
     (res,) = set_params(client, '/ceps', population_file=str(tmp_path / 'missing.npz'))
     assert res.successful
-    ok, msg = trigger(client, '/ceps/start')
+    ok, msg = trigger(client, '/ceps/start', idempotent=False)
     assert not ok and 'population file missing' in msg['error']
     (tmp_path / 'bad.npz').write_bytes(b'not a population')
     set_params(client, '/ceps', population_file=str(tmp_path / 'bad.npz'))
-    ok, msg = trigger(client, '/ceps/start')
+    ok, msg = trigger(client, '/ceps/start', idempotent=False)
     assert not ok and 'bad.npz' in msg['error']
     # a checkpoint of another run in the output directory: refused, not overwritten
     save_checkpoint(tmp_path / 'checkpoint.npz', CEPS(CEPSConfig(T=1, N=2, M=1), np.zeros(3)))
     set_params(client, '/ceps', population_file=population)
-    ok, msg = trigger(client, '/ceps/start')
+    ok, msg = trigger(client, '/ceps/start', idempotent=False)
     assert not ok and 'another configuration' in msg['error']
     ok, st = trigger(client, '/ceps/status')
     assert ok and st['state'] == 'idle' and ceps.alive()
@@ -150,7 +147,8 @@ def test_small_run_through_processes_equals_in_process(start_node, client, popul
     progress = []
     client.create_subscription(__import__('std_msgs.msg').msg.String, '/ceps/progress',
                                lambda m: progress.append(json.loads(m.data)), 10)
-    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request()).success,
+    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request(),
+                                 idempotent=False).success,
                     30, period=1.0)
     st = wait_done(client, proc=ceps)
     assert st['state'] == 'done', st
@@ -177,7 +175,8 @@ def test_worker_killed_mid_iteration_same_result(start_node, client, population,
     ready = []
     client.create_subscription(Int64, '/w1/xcsf_policy/generation_ready',
                                lambda m: ready.append(m.data), LATCHED)
-    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request()).success,
+    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request(),
+                                 idempotent=False).success,
                     30, period=1.0)
     # iteration 1: w1 has the generation, its share is on the way: kill its sim
     assert wait_for(lambda: 1 in ready, 60, spin=lambda t: rclpy.spin_once(client, timeout_sec=t))
@@ -200,7 +199,8 @@ def test_stop_and_resume_through_the_node(start_node, client, population, tmp_pa
     progress = []
     client.create_subscription(__import__('std_msgs.msg').msg.String, '/ceps/progress',
                                lambda m: progress.append(json.loads(m.data)), 10)
-    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request()).success,
+    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request(),
+                                 idempotent=False).success,
                     30, period=1.0)
     assert wait_for(lambda: len(progress) >= 1, 60,
                     spin=lambda t: rclpy.spin_once(client, timeout_sec=t))
@@ -208,7 +208,7 @@ def test_stop_and_resume_through_the_node(start_node, client, population, tmp_pa
     st = wait_done(client, proc=ceps)
     assert st['state'] == 'stopped' and st['progress']['iteration'] < 3, st
     assert (tmp_path / 'checkpoint.npz').exists()
-    ok, msg = trigger(client, '/ceps/start')  # resume:=true: from the checkpoint
+    ok, msg = trigger(client, '/ceps/start', idempotent=False)  # resume:=true: from the checkpoint
     assert ok, msg
     st = wait_done(client, proc=ceps)
     assert st['state'] == 'done', st

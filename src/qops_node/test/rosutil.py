@@ -15,7 +15,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
-from tests.support import wait_for
+from tests.support import call_service, wait_for
 
 
 class Client(Node):
@@ -58,14 +58,9 @@ class Client(Node):
         m.point.x, m.point.y = float(x), float(y)
         self.pub_goal.publish(m)
 
-    def call(self, name: str, req=None, timeout: float = 30.0):
-        cl = self.srv[name]
-        assert cl.wait_for_service(timeout_sec=10.0), f"{cl.srv_name} not available"
-        fut = cl.call_async(req if req is not None else cl.srv_type.Request())
-        ev = threading.Event()
-        fut.add_done_callback(lambda f: ev.set())
-        assert ev.wait(timeout), f"{cl.srv_name}: no answer in {timeout} s"
-        return fut.result()
+    def call(self, name: str, req=None, timeout: float = 30.0, idempotent: bool = True):
+        return call_service(self.srv[name], req, timeout, ready_timeout=10.0,
+                            idempotent=idempotent)
 
     def set_active(self, on: bool):
         return self.call('active', SetBool.Request(data=bool(on)))

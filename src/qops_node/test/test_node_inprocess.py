@@ -105,7 +105,7 @@ def test_plan_targets_and_record_demonstrations(ros, tmp_path):
     P = load_plans(tmp_path / 'plans.npz')
     np.testing.assert_allclose(P.targets_xy, xy)
     assert P.reached.all() and P.U.shape[2] == 6
-    r = cl.call('record_demonstrations', timeout=60.0)
+    r = cl.call('record_demonstrations', timeout=60.0, idempotent=False)
     info = json.loads(r.message)
     assert r.success, info
     assert info['episodes'] == 4 and info['reached'] == 1.0 and Path(info['bag']).is_dir()

@@ -77,7 +77,7 @@ def test_record_demonstrations_across_processes(ros, start_node, tmp_path):
     cl = ros.client()
     assert cl.srv['record_demonstrations'].wait_for_service(timeout_sec=20.0), qops.output()
     assert cl.srv['reset'].wait_for_service(timeout_sec=20.0), sim.output()
-    r = cl.call('record_demonstrations', timeout=60.0)
+    r = cl.call('record_demonstrations', timeout=60.0, idempotent=False)
     info = json.loads(r.message)
     assert r.success, (info, qops.output())
     ds = dsm.load(out)

@@ -21,7 +21,7 @@ from arm_sim_node.episodes import run_episodes
 from arm_sim_node.generation import Generation
 from arm_sim_node.task import targets_from_xy
 from qops_node.dataset import Dataset, save as save_dataset
-from tests.support import wait_for
+from tests.support import call_service, wait_for
 from xcsf_policy_node import population_file
 from xcsf_policy_node.config import XCSFConfig
 from xcsf_policy_node.policy import XCSFPolicy, normalise_states
@@ -71,14 +71,8 @@ class Client(Node):
                     for n in ('train', 'save', 'load', 'info')}
         self.srv['active'] = self.create_client(SetBool, 'xcsf_policy/active')
 
-    def call(self, name, req=None, timeout=20.0):
-        cl = self.srv[name]
-        assert cl.wait_for_service(timeout_sec=20.0), f"{cl.srv_name} not available"
-        fut = cl.call_async(req if req is not None else cl.srv_type.Request())
-        ev = threading.Event()
-        fut.add_done_callback(lambda f: ev.set())
-        assert ev.wait(timeout), f"{cl.srv_name}: no answer"
-        return fut.result()
+    def call(self, name, req=None, timeout=20.0, idempotent=True):
+        return call_service(self.srv[name], req, timeout, idempotent=idempotent)
 
     def info(self) -> dict:
         return json.loads(self.call('info').message)
@@ -206,7 +200,7 @@ def test_inprocess_services_train_save_load(ros, files):
     cl = ros.add(Client(ros.ctx))
     r = cl.call('save')
     assert not r.success and 'no population' in r.message          # nothing trained yet
-    r = cl.call('train')
+    r = cl.call('train', idempotent=False)
     assert r.success, r.message
     assert json.loads(r.message)['iterations'] == 3000
     assert wait_for(lambda: any(p.get('done') for p in cl.progress), 60), cl.progress
@@ -225,7 +219,7 @@ def test_inprocess_missing_files(ros, files):
     cl = ros.add(Client(ros.ctx))
     info = cl.info()
     assert info['population'] is None and info['file_errors'] == 1
-    r = cl.call('train')
+    r = cl.call('train', idempotent=False)
     assert not r.success and 'error' in json.loads(r.message)
     assert not cl.call('load').success
     cl.send_batch(batch_table(np.random.default_rng(2), np.arange(2), files['ds'].target_q))
