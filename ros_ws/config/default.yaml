@@ -28,6 +28,7 @@ experiment:
     train_max_size: 6400
     train_beta: 1.0
     train_seed: 0
+    train_runs: 3            # 3 runs (seeds 0, 1, 2) merged into one population (merged_runs)
     progress_every: 10000
 /**/ceps:
   ros__parameters:

@@ -29,6 +29,7 @@ experiment:
     train_max_size: 6400
     train_beta: 1.0
     train_seed: 0
+    train_runs: 1            # one XCSF run, as in the paper
     progress_every: 10000
 /**/ceps:
   ros__parameters:

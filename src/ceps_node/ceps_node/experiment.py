@@ -148,6 +148,7 @@ class Pipeline:
                                                            'population_file': str(path)})
                 progress, sub = self.drv.subscribe_json('/w0/xcsf_policy/progress')
                 check = st.follow(progress, lambda p: 'iteration' in p and (
+                    (f"run {p['run']}/{p['runs']}: " if p.get('runs', 1) > 1 else '') +
                     f"{p['iteration']}/{p['iterations']} iterations, {p['size']} classifiers, "
                     f"error {p['mean_error']:.4f}"))
                 try:

@@ -24,6 +24,7 @@ from qops_node.dataset import Dataset, save as save_dataset
 from tests.support import call_service, wait_for
 from xcsf_policy_node import population_file
 from xcsf_policy_node.config import XCSFConfig
+from xcsf_policy_node.merged_runs import merge
 from xcsf_policy_node.policy import XCSFPolicy, normalise_states
 from xcsf_policy_node.xcsf import XCSF
 
@@ -211,6 +212,24 @@ def test_inprocess_services_train_save_load(ros, files):
     assert cl.call('load').success
     info = cl.info()
     assert info['population']['iterations'] == 3000 and info['population']['micro'] <= 150
+
+
+def test_inprocess_train_merges_runs(ros, files):
+    """train_runs 2: seeds train_seed and train_seed + 1 learned and merged (merged_runs)."""
+    node = ros.policy_node(dataset_file=files['dataset'], train_iterations=2000,
+                           train_max_size=100, progress_every=1000, train_seed=4, train_runs=2)
+    cl = ros.add(Client(ros.ctx))
+    r = cl.call('train', idempotent=False)
+    assert r.success and json.loads(r.message)['runs'] == 2, r.message
+    assert wait_for(lambda: any(p.get('done') for p in cl.progress), 60), cl.progress
+    runs = sorted((p['run'], p['iteration']) for p in cl.progress if 'iteration' in p)
+    assert runs == [(1, 1000), (1, 2000), (2, 1000), (2, 2000)]
+    ds = files['ds']
+    ref = merge([XCSF(6, 6, node.model.config.replace(max_size=100)).fit(
+        normalise_states(ds.states), ds.actions, iterations=2000, rng=s) for s in (4, 5)])
+    np.testing.assert_array_equal(node.model.pop.view('W'), ref.pop.view('W'))
+    assert cl.info()['population']['size'] == ref.pop.size
+    assert node.set_parameters([Parameter('train_runs', value=0)])[0].successful is False
 
 
 def test_inprocess_missing_files(ros, files):

@@ -19,6 +19,8 @@ PARAMS: dict[str, Spec] = {
     'train_beta': Spec(_P.beta, 'XCSF learning rate beta of ~/train', 1e-6, 1.0),
     'train_epsilon0': Spec(_P.epsilon0, 'XCSF target error epsilon_0 of ~/train', 1e-9, 10.0),
     'train_seed': Spec(0, 'random seed of ~/train (same seed, same population)', 0, 2 ** 31 - 1),
+    'train_runs': Spec(1, 'independent XCSF runs of ~/train (seeds train_seed, train_seed + 1, '
+                       '...) merged into one population (1: the paper)', 1, 16),
     'progress_every': Spec(5000, 'iterations between progress reports of ~/train', 1, 10 ** 7),
 }
 

@@ -8,9 +8,10 @@ import time
 
 from std_msgs.msg import String
 
+from .merged_runs import fit_runs
 from .params import train_config
 from .policy import normalise_states
-from .xcsf import XCSF, Progress
+from .xcsf import Progress
 
 
 def start_training(node) -> dict:
@@ -33,31 +34,33 @@ def start_training(node) -> dict:
         node.get_logger().error(f"~/train: {e}")
         return {'error': str(e)}
     seed, every = int(node.p['train_seed']), int(node.p['progress_every'])
+    seeds = [seed + r for r in range(int(node.p['train_runs']))]
     node.training = {'iteration': 0, 'iterations': cfg.iterations, 'dataset': path}
-    node.train_thread = threading.Thread(target=_run, args=(node, X, Y, cfg, seed, every, path),
+    node.train_thread = threading.Thread(target=_run, args=(node, X, Y, cfg, seeds, every, path),
                                          daemon=True)
     node.train_thread.start()
     return {'started': True, 'dataset': path, 'samples': len(X), 'iterations': cfg.iterations,
-            'max_size': cfg.max_size, 'beta': cfg.beta, 'seed': seed}
+            'max_size': cfg.max_size, 'beta': cfg.beta, 'seed': seed, 'runs': len(seeds)}
 
 
 def _publish(node, d: dict) -> None:
     node.pub_progress.publish(String(data=json.dumps(d)))
 
 
-def _run(node, X, Y, cfg, seed, every, path) -> None:
+def _run(node, X, Y, cfg, seeds, every, path) -> None:
     t0 = time.perf_counter()
+    runs = len(seeds)
 
-    def report(p: Progress) -> None:
+    def report(r: int, p: Progress) -> None:
         d = {'iteration': p.iteration, 'iterations': cfg.iterations, 'size': p.size,
-             'micro': p.micro, 'mean_error': p.mean_error,
+             'micro': p.micro, 'mean_error': p.mean_error, 'run': r + 1, 'runs': runs,
              'elapsed_s': round(time.perf_counter() - t0, 3)}
         node.training = d
         _publish(node, d)
-        node.get_logger().info(f"train {p.iteration}/{cfg.iterations}: {p.size} classifiers "
-                               f"({p.micro} micro), error {p.mean_error:.5f}")
+        node.get_logger().info(f"train run {r + 1}/{runs} {p.iteration}/{cfg.iterations}: "
+                               f"{p.size} classifiers ({p.micro} micro), error {p.mean_error:.5f}")
     try:
-        model = XCSF(6, 6, cfg).fit(X, Y, rng=seed, callback=report, report_every=every)
+        model = fit_runs(X, Y, cfg, seeds, callback=report, report_every=every)
         node._install(model, f"training on {path}")
         _publish(node, {'done': True, 'train_s': round(time.perf_counter() - t0, 3),
                         **model.info()})
