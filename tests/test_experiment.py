@@ -3,10 +3,14 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
+from arm_sim_node.task import learning_targets, test_targets
 from ceps_node import report
 from ceps_node.experiment_config import load_config
+from qops_node.dataset import generate_demonstrations, load as load_demos
+from qops_node.params import settings_from
 
 TINY = """
 experiment:
@@ -15,6 +19,8 @@ experiment:
     workers: 2
     figure_targets: 4
     stage_timeout_s: 900.0
+    demo_noise_std: 0.2      # exploratory learning demonstrations, 2 executions per plan
+    demo_repeats: 2
 /**/arm_sim:
   ros__parameters:
     mode: lockstep
@@ -29,6 +35,7 @@ experiment:
     start_active: false
     train_iterations: 3000
     train_max_size: 300
+    train_runs: 2
     progress_every: 1000
 /**/ceps:
   ros__parameters:
@@ -44,6 +51,9 @@ def test_config_errors_are_clear(tmp_path):
     bad = tmp_path / 'bad.yaml'
     bad.write_text(TINY.replace('workers: 2', 'workers: 0'))
     with pytest.raises(ValueError, match='workers'):
+        load_config(bad)
+    bad.write_text(TINY.replace('demo_repeats: 2', 'demo_repeats: 0'))
+    with pytest.raises(ValueError, match='demo_repeats'):
         load_config(bad)
     bad.write_text(TINY.replace('figure_targets', 'figure_target'))
     with pytest.raises(ValueError, match='unknown experiment settings'):
@@ -73,6 +83,14 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
                  'ceps_curve.png'):
         assert (out / name).stat().st_size > 0
     assert 'stopped 6 nodes' in run.stderr
+    # the learning demonstrations at noise 0.2 x 2 repeats, the test set back at arm_sim's 0.02
+    settings = settings_from({'durations': [90, 150, 240]})
+    for which, targets, noise, repeats in (('learning', learning_targets(0), 0.2, 2),
+                                           ('test', test_targets(), 0.02, 1)):
+        (f,) = (out / 'cache').glob(f'demos_{which}-*.npz')
+        ref = generate_demonstrations(targets, seed=0, noise_std=noise, settings=settings,
+                                      horizon=600, repeats=repeats)
+        np.testing.assert_array_equal(load_demos(f).J, ref.J)
     # a rerun finds every stage in the cache and does no stage again
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]

@@ -121,18 +121,34 @@ class Pipeline:
 
     # -- stages
     def demonstrations(self, which: str) -> tuple[Path, demos.Dataset]:
+        """QOPS demonstrations of the learning or test targets, recorded through /w0. The
+        learning set may use its own noise and repeats (experiment.demo_noise_std,
+        demo_repeats); the test set is always one episode per target at arm_sim's noise."""
         q = self.cfg.node('qops')
-        key = self.cfg.key(f'demos_{which}', q, self.cfg.node('arm_sim').get('noise_std', 0.02),
-                           self.e.learning_seed, self.e.demo_seed)
+        sim_noise = float(self.cfg.node('arm_sim').get('noise_std', 0.02))
+        learning = which == 'learning'
+        noise = sim_noise if not learning or self.e.demo_noise_std is None \
+            else float(self.e.demo_noise_std)
+        repeats = self.e.demo_repeats if learning else 1
+        extra = () if (noise, repeats) == (sim_noise, 1) else (noise, repeats)  # old keys stay
+        key = self.cfg.key(f'demos_{which}', q, sim_noise, self.e.learning_seed,
+                           self.e.demo_seed, *extra)
         path = self.cache / f'{key}.npz'
         if not self.recall(path):
             with Stage(f'QOPS demonstrations ({which} targets)', self.launch) as st:
                 self.control('qops')
                 self.drv.set_parameters('/w0/qops', {
                     'target_set': which, 'learning_seed': self.e.learning_seed,
-                    'record_seed': self.e.demo_seed, 'dataset_file': str(path)})
-                info = self.drv.trigger('/w0/qops/record_demonstrations', self.timeout, st.check,
-                                        idempotent=False)
+                    'record_seed': self.e.demo_seed, 'record_repeats': repeats,
+                    'dataset_file': str(path)})
+                if noise != sim_noise:
+                    self.drv.set_parameters('/w0/arm_sim', {'noise_std': noise})
+                try:
+                    info = self.drv.trigger('/w0/qops/record_demonstrations', self.timeout,
+                                            st.check, idempotent=False)
+                finally:
+                    if noise != sim_noise:
+                        self.drv.set_parameters('/w0/arm_sim', {'noise_std': sim_noise})
                 wall = info.get('wall_s', st.elapsed)
                 self.remember(path, {f'qops_{which}_s': wall,
                                      f'qops_{which}_per_trajectory': wall / max(1, info.get('episodes', 1))})

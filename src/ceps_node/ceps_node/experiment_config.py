@@ -30,6 +30,11 @@ class ExperimentConfig:
     """Seed of the 100 learning targets."""
     demo_seed: int = 0
     """Noise seed of the QOPS demonstration episodes."""
+    demo_noise_std: float | None = None
+    """Noise (std) of the learning demonstrations' episodes; None: arm_sim's noise_std.
+    Above it (e.g. 0.2) the demonstrations explore off the nominal paths (DART-style)."""
+    demo_repeats: int = 1
+    """Executions of each learning target's plan (qops record_repeats)."""
     eval_seed: int = 7
     """Noise seed of the evaluation episodes of the XCSF policies (test targets)."""
     run_ceps: bool = True
@@ -46,6 +51,10 @@ class ExperimentConfig:
             raise ValueError(f"experiment.workers must be in [1, 16], got {self.workers}")
         if not 0 <= self.figure_targets <= 121:
             raise ValueError(f"experiment.figure_targets must be in [0, 121], got {self.figure_targets}")
+        if self.demo_noise_std is not None and not 0.0 <= float(self.demo_noise_std) <= 1.0:
+            raise ValueError(f"experiment.demo_noise_std must be in [0, 1], got {self.demo_noise_std}")
+        if not 1 <= self.demo_repeats <= 100:
+            raise ValueError(f"experiment.demo_repeats must be in [1, 100], got {self.demo_repeats}")
         if self.stage_timeout_s <= 0:
             raise ValueError("experiment.stage_timeout_s must be > 0")
 
