@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from arm_sim_node.task import learning_targets, test_targets
+from arm_sim_node import task
 from ceps_node import report
 from ceps_node.experiment_config import load_config
 from qops_node.dataset import generate_demonstrations, load as load_demos
@@ -85,8 +85,8 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     assert 'stopped 6 nodes' in run.stderr
     # the learning demonstrations at noise 0.2 x 2 repeats, the test set back at arm_sim's 0.02
     settings = settings_from({'durations': [90, 150, 240]})
-    for which, targets, noise, repeats in (('learning', learning_targets(0), 0.2, 2),
-                                           ('test', test_targets(), 0.02, 1)):
+    for which, targets, noise, repeats in (('learning', task.learning_targets(0), 0.2, 2),
+                                           ('test', task.test_targets(), 0.02, 1)):
         (f,) = (out / 'cache').glob(f'demos_{which}-*.npz')
         ref = generate_demonstrations(targets, seed=0, noise_std=noise, settings=settings,
                                       horizon=600, repeats=repeats)
