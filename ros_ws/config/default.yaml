@@ -21,6 +21,7 @@ experiment:
   ros__parameters:
     horizon: 1000
     record_timeout_s: 1800.0
+    aim_radius: 0.0          # plans aim at the target's centre (planner default 0.004 m)
 /**/xcsf_policy:
   ros__parameters:
     start_active: false
