@@ -39,8 +39,9 @@ def _drive_one_episode(ros, sim, qops, mode, attempts=1):
     assert ros.until(lambda: stats()['start_plan_ready'], 10.0)
     for _ in range(attempts):
         n = len(cl.episodes)
-        r = cl.call('reset')
-        assert r.success, r.message
+        answers = []   # the sim may get the latched goal a moment after qops: "no goal" then
+        assert ros.until(lambda: answers.append(cl.call('reset')) or answers[-1].success,
+                         10.0), answers[-1].message
         assert ros.until(lambda: len(cl.episodes) > n, 30.0), qops.output() + sim.output()
         if cl.episodes[-1]['reached']:
             break
