@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from ceps_node.driver import first_answer
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -69,30 +71,16 @@ def wait_for(predicate, timeout: float = 10.0, period: float = 0.02, spin=None) 
     return bool(predicate())
 
 
-RESEND_S = 3.0
-"""Seconds before a test's unanswered service request is sent again (then doubling)."""
-
-
 def call_service(cli, req=None, timeout: float = 20.0, spin=None, ready_timeout: float = 20.0,
                  idempotent: bool = True):
-    """Call a service from a test and return the response. An idempotent request is sent
-    again after RESEND_S, 2 RESEND_S, ... while no answer came: right after discovery Fast
-    DDS can drop a response (ros2/rmw_fastrtps#842), and one lost answer must not fail a
-    test (a job that must not start twice: idempotent=False). `spin(period)` spins the
-    caller's executor (None: an executor spins in another thread)."""
-    name = cli.srv_name
-    assert cli.wait_for_service(timeout_sec=ready_timeout), f"{name} not available"
+    """Call a service from a test and return the response, by the experiment driver's rule
+    (ceps_node.driver.first_answer): an idempotent request that gets no answer is sent
+    again, since right after discovery Fast DDS can drop a response (ros2/rmw_fastrtps#842)
+    and one lost answer must not fail a test (a job that must not start twice:
+    idempotent=False). `spin(period)` spins the caller's executor (None: an executor spins
+    in another thread)."""
+    assert cli.wait_for_service(timeout_sec=ready_timeout), f"{cli.srv_name} not available"
     req = req if req is not None else cli.srv_type.Request()
-    futures = [cli.call_async(req)]
-    end, wait = time.monotonic() + timeout, RESEND_S if idempotent else timeout
-    try:
-        while not wait_for(lambda: any(f.done() for f in futures),
-                           min(wait, max(0.0, end - time.monotonic())),
-                           period=0.02 if spin else 0.002, spin=spin):
-            assert time.monotonic() < end, f"{name}: no answer in {timeout} s"
-            futures.append(cli.call_async(req))
-            wait *= 2
-    finally:
-        for f in futures:
-            cli.remove_pending_request(f)
-    return next(f for f in futures if f.done()).result()
+    return first_answer(cli, req, timeout, idempotent,
+                        lambda done, t: wait_for(done, t, period=0.02 if spin else 0.002,
+                                                 spin=spin)).result()

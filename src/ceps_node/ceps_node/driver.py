@@ -101,24 +101,15 @@ class SystemDriver:
         wait_for_service); the first answer wins. Others are sent once, after a longer settle."""
         cli = self.wait_for_service(srv_type, name, min(timeout, 30.0), check,
                                     SETTLE_S if idempotent else SETTLE_ONCE_S)
-        futures = [cli.call_async(request)]
-        end = time.monotonic() + timeout
-        wait = RESEND_S if idempotent else timeout
-        try:
-            while not self.spin_until(lambda: any(f.done() for f in futures),
-                                      min(wait, end - time.monotonic()), '', check=check, quiet=True):
-                if time.monotonic() >= end:
-                    raise DriverError(f"timed out after {timeout:.0f} s waiting for the answer of {name}")
-                self.resends += 1
-                futures.append(cli.call_async(request))
-                wait *= 2
-        finally:
-            for f in futures:   # the late answers of the others are dropped
-                cli.remove_pending_request(f)
-        fut = next(f for f in futures if f.done())
+        fut = first_answer(cli, request, timeout, idempotent,
+                           lambda done, t: self.spin_until(done, t, '', check=check, quiet=True),
+                           on_resend=self._count_resend)
         if fut.exception() is not None:
             raise DriverError(f"{name} failed: {fut.exception()}")
         return fut.result()
+
+    def _count_resend(self) -> None:
+        self.resends += 1
 
     # -- standard services
     def trigger(self, name: str, timeout: float = 60.0, check=None, idempotent: bool = True) -> dict:
@@ -200,6 +191,32 @@ class SystemDriver:
                 self.node.destroy_subscription(sub_s)
         table = np.stack([got[int(i)] for i in ids])
         return table, {i: np.stack(r) for i, r in recorded.items() if r}
+
+
+def first_answer(cli, request, timeout: float, idempotent: bool, wait, on_resend=None):
+    """Send `request` on client `cli`; returns the future answered first. An
+    idempotent request with no answer is sent again after RESEND_S, then after twice as
+    long, ... (a response can be lost right after discovery: SystemDriver.wait_for_service);
+    the late answers of the others are dropped. wait(done, seconds) -> bool spins the
+    client's executor until done() or the time is up; on_resend() is called before each
+    resend. DriverError after `timeout` s."""
+    futures = [cli.call_async(request)]
+    end = time.monotonic() + timeout
+    step = RESEND_S if idempotent else timeout
+    try:
+        while not wait(lambda: any(f.done() for f in futures),
+                       max(0.0, min(step, end - time.monotonic()))):
+            if time.monotonic() >= end:
+                raise DriverError(f"timed out after {timeout:.0f} s waiting for the answer of "
+                                  f"{cli.srv_name}")
+            if on_resend is not None:
+                on_resend()
+            futures.append(cli.call_async(request))
+            step *= 2
+    finally:
+        for f in futures:
+            cli.remove_pending_request(f)
+    return next(f for f in futures if f.done())
 
 
 def _json_or_text(text: str) -> dict:
