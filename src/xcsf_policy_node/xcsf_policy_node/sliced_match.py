@@ -20,6 +20,7 @@ bit-identical to a per-state loop.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ from numba import njit, prange
 from threadpoolctl import ThreadpoolController
 
 from .batch_predict import add_prediction, form_coefficients
+from .prefetch import prefetch
 
 PAD = 16
 """Coefficients per candidate (15 for 4 free inputs, zero-padded)."""
@@ -37,6 +39,8 @@ ROWS = 32
 """States per matrix product in pass 1 (D2 block of ROWS x candidates stays in cache)."""
 SEGMENT = 1024
 """States per pass-2 task at most (a variant's states, split for parallelism)."""
+PREFETCH = 8
+"""Pass 2 prefetches the weight block of the classifier this many places ahead."""
 
 
 @dataclass(frozen=True)
@@ -136,6 +140,8 @@ def _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, 
     cap = hits.shape[1]
     P = np.empty((min(ROWS, b - a), PAD))
     spill = np.empty(C, np.int64)
+    words = np.zeros((C + 7) // 8, np.uint64)
+    mask = words.view(np.uint8)         # d^2 < 1 as bytes: a loop without branches (SIMD)
     for r0 in range(a, b, ROWS):
         r1 = min(r0 + ROWS, b)
         for r in range(r0, r1):
@@ -143,9 +149,16 @@ def _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, 
         D2 = np.dot(P[:r1 - r0], cT)
         for r in range(r0, r1):
             s = order[r]
-            nh = 0
+            d2 = D2[r - r0]
             for i in range(C):
-                if D2[r - r0, i] < 1.0:
+                mask[i] = d2[i] < 1.0
+            nh = 0
+            for w in range(len(words)):     # matches are rare: 8 candidates per test
+                if words[w] == 0:
+                    continue
+                for i in range(8 * w, 8 * w + 8):
+                    if not mask[i]:
+                        continue
                     if nh < cap:
                         hits[s, nh] = c0 + i
                     else:
@@ -172,16 +185,25 @@ def _pass1(Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits,
 @njit(cache=True, nogil=True)
 def _predict_segment(states, X, k, hits, nhit, cand, fit, Wtab, x0, out, covered, first):
     """Eq. (2) for `states` (all with weight row Wtab[k], none spilled): their matched
-    classifiers visited in ascending order (counting sort into `first` (C + 1,) scratch)."""
+    classifiers visited in ascending order (counting sort into `first` (C + 1,) scratch),
+    the weight block PREFETCH classifiers ahead requested early (the blocks are scattered
+    over the row: without it each waits for memory in turn)."""
     m, C = out.shape[1], len(first) - 1
+    stride = (X.shape[1] + 1) * m
     first[:] = 0
     n = 0
     for s in states:
         for h in range(nhit[s]):
             first[cand[hits[s, h]] + 1] += 1
         n += nhit[s]
+    used = np.empty(C, np.int64)        # the classifiers with owners, ascending
+    nu = 0
     for c in range(C):
+        if first[c + 1] > 0:
+            used[nu] = c
+            nu += 1
         first[c + 1] += first[c]
+    start = first[:C].copy()
     owner = np.empty(n, np.int64)
     for s in states:       # states in order: a classifier's owners keep the state order
         for h in range(nhit[s]):
@@ -191,13 +213,17 @@ def _predict_segment(states, X, k, hits, nhit, cand, fit, Wtab, x0, out, covered
     for s in states:
         for o in range(m):
             out[s, o] = 0.0
-    lo = 0
-    for c in range(C):     # after the fill, first[c] is the end of classifier c's owners
-        hi = first[c]
+    row = Wtab[k]
+    for u in range(nu):    # after the fill, first[c] is the end of classifier c's owners
+        if u + PREFETCH < nu:
+            base = used[u + PREFETCH] * stride
+            for j in range(base, base + stride, 8):
+                prefetch(row, j)
+            prefetch(row, base + stride - 1)
+        c = used[u]
         f = fit[c]
-        for p in range(lo, hi):
+        for p in range(start[c], first[c]):
             add_prediction(out, owner[p], X, Wtab, k, c, f, x0)
-        lo = hi
     for s in states:       # the fitness sum in the same (ascending) order as the weights
         tot = 0.0
         for h in range(nhit[s]):
@@ -246,6 +272,17 @@ def _serial(Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits
 
 
 _CONTROLLER: list = []
+_WORK = threading.local()
+
+
+def _hits_buffer(B: int, cap: int) -> np.ndarray:
+    """(B, cap) int32 scratch for pass 1's matches, kept per thread and grown as needed: a
+    fresh one costs a page fault per state (a row of 512 entries is about a page)."""
+    buf = getattr(_WORK, 'hits', None)
+    if buf is None or buf.shape[0] < B or buf.shape[1] != cap:
+        buf = np.empty((B, cap), np.int32)
+        _WORK.hits = buf
+    return buf[:B]
 
 
 def _one_blas_thread():
@@ -267,7 +304,7 @@ def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.
     group = np.ascontiguousarray(group, np.int64)
     order = np.argsort(group, kind='stable')
     gstart = np.searchsorted(group[order], np.arange(len(table.off)))
-    hits = np.empty((B, max(hit_cap, 1)), np.int64)
+    hits = _hits_buffer(B, max(hit_cap, 1))
     nhit = np.zeros(B, np.int64)
     out, covered = np.zeros((B, n_out)), np.zeros(B, np.bool_)
     args = (Phi, order, gstart, table.off, table.cand, table.coef, X, variant, fit, Wtab, x0,
