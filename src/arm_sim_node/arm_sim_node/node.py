@@ -28,6 +28,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from .batch_endpoint import BatchEndpoint
+from .dds import use_project_profile
 from .params import PARAMS, declare_all, validate
 from .realtime import RealtimeLoop
 from .sim_core import EpisodeConfig, LatencyStats, SingleArm, validate_command
@@ -245,6 +246,7 @@ class ArmSim(Node):
 
 def main(args=None) -> None:
     sys.setswitchinterval(5e-4)   # GIL hand-over to the real-time thread within 0.5 ms
+    use_project_profile()   # before rclpy.init: Fast DDS reads it at the first participant
     rclpy.init(args=args)
     node = None
     try:

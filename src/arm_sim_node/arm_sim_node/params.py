@@ -31,10 +31,12 @@ PARAMS: dict[str, Spec] = {
     'rt_priority': Spec(20, 'real-time mode: SCHED_FIFO priority of the stepping thread '
                         '(1-99; 0 = normal scheduling; falls back to normal if not permitted)',
                         0, 99),
-    'batch_message_rows': Spec(4096, 'batch mode: a states or result table of more rows goes '
-                               'out as several messages of at most this many rows (Fast DDS '
-                               'moves a message under its 512 KB shared-memory segment ~5x '
-                               'faster than a bigger one)', 1, 1_000_000),
+    'batch_message_rows': Spec(16384, 'batch mode: a states or result table of more rows goes '
+                               'out as several messages of at most this many rows (with the '
+                               "project's Fast DDS profile, arm_sim_node.dds, one message of "
+                               '12,221 rows is faster than several; with a 512 KiB '
+                               'shared-memory segment, the Fast DDS default, use 4096)',
+                               1, 1_000_000),
     'batch_resend_s': Spec(2.0, 'batch mode: a batch without commands for this long [s] sends '
                            'its states again (a message lost before discovery completed); '
                            '0 = never', 0.0, 3600.0),

@@ -19,6 +19,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
+from arm_sim_node.dds import use_project_profile
 
 
 class DriverError(RuntimeError):
@@ -37,6 +38,7 @@ class SystemDriver:
 
     def __init__(self, name: str = 'experiment_driver'):
         if not rclpy.ok():
+            use_project_profile()
             rclpy.init()
         self.node = rclpy.create_node(name)
         self.executor = SingleThreadedExecutor()

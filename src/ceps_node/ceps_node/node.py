@@ -22,6 +22,8 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from arm_sim_node.dds import use_project_profile
+
 from .params import PARAMS, checkpoint_path, declare_all, search_config, validate, worker_list
 from .policies import load_population, save_population
 from .search import (Cancelled, check_checkpoint, run_search, summary, target_set,
@@ -166,6 +168,7 @@ class CepsNode(Node):
 
 def main(args=None) -> None:
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1`: thread stacks
+    use_project_profile()   # before rclpy.init: Fast DDS reads it at the first participant
     rclpy.init(args=args)
     node = None
     try:

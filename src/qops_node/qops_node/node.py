@@ -29,6 +29,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
+from arm_sim_node.dds import use_project_profile
 from arm_sim_node.plant import forward_kinematics, start_state
 from arm_sim_node.task import TargetSet
 
@@ -420,6 +421,7 @@ class Qops(Node):
 
 
 def main(args=None) -> None:
+    use_project_profile()   # before rclpy.init: Fast DDS reads it at the first participant
     rclpy.init(args=args)
     node = None
     try:

@@ -24,6 +24,7 @@ from std_msgs.msg import Float64MultiArray, Int64, String
 from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
+from arm_sim_node.dds import use_project_profile
 from arm_sim_node.generation import Generation
 from arm_sim_node.task import targets_from_xy
 
@@ -253,6 +254,7 @@ class XCSFPolicyNode(Node):
 
 
 def main(args=None) -> None:
+    use_project_profile()   # before rclpy.init: Fast DDS reads it at the first participant
     rclpy.init(args=args)
     node = None
     try:
