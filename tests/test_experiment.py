@@ -95,3 +95,6 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert again.stdout.count('cached:') == 6 and ' ...' not in again.stdout
+    assert 'experiment_wall_note' not in rep['timings_extra_s']      # the first run computed all
+    note = json.loads((out / 'report.json').read_text())['timings_extra_s']['experiment_wall_note']
+    assert note.startswith('this run only; 6 stages came from the cache')

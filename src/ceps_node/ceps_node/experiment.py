@@ -81,6 +81,7 @@ class Pipeline:
         self.cache.mkdir(parents=True, exist_ok=True)
         self.timeout = self.e.stage_timeout_s
         self.timings: dict[str, float] = {}
+        self.cached: list[str] = []       # stage outputs recalled from the cache
         self._status_asked = -np.inf     # monotonic time of the last ~/status call
         self.test = test_targets()
         self.learning = learning_targets(self.e.learning_seed)
@@ -96,6 +97,7 @@ class Pipeline:
         if not (output.exists() and side.exists()):
             return False
         self.timings.update(json.loads(side.read_text()))
+        self.cached.append(output.name)
         print(f"[experiment] cached: {output.name}", flush=True)
         return True
 
@@ -272,6 +274,16 @@ def trajectories(ds: demos.Dataset, ids) -> list[dict]:
     return out
 
 
+def wall_timings(wall: float, cached: list[str]) -> dict:
+    """experiment_wall [s] of this run; with cached stages, which ones (the stage times
+    of the report are those of the runs that computed them)."""
+    if not cached:
+        return {'experiment_wall': wall}
+    return {'experiment_wall': wall,
+            'experiment_wall_note': f"this run only; {len(cached)} stages came from the "
+                                    f"cache: {', '.join(cached)}"}
+
+
 def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Path:
     """Run every stage (cached ones are skipped); returns results/<name>/report.json."""
     out = (results_dir or workspace_root() / 'results') / cfg.experiment.name
@@ -307,7 +319,7 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
             'xcsf_test': [{'xy': xcsf['traj'][i].tolist(), 'target': p.test.xy[i].tolist(),
                            'reached': bool(xcsf['reached'][i])} for i in ids if i in xcsf['traj']]},
             'ceps_history': history,
-            'timings_extra_s': {**p.timings, 'experiment_wall': time.monotonic() - t_start}})
+            'timings_extra_s': {**p.timings, **wall_timings(time.monotonic() - t_start, p.cached)}})
     path = report.write_report(rep, out)
     figures.draw_all(rep, out)
     print((out / 'table1.md').read_text())

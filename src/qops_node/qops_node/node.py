@@ -256,8 +256,10 @@ class Qops(Node):
             self.get_logger().error(f"batch planning failed: {e!r}")
 
     def on_batch_states(self, msg: Float64MultiArray) -> None:
+        if not self.active:     # another controller's batch (CEPS: 0.8 MB a step): skip
+            return
         tab = self._table(msg, bp.STATE_FIELDS, 'arm/batch/states')
-        if tab is None or not self.active or len(tab) == 0:
+        if tab is None or len(tab) == 0:
             return
         with self.batch_lock:
             unknown = self.batch.unknown(tab[:, 0].astype(np.int64))

@@ -152,13 +152,15 @@ class XCSFPolicyNode(Node):
 
     # ------------------------------------------------------------ batch mode
     def on_batch_states(self, msg: Float64MultiArray) -> None:
+        if not self.active:     # another controller's batch (QOPS demonstrations): skip
+            return
         try:
             tab = bp.from_msg(msg, bp.STATE_FIELDS)
         except ValueError as e:
             self.count['rejected_batches'] += 1
             self.get_logger().error(f"arm/batch/states rejected: {e}", throttle_duration_sec=1.0)
             return
-        if not self.active or len(tab) == 0:
+        if len(tab) == 0:
             return
         with self.lock:
             policy = self.policy
