@@ -91,6 +91,11 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
         ref = generate_demonstrations(targets, seed=0, noise_std=noise, settings=settings,
                                       horizon=600, repeats=repeats)
         np.testing.assert_array_equal(load_demos(f).J, ref.J)
+    # the figures' trajectories: at most one state per step of their episodes
+    for f in (out / 'cache').glob('eval_*.npz'):
+        z = np.load(f)
+        assert len(z['traj_ids']) > 0
+        assert all(0 < len(z[f'traj_{i}']) <= int(z['steps'][i]) for i in z['traj_ids']), f.name
     # a rerun finds every stage in the cache and does no stage again
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]

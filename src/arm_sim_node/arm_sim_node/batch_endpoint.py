@@ -39,7 +39,9 @@ class BatchEndpoint:
         self.last: dict | None = None
         self.t0 = self.t_progress = 0.0
         self.backoff = 1.0   # the next resend waits backoff x batch_resend_s
-        self.pub_states = node.create_publisher(Float64MultiArray, 'arm/batch/states', 10)
+        # depth 100: a passive recorder (the experiment's figure trajectories) that falls
+        # behind the lock-step loop gets the states again instead of losing them
+        self.pub_states = node.create_publisher(Float64MultiArray, 'arm/batch/states', 100)
         self.pub_result = node.create_publisher(Float64MultiArray, 'arm/batch/result', 10)
         node.create_subscription(Float64MultiArray, 'arm/batch/request', self.on_request, 10)
         node.create_subscription(Float64MultiArray, 'arm/batch/muscle_activation',

@@ -31,6 +31,10 @@ SETTLE_ONCE_S = 1.0  # ... before a request that is sent only once
 RESEND_S = 3.0  # s before an unanswered idempotent request is sent again (then doubling)
 RELIABLE = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
                       durability=QoSDurabilityPolicy.VOLATILE)
+RECORD = QoSProfile(depth=4096, reliability=QoSReliabilityPolicy.RELIABLE,
+                    durability=QoSDurabilityPolicy.VOLATILE)
+"""For recording every states message of a batch: the sim publishes one per step, faster
+than the driver's Python callback may take them, and a depth of 10 lost some."""
 
 
 class SystemDriver:
@@ -152,7 +156,9 @@ class SystemDriver:
                   timeout: float = 600.0, check=None) -> tuple[np.ndarray, dict]:
         """Play episodes toward q_targets (B, 2) on the worker at `namespace` with whatever
         controller is active there; returns (result table (B, 5) in request order,
-        {episode id: (steps+1, 8) state rows} of the episode ids listed in `record`)."""
+        {episode id: (<= steps, 8) state rows, one per step t in increasing order} of the
+        episode ids listed in `record`; a states message resent by the sim is kept once, and
+        under load a few may be missing: the results come from the result table)."""
         ns = namespace.rstrip('/')
         ids = np.arange(len(q_targets)) if episode_ids is None else np.asarray(episode_ids)
         req = np.column_stack([ids, np.full(len(ids), seed), np.asarray(q_targets, float)])
@@ -171,11 +177,13 @@ class SystemDriver:
         pub = self.node.create_publisher(Float64MultiArray, f"{ns}/arm/batch/request", RELIABLE)
         sub_r = self.node.create_subscription(Float64MultiArray, f"{ns}/arm/batch/result", on_result, RELIABLE)
         sub_s = self.node.create_subscription(Float64MultiArray, f"{ns}/arm/batch/states", on_states,
-                                              RELIABLE) if rec_ids else None
+                                              RECORD) if rec_ids else None
         try:
-            self.spin_until(lambda: pub.get_subscription_count() > 0, 30.0,
-                            f"the simulator on {ns}/arm/batch/request", check=check)
-            self.executor.spin_once(timeout_sec=0.2)  # let the result/state subscriptions match
+            subs = [sub for sub in (sub_r, sub_s) if sub is not None]
+            self.spin_until(lambda: pub.get_subscription_count() > 0 and all(
+                sub.get_publisher_count() > 0 for sub in subs), 30.0,
+                f"the simulator on {ns}/arm/batch/request", check=check)
+            self.executor.spin_once(timeout_sec=0.2)  # the sim's side of the match, too
             pub.publish(bp.to_msg(Float64MultiArray, req))
             want = set(int(i) for i in ids)
             got: dict[int, np.ndarray] = {}
@@ -192,7 +200,7 @@ class SystemDriver:
             if sub_s is not None:
                 self.node.destroy_subscription(sub_s)
         table = np.stack([got[int(i)] for i in ids])
-        return table, {i: np.stack(r) for i, r in recorded.items() if r}
+        return table, {i: _one_row_per_step(r) for i, r in recorded.items() if r}
 
 
 def first_answer(cli, request, timeout: float, idempotent: bool, wait, on_resend=None):
@@ -236,3 +244,10 @@ def _param_value(v):
                                                  for x in v) and any(isinstance(x, float) for x in v):
         return [float(x) for x in v]
     return v
+
+
+def _one_row_per_step(rows: list[np.ndarray]) -> np.ndarray:
+    """State rows of one episode (STATE_FIELDS), the first of each step t, sorted by t."""
+    r = np.stack(rows)
+    _, first = np.unique(r[:, 1], return_index=True)
+    return r[first]
