@@ -1,5 +1,6 @@
 """The project's Fast DDS profile: a valid profile file, selected only when the user has
 not configured Fast DDS (arm_sim_node.dds)."""
+import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -44,7 +45,7 @@ def test_rclpy_starts_with_the_profile(tmp_path):
             "assert use_project_profile(); rclpy.init(); n = rclpy.create_node('dds_check'); "
             "print('ok', os.environ['FASTRTPS_DEFAULT_PROFILES_FILE']); n.destroy_node(); "
             "rclpy.shutdown()")
-    env = {k: v for k, v in __import__('os').environ.items() if k not in dds.USER_KEYS}
+    env = {k: v for k, v in os.environ.items() if k not in dds.USER_KEYS}
     out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
                          timeout=60, cwd=tmp_path)
     assert out.returncode == 0, out.stderr

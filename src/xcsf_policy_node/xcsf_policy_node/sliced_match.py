@@ -203,7 +203,6 @@ def _predict_segment(states, X, k, hits, nhit, cand, fit, Wtab, x0, out, covered
             used[nu] = c
             nu += 1
         first[c + 1] += first[c]
-    start = first[:C].copy()
     owner = np.empty(n, np.int64)
     for s in states:       # states in order: a classifier's owners keep the state order
         for h in range(nhit[s]):
@@ -214,6 +213,7 @@ def _predict_segment(states, X, k, hits, nhit, cand, fit, Wtab, x0, out, covered
         for o in range(m):
             out[s, o] = 0.0
     row = Wtab[k]
+    lo = 0
     for u in range(nu):    # after the fill, first[c] is the end of classifier c's owners
         if u + PREFETCH < nu:
             base = used[u + PREFETCH] * stride
@@ -222,8 +222,10 @@ def _predict_segment(states, X, k, hits, nhit, cand, fit, Wtab, x0, out, covered
             prefetch(row, base + stride - 1)
         c = used[u]
         f = fit[c]
-        for p in range(start[c], first[c]):
+        hi = first[c]
+        for p in range(lo, hi):
             add_prediction(out, owner[p], X, Wtab, k, c, f, x0)
+        lo = hi
     for s in states:       # the fitness sum in the same (ascending) order as the weights
         tot = 0.0
         for h in range(nhit[s]):
