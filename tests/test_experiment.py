@@ -18,6 +18,7 @@ experiment:
     name: tiny
     workers: 2
     figure_targets: 4
+    eval_repeats: 2          # two noise draws of every evaluation episode
     stage_timeout_s: 900.0
     demo_noise_std: 0.2      # exploratory learning demonstrations, 2 executions per plan
     demo_repeats: 2
@@ -78,6 +79,11 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     for row in ('qops', 'xcsf', 'ceps'):
         assert len(rep['per_target'][row]) == 121
     assert len(rep['ceps_history']) == 2
+    na = rep['noise_averaged']                     # draw 1 of 2 is Table 1's evaluation
+    for row in ('xcsf', 'ceps'):
+        assert na[row]['draws'] == 2
+        assert na[row]['full']['per_draw'][0] == pytest.approx(rep['table1'][row]['full']['mean'])
+    assert 'diff_vs_xcsf' in na['ceps']['full'] and 'noise draws' in (out / 'table1.md').read_text()
     assert all(rep['timings_s'][k] is not None and rep['timings_s'][k] > 0 for k in rep['timings_s'])
     for name in ('table1.md', 'fig4_workspace.png', 'fig5_trajectories.png', 'fig6_performance.png',
                  'ceps_curve.png'):
@@ -95,7 +101,8 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     for f in (out / 'cache').glob('eval_*.npz'):
         z = np.load(f)
         assert len(z['traj_ids']) > 0
-        assert all(0 < len(z[f'traj_{i}']) <= int(z['steps'][i]) for i in z['traj_ids']), f.name
+        steps = z['steps'][0]                                        # draw 0's episodes
+        assert all(0 < len(z[f'traj_{i}']) <= int(steps[i]) for i in z['traj_ids']), f.name
     # a rerun finds every stage in the cache and does no stage again
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]

@@ -183,29 +183,34 @@ class Pipeline:
         return path
 
     def evaluate(self, label: str, population: Path) -> dict:
-        """The XCSF policy of `population` on the 121 test targets through /w0's topics."""
+        """The XCSF policy of `population` on the test targets through /w0's topics, on
+        eval_repeats noise draws (episode id k n + j: draw k of target j; draw 0 has the
+        ids 0..n-1 of a single evaluation). 'J', 'reached' (n,): draw 0; 'J_draws',
+        'reached_draws' (K, n); 'traj': draw 0's recorded figure trajectories."""
+        K, n = self.e.eval_repeats, len(self.test)
         key = self.cfg.key(f'eval_{label}', str(population.relative_to(self.cache)), self.e.eval_seed,
                            self.figure_ids(),
-                           self.cfg.node('arm_sim').get('noise_std', 0.02))
+                           self.cfg.node('arm_sim').get('noise_std', 0.02), K)
         path = self.cache / f'{key}.npz'
         if not self.recall(path):
-            with Stage(f'{label} policy on the test targets', self.launch) as st:
+            with Stage(f'{label} policy on the test targets ({K} noise draws)', self.launch) as st:
                 self.drv.set_parameters('/w0/xcsf_policy', {'population_file': str(population),
                                                            'use_generation': False})
                 self.drv.trigger('/w0/xcsf_policy/load', 120.0, st.check)
                 self.control('xcsf_policy')
                 t0 = time.perf_counter()
-                table, rec = self.drv.run_batch('/w0', self.test.q, self.e.eval_seed,
-                                                record=self.figure_ids(), timeout=self.timeout,
-                                                check=st.check)
+                table, rec = self.drv.run_batch('/w0', np.tile(self.test.q, (K, 1)),
+                                                self.e.eval_seed, record=self.figure_ids(),
+                                                timeout=self.timeout, check=st.check)
                 wall = time.perf_counter() - t0
                 xy = {int(i): forward_kinematics(r[:, 4:6]) for i, r in rec.items()}
-                np.savez(path, J=table[:, 1], reached=table[:, 2] > 0.5, steps=table[:, 3],
-                         wall_s=wall, traj_ids=np.array(sorted(xy)),
-                         **{f'traj_{i}': v for i, v in xy.items()})
-                self.remember(path, {f'{label}_per_trajectory': wall / len(self.test)})
+                np.savez(path, J=table[:, 1].reshape(K, n), reached=table[:, 2].reshape(K, n) > 0.5,
+                         steps=table[:, 3].reshape(K, n), wall_s=wall,
+                         traj_ids=np.array(sorted(xy)), **{f'traj_{i}': v for i, v in xy.items()})
+                self.remember(path, {f'{label}_per_trajectory': wall / (K * n)})
         z = np.load(path)
-        return {'J': z['J'], 'reached': z['reached'],
+        J, reached = np.atleast_2d(z['J']), np.atleast_2d(z['reached'])
+        return {'J': J[0], 'reached': reached[0], 'J_draws': J, 'reached_draws': reached,
                 'traj': {int(i): z[f'traj_{i}'] for i in z['traj_ids']}}
 
     def run_ceps(self, population: Path) -> tuple[Path, list]:
@@ -319,6 +324,9 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
             'xcsf_test': [{'xy': xcsf['traj'][i].tolist(), 'target': p.test.xy[i].tolist(),
                            'reached': bool(xcsf['reached'][i])} for i in ids if i in xcsf['traj']]},
             'ceps_history': history,
+            'noise_averaged': report.noise_averaged(
+                {row: {'J': per_target[row]['J_draws'], 'reached': per_target[row]['reached_draws']}
+                 for row in ('xcsf', 'ceps') if row in per_target}, reduced_indices(p.test)),
             'timings_extra_s': {**p.timings, **wall_timings(time.monotonic() - t_start, p.cached)}})
     path = report.write_report(rep, out)
     figures.draw_all(rep, out)

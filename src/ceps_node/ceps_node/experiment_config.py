@@ -37,6 +37,9 @@ class ExperimentConfig:
     """Executions of each learning target's plan (qops record_repeats)."""
     eval_seed: int = 7
     """Noise seed of the evaluation episodes of the XCSF policies (test targets)."""
+    eval_repeats: int = 10
+    """Noise draws of every evaluation episode: Table 1 is the first (one episode per
+    target, as the paper); report.json's noise_averaged holds the mean over all of them."""
     run_ceps: bool = True
     """Run the CEPS stage (False: stop after the XCSF policy's evaluation)."""
     figure_targets: int = 12
@@ -55,6 +58,8 @@ class ExperimentConfig:
             raise ValueError(f"experiment.demo_noise_std must be in [0, 1], got {self.demo_noise_std}")
         if not 1 <= self.demo_repeats <= 100:
             raise ValueError(f"experiment.demo_repeats must be in [1, 100], got {self.demo_repeats}")
+        if not 1 <= self.eval_repeats <= 100:
+            raise ValueError(f"experiment.eval_repeats must be in [1, 100], got {self.eval_repeats}")
         if self.stage_timeout_s <= 0:
             raise ValueError("experiment.stage_timeout_s must be > 0")
 

@@ -2,7 +2,9 @@
 
 ROS-free. `build_report` assembles the report from per-target results of the 121 test
 targets; `validate_report` checks the schema (raises ValueError naming the first problem);
-`table1_markdown` renders our Table 1 beside the paper's.
+`table1_markdown` renders our Table 1 beside the paper's. `noise_averaged` summarises the
+policies over several noise draws of every test episode (one draw, the paper's protocol,
+moves a full-set mean by about +-0.4 J: more than a small CEPS gain).
 """
 from __future__ import annotations
 
@@ -73,6 +75,39 @@ def build_report(config: dict, targets: dict, per_target: dict, timings: dict,
     return report
 
 
+def noise_averaged(repeats: dict, reduced: list[int], baseline: str = 'xcsf') -> dict:
+    """Policies over K noise draws of each test episode.
+
+    repeats: row -> {'J': (K, n), 'reached': (K, n)}, draw k of every row on the same
+    episode noise. Per row and set: 'mean' (over draws and targets), 'se' (standard error
+    over the K draws' means), 'per_draw' (K,) and 'reached'; per other row and set,
+    'diff_vs_<baseline>': the paired difference of the draws' means, mean and se."""
+    red = [int(i) for i in reduced]
+    out: dict = {}
+    draws = {}
+    for row, res in repeats.items():
+        J, reached = np.atleast_2d(np.asarray(res['J'], float)), np.atleast_2d(res['reached'])
+        K = J.shape[0]
+        out[row] = {}
+        for name, cols in (('full', slice(None)), ('reduced', red)):
+            m = J[:, cols].mean(axis=1)
+            draws[row, name] = m
+            out[row][name] = {'mean': float(m.mean()), 'se': _se(m), 'per_draw': m.tolist(),
+                              'reached': float(np.mean(reached[:, cols]))}
+        out[row]['draws'] = K
+    for row in out:
+        if row == baseline or baseline not in out:
+            continue
+        for name in ('full', 'reduced'):
+            d = draws[row, name] - draws[baseline, name]
+            out[row][name][f'diff_vs_{baseline}'] = {'mean': float(d.mean()), 'se': _se(d)}
+    return out
+
+
+def _se(x: np.ndarray) -> float | None:
+    return float(np.std(x, ddof=1) / np.sqrt(len(x))) if len(x) > 1 else None
+
+
 def validate_report(report: dict) -> None:
     """Raise ValueError if report does not follow DESIGN.md section 5."""
     def need(cond, what):
@@ -129,7 +164,11 @@ def table1_markdown(report: dict) -> str:
     n_red = len(report['targets']['reduced'])
     lines += ['', f"Full set: {n_full} test targets; reduced set: {n_red} targets within 0.2 m of "
               "(-0.059, 0.44). J: discounted performance (higher is better), mean ± sd over targets.",
-              '', '| timing | ours | paper |', '|---|---|---|']
+              '']
+    na = report.get('noise_averaged')
+    if na:
+        lines += _noise_averaged_markdown(na) + ['']
+    lines += ['| timing | ours | paper |', '|---|---|---|']
     estimated = {'ceps_total'} if report.get('timings_extra_s', {}).get('ceps_total_estimated') \
         else set()
     for k in TIMING_KEYS:
@@ -138,6 +177,28 @@ def table1_markdown(report: dict) -> str:
             ' (T x the mean of the timed iterations: a resumed run)' if k in estimated else '')
         lines.append(f"| {k} | {ours} | {PAPER_TIMINGS[k]} |")
     return '\n'.join(lines) + '\n'
+
+
+def _pm(st: dict | None, signed: bool = False) -> str:
+    """'mean ± se' of a {'mean', 'se'} entry ('n/a' if missing)."""
+    if not st:
+        return 'n/a'
+    return (f"{st['mean']:+.2f}" if signed else f"{st['mean']:.2f}") + \
+        (f" ± {st['se']:.2f}" if st.get('se') is not None else '')
+
+
+def _noise_averaged_markdown(na: dict) -> list[str]:
+    K = max(st['draws'] for st in na.values())
+    lines = [f'Over {K} noise draws of every test episode (draw 1 is the table above): mean J '
+             '± standard error over the draws; "vs XCSF" is the paired difference (same noise).',
+             '', '| | full set | reached | vs XCSF | reduced set | reached | vs XCSF |',
+             '|---|---|---|---|---|---|---|']
+    for row, st in na.items():
+        f, r = st['full'], st['reduced']
+        lines.append(f"| {ROW_NAMES.get(row, row)} | {_pm(f)} | {100 * f['reached']:.0f}% | "
+                     f"{_pm(f.get('diff_vs_xcsf'), True)} | {_pm(r)} | {100 * r['reached']:.0f}% | "
+                     f"{_pm(r.get('diff_vs_xcsf'), True)} |")
+    return lines
 
 
 def write_report(report: dict, out_dir: Path | str) -> Path:

@@ -56,3 +56,22 @@ def test_figures_are_drawn_from_a_report(sample_report, tmp_path):
     assert names == {'fig4_workspace.png', 'fig5_trajectories.png', 'fig6_performance.png', 'ceps_curve.png'}
     for p in paths:
         assert p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and p.stat().st_size > 10_000
+
+
+def test_noise_averaged_pairs_the_draws():
+    red = [0, 1]
+    base = np.array([[1.0, 3.0, 5.0], [2.0, 2.0, 2.0], [0.0, 0.0, 3.0]])    # (K=3 draws, n=3)
+    better = base + np.array([[1.0], [2.0], [3.0]])
+    reached = np.ones((3, 3), bool)
+    na = report.noise_averaged({'xcsf': {'J': base, 'reached': reached},
+                                'ceps': {'J': better, 'reached': reached & (base > 1)}}, red)
+    assert na['xcsf']['draws'] == 3
+    assert na['xcsf']['full']['per_draw'] == pytest.approx([3.0, 2.0, 1.0])
+    assert na['xcsf']['reduced']['mean'] == pytest.approx(np.mean(base[:, red]))
+    assert na['xcsf']['full']['se'] == pytest.approx(np.std([3, 2, 1], ddof=1) / np.sqrt(3))
+    d = na['ceps']['full']['diff_vs_xcsf']
+    assert d['mean'] == pytest.approx(2.0) and d['se'] == pytest.approx(np.std([1, 2, 3], ddof=1) / np.sqrt(3))
+    assert na['ceps']['full']['reached'] == pytest.approx(np.mean(base > 1))
+    assert 'diff_vs_xcsf' not in na['xcsf']['full']
+    md = report._noise_averaged_markdown(na)
+    assert any(line.startswith('| +CEPS |') and '+2.00 ± 0.58' in line for line in md)
