@@ -13,6 +13,8 @@ played through the processes, and the paper protocol time is extrapolated from t
 (x 101/(N+1) x 40; a small N overstates it, the per-step messaging then being shared by
 fewer states) unless CEPS_BENCH_FULL=1 runs it whole.
 Scaling and linearity use H = CEPS_BENCH_H (default 300) to stay short.
+CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma); the
+sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the population.
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ TARGETS = {
     'ceps_scaling_throughput_ratio': '1, 2, 4 worker pairs: throughput ratio to 1 pair',
     'ceps_iteration_linearity': 'per-iteration time ~ N M (ratio ~2 when N or M doubles)',
     'ceps_vs_sep_cma': 'CEPS and sep-CMA-ES at equal episode budget (in-process)',
+    'ceps_sigma_sweep': 'J of one generation of samples at several sigma, beside the J of mu',
 }
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -194,6 +197,27 @@ def compare_optimizers(work: Path, T: int, N: int, M: int = 121, H: int = 1000,
     return out
 
 
+def sigma_sweep(population: str, sigmas_sq: list[float], N: int, M: int = 121,
+                H: int = 1000, noise_seed: int = 3) -> dict:
+    """How far a generation of samples theta_i = mu + sigma eps_i falls from mu = the
+    population's weights, per sigma^2: mean and max sample J and the share that beats mu,
+    all on common episode noise (in-process, M trials each, the same N seeds per sigma)."""
+    from arm_sim_node.generation import Generation
+    from ceps_node.policies import XCSFVariantPolicy, load_population
+    from ceps_node.search import InProcessEvaluator, target_set, trial_targets
+    model, theta0 = load_population(population)
+    ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(M, target_set('test')),
+                            horizon=H, common_noise=True)
+    seeds = np.concatenate([[-1], np.arange(1, N + 1)])
+    out = {'N': N, 'M': M, 'H': H, 'D': int(theta0.size), 'sweep': {}}
+    for sq in sigmas_sq:
+        J = ev(Generation(0, M, seeds, theta0, [np.sqrt(sq)]), noise_seed)
+        out['mu_J'] = float(J[0])
+        out['sweep'][f'{sq:g}'] = {'mean_J': float(J[1:].mean()), 'max_J': float(J[1:].max()),
+                                   'beats_mu': float(np.mean(J[1:] > J[0]))}
+    return out
+
+
 def run() -> dict:
     os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -203,7 +227,8 @@ def run() -> dict:
     probe_n = int(os.environ.get('CEPS_BENCH_PROBE_N', '100'))
     h_short = int(os.environ.get('CEPS_BENCH_H', '300'))
     full = os.environ.get('CEPS_BENCH_FULL') == '1'
-    parts = os.environ.get('CEPS_BENCH_PARTS', 'probe,scaling,linearity,compare').split(',')
+    parts = os.environ.get('CEPS_BENCH_PARTS',
+                           'probe,scaling,linearity,compare,sigma').split(',')
     res: dict = {'ceps_bench_population': pop_note}
     cl = Cluster(population, work)
     try:
@@ -221,6 +246,10 @@ def run() -> dict:
         sq = float(os.environ.get('CEPS_BENCH_COMPARE_SIGMA_SQ', '0.01'))
         key = 'ceps_vs_sep_cma' if sq == 0.01 else f'ceps_vs_sep_cma_sigma_sq_{sq:g}'
         res[key] = compare_optimizers(work, ct, cn, sigma_sq=sq)
+    if 'sigma' in parts:
+        res['ceps_sigma_sweep'] = sigma_sweep(
+            population, [0.01, 1e-3, 1e-4, 1e-5, 1e-6],
+            int(os.environ.get('CEPS_BENCH_SIGMA_N', '10')))
     (work / 'ceps_bench.json').write_text(json.dumps(res, indent=1))
     return res
 
