@@ -38,8 +38,8 @@ experiment:
     N: 8                     # quick: 8 samples per iteration (paper: 100)
     M: 121                   # one episode per test target, as in the paper
     rho: 0.125               # one elite of 8, as the paper's 1 of 100
-    sigma0_sq: 0.0001         # beyond the paper: at 0.01 every sample of our ~230k weights is worse than the start policy (src/ceps_node/README.md)
-    sigma_bar_sq: 0.0001
+    sigma0_sq: 1.0e-5        # beyond the paper: at 0.01 every sample of our ~230k weights is worse than the start policy (src/ceps_node/README.md)
+    sigma_bar_sq: 1.0e-5
     H: 1000
     noise_std: 0.02
     seed: 0

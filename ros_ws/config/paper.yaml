@@ -38,8 +38,9 @@ experiment:
     N: 100
     M: 121                   # one episode per test target, as in the paper
     rho: 0.01                # one elite of 100
-    sigma0_sq: 0.01
-    sigma_bar_sq: 0.01
+    sigma0_sq: 1.0e-5        # NOT the paper's 0.01: at 0.01 every sample of our 227k weights is
+    sigma_bar_sq: 1.0e-5     # far worse than the start policy and CEPS changes nothing (measured
+                             # sweep in src/ceps_node/README.md); the paper's run: sigma0_sq: 0.01
     H: 1000
     noise_std: 0.02
     seed: 0
