@@ -6,9 +6,10 @@ Stages (each cached in results/<name>/cache/ by the settings it depends on):
 1. QOPS demonstrations of the learning and test targets (qops drives arm_sim /w0 over the
    batch topics; ~/record_demonstrations);
 2. XCSF training on the learning demonstrations (xcsf_policy /w0 ~/train);
-3. the XCSF policy on the test targets (xcsf_policy drives arm_sim /w0, batch topics);
-4. CEPS on the test targets through every worker /w0.. (ceps ~/start);
-5. the CEPS policy on the test targets;
+3. the XCSF policy on the test targets (xcsf_policy drives arm_sim /w0, batch topics), on
+   eval_repeats noise draws of every episode (Table 1: the first draw);
+4. CEPS (or sep-CMA-ES) on the test targets through every worker /w0.. (ceps ~/start);
+5. the CEPS policy on the same test episodes;
 then results/<name>/report.json, table1.md and the figures. Every process started is
 stopped at the end, on Ctrl-C and when one of them dies.
 """
@@ -219,7 +220,8 @@ class Pipeline:
         out = self.cache / key
         final = out / 'population_ceps.npz'
         if not self.recall(final):
-            with Stage('CEPS', self.launch) as st:
+            name = report.OPTIMIZER_NAMES.get(c.get('optimizer', 'ceps'), 'CEPS')
+            with Stage(name, self.launch) as st:
                 self.control('xcsf_policy')
                 for k in range(self.e.workers):   # every worker plays sample variants of pop
                     self.drv.set_parameters(f'/w{k}/xcsf_policy', {

@@ -18,6 +18,8 @@ import numpy as np  # noqa: E402
 
 from arm_sim_node.plant import DEFAULT, forward_kinematics  # noqa: E402
 
+from . import report as report_mod  # noqa: E402
+
 TITLES = {'qops': 'QOPS', 'xcsf': 'XCSF policy', 'ceps': 'XCSF policy + CEPS'}
 
 
@@ -96,7 +98,8 @@ def fig6_performance(report: dict, path: Path) -> Path:
         ax.plot(test[:, 0], test[:, 1], '.', color='k', ms=2)
         ax.plot(learn[:, 0], learn[:, 1], 'o', color='w', mec='k', ms=4)
         ax.plot(*forward_kinematics(np.asarray(DEFAULT.q_start)), '*', color='gold', mec='k', ms=14)
-        _frame(ax, f"{TITLES[r]}: mean J {values[r].mean():.2f}")
+        title = f"XCSF policy + {report_mod.optimizer_label(report)}" if r == 'ceps' else TITLES[r]
+        _frame(ax, f"{title}: mean J {values[r].mean():.2f}")
     if cs is not None:
         fig.colorbar(cs, ax=axes[0].tolist(), label='J (performance)')
     return _save(fig, path)
@@ -112,10 +115,11 @@ def ceps_curve(report: dict, path: Path) -> Path | None:
     ax.plot(it, [h['mean_J'] for h in hist], '-', label='mean of samples')
     if 'mu_J' in hist[0]:
         ax.plot(it, [h['mu_J'] for h in hist], '--', label='J of the mean')
-    ax.set_xlabel('CEPS iteration')
+    name = report_mod.optimizer_label(report)
+    ax.set_xlabel(f'{name} iteration')
     ax.set_ylabel('J over the test targets')
     ax.legend()
-    ax.set_title('CEPS learning curve')
+    ax.set_title(f'{name} learning curve')
     return _save(fig, path)
 
 

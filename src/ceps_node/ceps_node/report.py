@@ -28,6 +28,20 @@ ROW_NAMES = {'qops': 'QOPS', 'xcsf': 'XCSF', 'ceps': '+CEPS'}
 TIMING_KEYS = ('qops_plan_per_trajectory', 'xcsf_train', 'xcsf_per_trajectory', 'ceps_total')
 
 
+OPTIMIZER_NAMES = {'ceps': 'CEPS', 'sep_cma': 'sep-CMA-ES'}
+
+
+def optimizer_label(report: dict) -> str:
+    """Display name of the optimiser the report's ceps node ran ('CEPS', 'sep-CMA-ES')."""
+    opt = report.get('config', {}).get('nodes', {}).get('ceps', {}).get('optimizer', 'ceps')
+    return OPTIMIZER_NAMES.get(opt, opt)
+
+
+def row_names(report: dict) -> dict:
+    """Display names of the rows; the policy-search row names the optimiser that ran."""
+    return {**ROW_NAMES, 'ceps': f'+{optimizer_label(report)}'}
+
+
 def set_stats(J: np.ndarray, reached: np.ndarray) -> dict:
     """{'mean', 'sd', 'reached'} of per-target J (n,) and reached flags (n,)."""
     J = np.asarray(J, dtype=float)
@@ -151,14 +165,14 @@ def _fmt(st: dict | None) -> tuple[str, str, str]:
 
 def table1_markdown(report: dict) -> str:
     """Our Table 1 (full and reduced sets, %QOPS, fraction reached) beside the paper's."""
-    t = report['table1']
+    t, names = report['table1'], row_names(report)
     lines = ['| | full set | %QOPS | reached | reduced set | %QOPS | reached | paper full | '
              'paper %QOPS | paper reduced | paper %QOPS |',
              '|---|---|---|---|---|---|---|---|---|---|---|']
     for row in ROWS:
         f, r = _fmt(t[row].get('full') if t[row] else None), _fmt(t[row].get('reduced') if t[row] else None)
         pf, pr = PAPER_TABLE1[row]['full'], PAPER_TABLE1[row]['reduced']
-        lines.append(f"| {ROW_NAMES[row]} | {f[0]} | {f[1]} | {f[2]} | {r[0]} | {r[1]} | {r[2]} | "
+        lines.append(f"| {names[row]} | {f[0]} | {f[1]} | {f[2]} | {r[0]} | {r[1]} | {r[2]} | "
                      f"{pf[0]:.2f} ± {pf[1]} | {pf[2]}% | {pr[0]:.2f} ± {pr[1]} | {pr[2]}% |")
     n_full = len(report['targets']['test_xy'])
     n_red = len(report['targets']['reduced'])
@@ -167,7 +181,7 @@ def table1_markdown(report: dict) -> str:
               '']
     na = report.get('noise_averaged')
     if na:
-        lines += _noise_averaged_markdown(na) + ['']
+        lines += _noise_averaged_markdown(na, names) + ['']
     lines += ['| timing | ours | paper |', '|---|---|---|']
     estimated = {'ceps_total'} if report.get('timings_extra_s', {}).get('ceps_total_estimated') \
         else set()
@@ -187,7 +201,7 @@ def _pm(st: dict | None, signed: bool = False) -> str:
         (f" ± {st['se']:.2f}" if st.get('se') is not None else '')
 
 
-def _noise_averaged_markdown(na: dict) -> list[str]:
+def _noise_averaged_markdown(na: dict, names: dict = ROW_NAMES) -> list[str]:
     K = max(st['draws'] for st in na.values())
     lines = [f'Over {K} noise draws of every test episode (draw 1 is the table above): mean J '
              '± standard error over the draws; "vs XCSF" is the paired difference (same noise).',
@@ -195,7 +209,7 @@ def _noise_averaged_markdown(na: dict) -> list[str]:
              '|---|---|---|---|---|---|---|']
     for row, st in na.items():
         f, r = st['full'], st['reduced']
-        lines.append(f"| {ROW_NAMES.get(row, row)} | {_pm(f)} | {100 * f['reached']:.0f}% | "
+        lines.append(f"| {names.get(row, row)} | {_pm(f)} | {100 * f['reached']:.0f}% | "
                      f"{_pm(f.get('diff_vs_xcsf'), True)} | {_pm(r)} | {100 * r['reached']:.0f}% | "
                      f"{_pm(r.get('diff_vs_xcsf'), True)} |")
     return lines

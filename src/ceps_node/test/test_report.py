@@ -75,3 +75,10 @@ def test_noise_averaged_pairs_the_draws():
     assert 'diff_vs_xcsf' not in na['xcsf']['full']
     md = report._noise_averaged_markdown(na)
     assert any(line.startswith('| +CEPS |') and '+2.00 ± 0.58' in line for line in md)
+
+
+def test_the_search_row_names_its_optimizer(sample_report, tmp_path):
+    assert report.row_names(sample_report)['ceps'] == '+CEPS'
+    rep = {**sample_report, 'config': {'nodes': {'ceps': {'optimizer': 'sep_cma'}}}}
+    assert report.optimizer_label(rep) == 'sep-CMA-ES'
+    assert '| +sep-CMA-ES |' in report.table1_markdown(rep)
