@@ -4,7 +4,7 @@ ROS-free. `build_report` assembles the report from per-target results of the 121
 targets; `validate_report` checks the schema (raises ValueError naming the first problem);
 `table1_markdown` renders our Table 1 beside the paper's. `noise_averaged` summarises the
 policies over several noise draws of every test episode (one draw, the paper's protocol,
-moves a full-set mean by about +-0.4 J: more than a small CEPS gain).
+moves a full-set mean by about +-0.5 J: more than a small CEPS gain).
 """
 from __future__ import annotations
 
@@ -98,14 +98,14 @@ def noise_averaged(repeats: dict, reduced: list[int], baseline: str = 'xcsf') ->
     'diff_vs_<baseline>': the paired difference of the draws' means, mean and se."""
     red = [int(i) for i in reduced]
     out: dict = {}
-    draws = {}
+    means = {}                                        # (row, set) -> (K,) means of the draws
     for row, res in repeats.items():
         J, reached = np.atleast_2d(np.asarray(res['J'], float)), np.atleast_2d(res['reached'])
         K = J.shape[0]
         out[row] = {}
         for name, cols in (('full', slice(None)), ('reduced', red)):
             m = J[:, cols].mean(axis=1)
-            draws[row, name] = m
+            means[row, name] = m
             out[row][name] = {'mean': float(m.mean()), 'se': _se(m), 'per_draw': m.tolist(),
                               'reached': float(np.mean(reached[:, cols]))}
         out[row]['draws'] = K
@@ -113,7 +113,7 @@ def noise_averaged(repeats: dict, reduced: list[int], baseline: str = 'xcsf') ->
         if row == baseline or baseline not in out:
             continue
         for name in ('full', 'reduced'):
-            d = draws[row, name] - draws[baseline, name]
+            d = means[row, name] - means[baseline, name]
             out[row][name][f'diff_vs_{baseline}'] = {'mean': float(d.mean()), 'se': _se(d)}
     return out
 
