@@ -208,13 +208,13 @@ def sigma_sweep(population: str, sigmas_sq: list[float], N: int, M: int = 121,
     model, theta0 = load_population(population)
     ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(M, target_set('test')),
                             horizon=H, common_noise=True)
-    seeds = np.concatenate([[-1], np.arange(1, N + 1)])
-    out = {'N': N, 'M': M, 'H': H, 'D': int(theta0.size), 'sweep': {}}
+    # common noise: trial j meets the same noise in every variant of every generation here
+    mu_J = float(ev(Generation(0, M, [-1], theta0, [0.0]), noise_seed)[0])
+    out = {'N': N, 'M': M, 'H': H, 'D': int(theta0.size), 'mu_J': mu_J, 'sweep': {}}
     for sq in sigmas_sq:
-        J = ev(Generation(0, M, seeds, theta0, [np.sqrt(sq)]), noise_seed)
-        out['mu_J'] = float(J[0])
-        out['sweep'][f'{sq:g}'] = {'mean_J': float(J[1:].mean()), 'max_J': float(J[1:].max()),
-                                   'beats_mu': float(np.mean(J[1:] > J[0]))}
+        J = ev(Generation(0, M, np.arange(1, N + 1), theta0, [np.sqrt(sq)]), noise_seed)
+        out['sweep'][f'{sq:g}'] = {'mean_J': float(J.mean()), 'max_J': float(J.max()),
+                                   'beats_mu': float(np.mean(J > mu_J))}
     return out
 
 

@@ -210,7 +210,7 @@ class Pipeline:
                          traj_ids=np.array(sorted(xy)), **{f'traj_{i}': v for i, v in xy.items()})
                 self.remember(path, {f'{label}_per_trajectory': wall / (K * n)})
         z = np.load(path)
-        J, reached = np.atleast_2d(z['J']), np.atleast_2d(z['reached'])
+        J, reached = z['J'], z['reached']                       # (K, n) each
         return {'J': J[0], 'reached': reached[0], 'J_draws': J, 'reached_draws': reached,
                 'traj': {int(i): z[f'traj_{i}'] for i in z['traj_ids']}}
 
@@ -220,8 +220,7 @@ class Pipeline:
         out = self.cache / key
         final = out / 'population_ceps.npz'
         if not self.recall(final):
-            name = report.OPTIMIZER_NAMES.get(c.get('optimizer', 'ceps'), 'CEPS')
-            with Stage(name, self.launch) as st:
+            with Stage(report.optimizer_name(c.get('optimizer', 'ceps')), self.launch) as st:
                 self.control('xcsf_policy')
                 for k in range(self.e.workers):   # every worker plays sample variants of pop
                     self.drv.set_parameters(f'/w{k}/xcsf_policy', {

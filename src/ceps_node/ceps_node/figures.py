@@ -20,7 +20,7 @@ from arm_sim_node.plant import DEFAULT, forward_kinematics  # noqa: E402
 
 from . import report as report_mod  # noqa: E402
 
-TITLES = {'qops': 'QOPS', 'xcsf': 'XCSF policy', 'ceps': 'XCSF policy + CEPS'}
+TITLES = {'qops': 'QOPS', 'xcsf': 'XCSF policy'}  # 'ceps': named after the optimiser that ran
 
 
 def _workspace_outline(ax, params=DEFAULT) -> None:
@@ -92,14 +92,14 @@ def fig6_performance(report: dict, path: Path) -> Path:
     # drop slivers spanning the non-convex workspace (long edges)
     e = np.max(np.linalg.norm(test[tri.triangles] - test[np.roll(tri.triangles, 1, 1)], axis=2), axis=1)
     tri.set_mask(e > 0.25)
+    titles = {**TITLES, 'ceps': f"XCSF policy + {report_mod.optimizer_label(report)}"}
     cs = None
     for ax, r in zip(axes[0], rows):
         cs = ax.tricontourf(tri, np.clip(values[r], lo, hi), levels=np.linspace(lo, hi, 21), cmap='viridis')
         ax.plot(test[:, 0], test[:, 1], '.', color='k', ms=2)
         ax.plot(learn[:, 0], learn[:, 1], 'o', color='w', mec='k', ms=4)
         ax.plot(*forward_kinematics(np.asarray(DEFAULT.q_start)), '*', color='gold', mec='k', ms=14)
-        title = f"XCSF policy + {report_mod.optimizer_label(report)}" if r == 'ceps' else TITLES[r]
-        _frame(ax, f"{title}: mean J {values[r].mean():.2f}")
+        _frame(ax, f"{titles[r]}: mean J {values[r].mean():.2f}")
     if cs is not None:
         fig.colorbar(cs, ax=axes[0].tolist(), label='J (performance)')
     return _save(fig, path)

@@ -31,10 +31,15 @@ TIMING_KEYS = ('qops_plan_per_trajectory', 'xcsf_train', 'xcsf_per_trajectory', 
 OPTIMIZER_NAMES = {'ceps': 'CEPS', 'sep_cma': 'sep-CMA-ES'}
 
 
+def optimizer_name(optimizer: str) -> str:
+    """Display name of a ceps node `optimizer` value ('ceps' -> 'CEPS', ...)."""
+    return OPTIMIZER_NAMES.get(optimizer, optimizer)
+
+
 def optimizer_label(report: dict) -> str:
     """Display name of the optimiser the report's ceps node ran ('CEPS', 'sep-CMA-ES')."""
-    opt = report.get('config', {}).get('nodes', {}).get('ceps', {}).get('optimizer', 'ceps')
-    return OPTIMIZER_NAMES.get(opt, opt)
+    return optimizer_name(report.get('config', {}).get('nodes', {}).get('ceps', {})
+                          .get('optimizer', 'ceps'))
 
 
 def row_names(report: dict) -> dict:
