@@ -93,3 +93,56 @@ def test_pass2_in_classifier_order_is_bit_identical(model6, monkeypatch):
         np.testing.assert_array_equal(c, c1)
     vorder, cuts = sm._segments(variant, np.zeros(len(X), np.int64))
     assert np.all(np.diff(variant[vorder]) >= 0) and np.all(np.diff(cuts) <= 1)
+
+
+def test_chunk_screen_keeps_every_match_and_prunes(model6):
+    """Pass 1 screens chunks of nearby states as a whole (sliced_match._screen): every
+    candidate that matches a state of the chunk must pass, and on tight chunks (the states
+    of one target's episodes at one step) most of the others must not."""
+    m = model6
+    rng = np.random.default_rng(5)
+    G = rng.uniform(-0.5, 0.5, (4, 2))
+    (table,) = m.candidates(G)
+    kept = total = 0
+    for e in range(len(G)):
+        c0, c1 = table.off[e], table.off[e + 1]
+        C = c1 - c0
+        cT = table.coef[sm.PAD * c0:sm.PAD * c1].reshape(sm.PAD, C)
+        T = table.screen[sm.SCREEN * c0:sm.SCREEN * c1].reshape(sm.SCREEN, C)
+        for spread in (0.02, 0.2, 1.0):
+            for _ in range(10):
+                B = rng.uniform(-1, 1, 4) + spread * rng.uniform(-1, 1, (sm.CHUNK, 4))
+                X = np.concatenate([np.repeat(G[e:e + 1], sm.CHUNK, 0), B], 1)
+                Phi = np.empty((sm.CHUNK, sm.PAD))
+                sm._features(X, 2, Phi)
+                matched = np.flatnonzero(((Phi @ cT) < 1.0).any(0))
+                surv = np.empty(C, np.int64)
+                n = sm._screen(X, 2, np.arange(sm.CHUNK), 0, sm.CHUNK, T,
+                               np.zeros(8 * ((C + 7) // 8), np.uint8), surv)
+                assert set(matched) <= set(surv[:n])
+                assert np.all(np.diff(surv[:n]) > 0)
+                if spread == 0.02:
+                    kept, total = kept + n, total + C
+    assert kept < 0.5 * total
+
+
+def test_clustered_states_equal_reference(model6):
+    """States in tight clusters per target (as in CEPS episodes): the screened pass 1 and
+    the k-d chunking give exactly the reference's matches and predictions."""
+    m = model6
+    rng = np.random.default_rng(8)
+    E, per = 5, 70
+    G = rng.uniform(-0.6, 0.6, (E, 2))
+    centres = rng.uniform(-0.9, 0.9, (E * 3, 4))
+    B = np.repeat(centres, per // 3 + 1, 0)[:E * per] + 0.03 * rng.standard_normal((E * per, 4))
+    X = np.concatenate([np.repeat(G, per, 0), B], 1)
+    group = np.repeat(np.arange(E), per)
+    perm = rng.permutation(len(X))                        # groups interleaved, as in a batch
+    X, group = X[perm], group[perm]
+    thetas = m.get_theta() + 0.05 * rng.standard_normal((3, m.n_theta))
+    variant = rng.integers(0, 3, len(X))
+    Y = m.predict_variants(X, variant, thetas, (group, *m.candidates(G)))
+    W = thetas.reshape(3, m.pop.size, 7, 6)[variant]
+    Yr, cr = reference(m, X, W)
+    np.testing.assert_allclose(Y, Yr, atol=1e-10)
+    assert 0.3 < cr.mean()

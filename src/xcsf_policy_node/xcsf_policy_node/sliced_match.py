@@ -10,8 +10,12 @@ with dmin < 1 can match, and they match b iff phi(b) . q < 1, q the coefficients
 quadratic form (b - b*)^T Qbb / (1 - dmin) (b - b*) (15 for f = 4, not 28; about 70% of the
 classifiers of the arm policy are candidates of a target).
 
-Two passes. (1) per group (its coefficient block stays in cache): D2 = Phi_rows @ coef_e, one
-BLAS product per chunk of states, and each state's matched candidates; (2) per segment of
+Two passes. (1) per group (its coefficient block stays in cache): its states cut into chunks
+of at most CHUNK nearby states (a k-d split); each chunk screened as a whole (`_screen`:
+bounding boxes and a norm bound in single precision, exact in keeping every candidate that
+matches one of its states; ~1,000 of ~3,600 candidates pass late in CEPS episodes, ~150
+early), then D2 = Phi_chunk @ coef_passed, one BLAS product, and each state's matched
+candidates, in ascending order; (2) per segment of
 states that share a weight row (variant), at most SEGMENT states: their (classifier,
 state) pairs in classifier order (a counting sort), so each weight block of the row is
 read once, in memory order, instead of ~40 scattered blocks per state (pass 2 was bound by
@@ -35,8 +39,16 @@ PAD = 16
 """Coefficients per candidate (15 for 4 free inputs, zero-padded)."""
 HIT_CAP = 512
 """Matched candidates kept per state for pass 2 (a state with more is predicted in pass 1)."""
-ROWS = 32
-"""States per matrix product in pass 1 (D2 block of ROWS x candidates stays in cache)."""
+CHUNK = 32
+"""States per screened chunk of pass 1 at most (nearby states of one group: one screen, one
+matrix product against the candidates that pass it)."""
+FREE = 4
+"""Free inputs of the screen table (fewer are padded with zeros)."""
+SCREEN = 3 * FREE + FREE * (FREE + 1) // 2
+"""Rows of the screen table per candidate: b* (FREE), the half-widths of the ellipsoid's
+bounding box (FREE), sqrt(A_jj) (FREE), A's upper triangle (off-diagonals doubled)."""
+SLACK = 1e-3
+"""Margin of the screen on d = sqrt(d^2) (covers its single-precision rounding)."""
 SEGMENT = 1024
 """States per pass-2 task at most (a variant's states, split for parallelism)."""
 PREFETCH = 8
@@ -56,12 +68,17 @@ class SliceTable:
     """(P,) int64 classifier rows, ascending within a group."""
     coef: np.ndarray
     """(PAD P,) float64."""
+    screen: np.ndarray
+    """(SCREEN P,) float32: the chunk screen's data of each candidate (centre b* and
+    matrix A of its sliced ellipsoid (b - b*)^T A (b - b*) < 1, its bounding box, sqrt(A_jj)),
+    block screen[SCREEN off[e] : SCREEN off[e+1]] (SCREEN, C_e) per group."""
 
     def extend(self, other: 'SliceTable') -> 'SliceTable':
         """This table's groups, then other's (same g)."""
         return SliceTable(self.g, np.concatenate([self.off, self.off[-1] + other.off[1:]]),
                           np.concatenate([self.cand, other.cand]),
-                          np.concatenate([self.coef, other.coef]))
+                          np.concatenate([self.coef, other.coef]),
+                          np.concatenate([self.screen, other.screen]))
 
 
 def slice_table(G: np.ndarray, center: np.ndarray, inv: np.ndarray) -> SliceTable:
@@ -70,25 +87,36 @@ def slice_table(G: np.ndarray, center: np.ndarray, inv: np.ndarray) -> SliceTabl
     g = G.shape[1]
     f = center.shape[1] - g
     F = f * (f + 1) // 2 + f + 1
-    if F > PAD:
+    if F > PAD or f > FREE:
         raise ValueError(f"{f} free inputs need {F} > {PAD} coefficients")
     Q = np.einsum('crj,crk->cjk', inv, inv)
     Qab, Qbb = Q[:, :g, g:], Q[:, g:, g:]
     K = np.linalg.solve(Qbb, np.swapaxes(Qab, 1, 2))          # Qbb^-1 Qba (C, f, g)
     S = Q[:, :g, :g] - Qab @ K
-    off, cand, coef = [0], [], []
+    off, cand, coef, screen = [0], [], [], []
+    tj, tk = np.triu_indices(f)
     for a in G:
         da = a - center[:, :g]
         dmin = np.einsum('ci,cij,cj->c', da, S, da)
         sel = np.flatnonzero(dmin < 1.0)
         bstar = center[sel, g:] - np.einsum('cij,cj->ci', K[sel], da[sel])
         q = np.zeros((PAD, len(sel)))
-        q[:F] = form_coefficients(bstar, Qbb[sel] / (1.0 - dmin[sel])[:, None, None]).T
+        A = Qbb[sel] / (1.0 - dmin[sel])[:, None, None]
+        q[:F] = form_coefficients(bstar, A).T
         off.append(off[-1] + len(sel))
         cand.append(sel)
         coef.append(q.ravel())
+        scr = np.zeros((SCREEN, len(sel)), np.float32)
+        scr[0:f] = bstar.T
+        scr[FREE:FREE + f] = np.sqrt(np.diagonal(np.linalg.inv(A), axis1=1, axis2=2)).T
+        scr[2 * FREE:2 * FREE + f] = np.sqrt(np.diagonal(A, axis1=1, axis2=2)).T
+        tri = (A[:, tj, tk] * np.where(tj == tk, 1.0, 2.0)).T
+        rows = [3 * FREE + j * FREE - j * (j - 1) // 2 + (k - j) for j, k in zip(tj, tk)]
+        scr[rows] = tri
+        screen.append(scr.ravel())
     return SliceTable(g, np.asarray(off, np.int64), np.concatenate(cand).astype(np.int64),
-                      np.ascontiguousarray(np.concatenate(coef)))
+                      np.ascontiguousarray(np.concatenate(coef)),
+                      np.ascontiguousarray(np.concatenate(screen)))
 
 
 @njit(cache=True, nogil=True)
@@ -126,9 +154,94 @@ def _predict_one(s, X, k, hits, nh, cand, fit, Wtab, x0, out):
 
 
 @njit(cache=True, nogil=True)
-def _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0,
+def _kd_chunks(idx, X, g, cap, starts):
+    """Reorder the states idx in place into runs of at most cap states that lie close in
+    their free inputs X[:, g:] (recursive median split along the widest input); the runs'
+    starts go into starts, in order. Returns their count."""
+    f = X.shape[1] - g
+    stack = np.empty((128, 2), np.int64)        # depth-first: depth ~ log2(len / cap)
+    stack[0, 0], stack[0, 1] = 0, len(idx)
+    sp, nc = 1, 0
+    while sp > 0:
+        sp -= 1
+        lo, hi = stack[sp, 0], stack[sp, 1]
+        if hi - lo <= cap:
+            starts[nc] = lo
+            nc += 1
+            continue
+        best, wide = 0, -1.0
+        for j in range(f):
+            mn, mx = np.inf, -np.inf
+            for r in range(lo, hi):
+                v = X[idx[r], g + j]
+                mn = min(mn, v)
+                mx = max(mx, v)
+            if mx - mn > wide:
+                best, wide = j, mx - mn
+        sub = idx[lo:hi].copy()
+        key = np.empty(hi - lo)
+        for r in range(hi - lo):
+            key[r] = X[sub[r], g + best]
+        o = np.argsort(key)
+        for r in range(hi - lo):
+            idx[lo + r] = sub[o[r]]
+        mid = (lo + hi) // 2
+        stack[sp, 0], stack[sp, 1] = mid, hi
+        stack[sp + 1, 0], stack[sp + 1, 1] = lo, mid
+        sp += 2
+    return nc
+
+
+@njit(cache=True, nogil=True)
+def _screen(X, g, idx, r0, r1, T, keep, surv):
+    """Candidates (columns of the screen block T (SCREEN, C)) that may match a state of the
+    chunk idx[r0:r1] into surv; returns their count. The chunk's free inputs lie in a box
+    of centre c and half-widths rho. A candidate is dropped when its bounding box misses
+    that box, or when q(c) >= (1 + sum_j rho_j sqrt(A_jj))^2: d = sqrt(q) is a norm of
+    b - b*, so d(b) >= d(c) - sum_j rho_j sqrt(A_jj) in the box."""
+    f, C = X.shape[1] - g, T.shape[1]
+    c = np.zeros(FREE, np.float32)
+    rho = np.zeros(FREE, np.float32)
+    for j in range(f):
+        mn, mx = np.inf, -np.inf
+        for r in range(r0, r1):
+            v = X[idx[r], g + j]
+            mn = min(mn, v)
+            mx = max(mx, v)
+        c[j] = 0.5 * (mn + mx)
+        rho[j] = 0.5 * (mx - mn) * (1.0 + 1e-6) + 1e-6 * (1.0 + abs(mn) + abs(mx))
+    c0, c1, c2, c3 = c[0], c[1], c[2], c[3]
+    h0, h1, h2, h3 = rho[0], rho[1], rho[2], rho[3]
+    B0, B1, B2, B3, W0, W1, W2, W3, R0, R1, R2, R3 = (T[0], T[1], T[2], T[3], T[4], T[5],
+                                                      T[6], T[7], T[8], T[9], T[10], T[11])
+    A00, A01, A02, A03, A11, A12, A13, A22, A23, A33 = (T[12], T[13], T[14], T[15], T[16],
+                                                        T[17], T[18], T[19], T[20], T[21])
+    one = np.float32(1.0 + SLACK)
+    for i in range(C):         # no branches: vectorised
+        d0, d1, d2, d3 = c0 - B0[i], c1 - B1[i], c2 - B2[i], c3 - B3[i]
+        inside = ((abs(d0) <= W0[i] + h0) & (abs(d1) <= W1[i] + h1)
+                  & (abs(d2) <= W2[i] + h2) & (abs(d3) <= W3[i] + h3))
+        q = (d0 * (A00[i] * d0 + A01[i] * d1 + A02[i] * d2 + A03[i] * d3)
+             + d1 * (A11[i] * d1 + A12[i] * d2 + A13[i] * d3)
+             + d2 * (A22[i] * d2 + A23[i] * d3) + d3 * A33[i] * d3)
+        t = one + h0 * R0[i] + h1 * R1[i] + h2 * R2[i] + h3 * R3[i]
+        keep[i] = inside & (q < t * t)
+    words = keep.view(np.uint64)
+    n = 0
+    for w in range((C + 7) // 8):
+        if words[w] == 0:
+            continue
+        for i in range(8 * w, 8 * w + 8):
+            surv[n] = i
+            n += keep[i]
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _match_group(e, Phi, order, gstart, g, off, cand, coef, screen, X, variant, fit, Wtab, x0,
                  hits, nhit, out, covered):
-    """Pass 1 for group e: matched candidates of its states (order[gstart[e]:gstart[e+1]])."""
+    """Pass 1 for group e: matched candidates of its states order[gstart[e]:gstart[e+1]]
+    (reordered in place into chunks of nearby states, each screened as a whole)."""
     a, b = gstart[e], gstart[e + 1]
     c0 = off[e]
     C = off[e + 1] - c0
@@ -137,34 +250,54 @@ def _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, 
             nhit[order[t]] = 0
         return
     cT = coef[PAD * c0:PAD * (c0 + C)].reshape(PAD, C)
+    T = screen[SCREEN * c0:SCREEN * (c0 + C)].reshape(SCREEN, C)
+    idx = order[a:b]
+    starts = np.empty(b - a, np.int64)
+    nc = _kd_chunks(idx, X, g, CHUNK, starts)
     cap = hits.shape[1]
-    P = np.empty((min(ROWS, b - a), PAD))
+    P = np.empty((CHUNK, PAD))
+    surv = np.empty(C, np.int64)
+    cS = np.empty(PAD * C)
+    keep = np.zeros(8 * ((C + 7) // 8), np.uint8)
     spill = np.empty(C, np.int64)
     words = np.zeros((C + 7) // 8, np.uint64)
     mask = words.view(np.uint8)         # d^2 < 1 as bytes: a loop without branches (SIMD)
-    for r0 in range(a, b, ROWS):
-        r1 = min(r0 + ROWS, b)
+    for ch in range(nc):
+        r0 = starts[ch]
+        r1 = starts[ch + 1] if ch + 1 < nc else b - a
+        n1 = _screen(X, g, idx, r0, r1, T, keep, surv)
+        if n1 == 0:
+            for r in range(r0, r1):
+                nhit[idx[r]] = 0
+            continue
+        cs = cS[:PAD * n1].reshape(PAD, n1)
+        for p in range(PAD):
+            for k in range(n1):
+                cs[p, k] = cT[p, surv[k]]
         for r in range(r0, r1):
-            P[r - r0] = Phi[order[r]]
-        D2 = np.dot(P[:r1 - r0], cT)
+            P[r - r0] = Phi[idx[r]]
+        D2 = np.dot(P[:r1 - r0], cs)
+        nw = (n1 + 7) // 8
+        for i in range(n1, 8 * nw):
+            mask[i] = 0
         for r in range(r0, r1):
-            s = order[r]
+            s = idx[r]
             d2 = D2[r - r0]
-            for i in range(C):
+            for i in range(n1):
                 mask[i] = d2[i] < 1.0
             nh = 0
-            for w in range(len(words)):     # matches are rare: 8 candidates per test
+            for w in range(nw):             # matches are rare: 8 candidates per test
                 if words[w] == 0:
                     continue
                 for i in range(8 * w, 8 * w + 8):
                     if not mask[i]:
                         continue
                     if nh < cap:
-                        hits[s, nh] = c0 + i
+                        hits[s, nh] = c0 + surv[i]
                     else:
                         if nh == cap:
                             spill[:cap] = hits[s]
-                        spill[nh] = c0 + i
+                        spill[nh] = c0 + surv[i]
                     nh += 1
             if nh > cap:            # too many to keep: predict now
                 covered[s] = _predict_one(s, X, variant[s], spill, nh, cand, fit, Wtab, x0,
@@ -175,11 +308,11 @@ def _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, 
 
 
 @njit(parallel=True, cache=True)
-def _pass1(Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits, nhit, out,
-           covered):
+def _pass1(Phi, order, gstart, g, off, cand, coef, screen, X, variant, fit, Wtab, x0, hits,
+           nhit, out, covered):
     for e in prange(len(gstart) - 1):
-        _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits,
-                     nhit, out, covered)
+        _match_group(e, Phi, order, gstart, g, off, cand, coef, screen, X, variant, fit, Wtab,
+                     x0, hits, nhit, out, covered)
 
 
 @njit(cache=True, nogil=True)
@@ -261,12 +394,12 @@ def _segments(variant: np.ndarray, nhit: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 @njit(cache=True, nogil=True)
-def _serial(Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits, nhit, out,
-            covered):
+def _serial(Phi, order, gstart, g, off, cand, coef, screen, X, variant, fit, Wtab, x0, hits,
+            nhit, out, covered):
     """Both passes on one thread (small batches: no thread start-up)."""
     for e in range(len(gstart) - 1):
-        _match_group(e, Phi, order, gstart, off, cand, coef, X, variant, fit, Wtab, x0, hits,
-                     nhit, out, covered)
+        _match_group(e, Phi, order, gstart, g, off, cand, coef, screen, X, variant, fit, Wtab,
+                     x0, hits, nhit, out, covered)
     for s in range(X.shape[0]):
         if nhit[s] >= 0:
             covered[s] = _predict_one(s, X, variant[s], hits[s], nhit[s], cand, fit, Wtab, x0,
@@ -309,8 +442,8 @@ def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.
     hits = _hits_buffer(B, max(hit_cap, 1))
     nhit = np.zeros(B, np.int64)
     out, covered = np.zeros((B, n_out)), np.zeros(B, np.bool_)
-    args = (Phi, order, gstart, table.off, table.cand, table.coef, X, variant, fit, Wtab, x0,
-            hits, nhit, out, covered)
+    args = (Phi, order, gstart, table.g, table.off, table.cand, table.coef, table.screen, X,
+            variant, fit, Wtab, x0, hits, nhit, out, covered)
     if parallel:
         with _one_blas_thread():    # numba's threads call BLAS: no threads inside it
             _pass1(*args)
