@@ -6,6 +6,8 @@ STAMP := $(VENV)/.installed
 BUILD_STAMP := ros_ws/install/.built
 ENV := . ros_ws/env.sh &&
 CONFIG ?= ros_ws/config/default.yaml
+# settings over the config, e.g. SET="ceps.optimizer=sep_cma experiment.name=paper_sep_cma"
+SET ?=
 PYTEST_ARGS ?=
 
 .PHONY: setup build test bench experiment clean clean-numba
@@ -35,7 +37,7 @@ bench: setup
 	$(ENV) python -m bench.run
 
 experiment: setup
-	$(ENV) python -m ceps_node.experiment --config $(CONFIG)
+	$(ENV) python -m ceps_node.experiment --config $(CONFIG) $(foreach s,$(SET),--set $(s))
 
 # numba's on-disk cache tracks only each kernel's own file: after editing a module whose
 # kernels others inline (e.g. arm_sim_node/plant.py), drop the cache.

@@ -136,12 +136,20 @@ class Cluster:
         self.driver.close()
 
 
-def _in_process(population: str, N: int, M: int, H: int, seed: int = 0) -> dict:
+def paper_sigma_sq() -> float:
+    """sigma0^2 (= sigma_bar^2) of ros_ws/config/paper.yaml: the paper protocol's samples."""
+    from ceps_node.experiment_config import load_config
+    return float(load_config(ROOT / 'ros_ws' / 'config' / 'paper.yaml').node('ceps')['sigma0_sq'])
+
+
+def _in_process(population: str, N: int, M: int, H: int, seed: int = 0,
+                sigma_sq: float = 0.01) -> dict:
     from ceps_node.optimizers import CEPS, CEPSConfig
     from ceps_node.policies import XCSFVariantPolicy, load_population
     from ceps_node.search import InProcessEvaluator, request_table, target_set, trial_targets
     model, theta0 = load_population(population)
-    opt = CEPS(CEPSConfig(T=1, N=N, M=M, H=H, seed=seed), theta0)
+    opt = CEPS(CEPSConfig(T=1, N=N, M=M, H=H, seed=seed, sigma0_sq=sigma_sq,
+                          sigma_bar_sq=sigma_sq), theta0)
     ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(M, target_set('test')),
                             horizon=H)
     gen = opt.ask()
@@ -261,13 +269,14 @@ def _per_step(s: dict) -> dict:
 
 
 def _probe(cl: Cluster, res: dict, population: str, probe_n: int, full: bool) -> None:
-    base = _in_process(population, probe_n, 121, 1000)
+    sq = paper_sigma_sq()   # the paper config's samples (their episodes' lengths set the cost)
+    base = _in_process(population, probe_n, 121, 1000, sigma_sq=sq)
     # -- paper iteration probe (or the whole protocol) through one worker pair
     if full:
-        s = cl.run(1, T=40, N=100, M=121, H=1000)
+        s = cl.run(1, T=40, N=100, M=121, H=1000, sigma0_sq=sq, sigma_bar_sq=sq)
         res['ceps_paper_protocol_s'] = {'seconds': s['seconds'], 'measured': 'whole run',
-                                        'best_J': s['best_J']}
-    s = cl.run(1, T=1, N=probe_n, M=121, H=1000)
+                                        'best_J': s['best_J'], 'sigma0_sq': sq}
+    s = cl.run(1, T=1, N=probe_n, M=121, H=1000, sigma0_sq=sq, sigma_bar_sq=sq)
     wall = s['iteration_total_s']
     steps = base['steps']
     if not full:
@@ -275,9 +284,10 @@ def _probe(cl: Cluster, res: dict, population: str, probe_n: int, full: bool) ->
         res['ceps_paper_protocol_s'] = {
             'seconds': wall * scale * 40,
             'measured': f'extrapolated: {probe_n} samples + the mean of one paper '
-                        f'iteration (M=121, H=1000) through 1 worker pair took {wall:.1f} s;'
-                        f' x {scale:.1f} (101 variants) x 40 iterations',
-            'probe_s': wall}
+                        f'iteration (M=121, H=1000, sigma0^2 = {sq:g} as paper.yaml) through '
+                        f'1 worker pair took {wall:.1f} s; x {scale:.1f} (101 variants) x 40 '
+                        f'iterations',
+            'probe_s': wall, 'sigma0_sq': sq}
     res['ceps_plant_steps_per_s'] = {'through_processes': steps / wall,
                                      'in_process_baseline': steps / base['wall'],
                                      'steps_probe': steps}

@@ -61,9 +61,31 @@ def test_config_errors_are_clear(tmp_path):
         load_config(bad)
     with pytest.raises(ValueError, match='not found'):
         load_config(tmp_path / 'missing.yaml')
+    good = tmp_path / 'good.yaml'
+    good.write_text(TINY)
+    for item, why in (('ceps.T', 'SECTION.KEY=VALUE'), ('T=3', 'SECTION.KEY=VALUE'),
+                      ('cep.T=3', 'unknown section'), ('ceps.Tt=3', 'no parameter'),
+                      ('ceps.T=zero', 'must be a int'), ('ceps.N=1', r'in \[2'),
+                      ('ceps.sigma0_sq=1e-5', 'write 1.0e-5'),
+                      ('ceps.optimizer=adam', 'must be one of'),
+                      ('experiment.workers=0', 'workers'),
+                      ('experiment.nme=x', 'unknown experiment settings')):
+        with pytest.raises(ValueError, match=why):
+            load_config(good, overrides=[item])
+    cfg = load_config(good, overrides=['ceps.optimizer=sep_cma', 'ceps.sigma0_sq=1.0e-5',
+                                       'experiment.name=other', 'arm_sim.seed=4'])
+    assert cfg.experiment.name == 'other' and cfg.node('ceps')['optimizer'] == 'sep_cma'
+    assert cfg.node('ceps')['sigma0_sq'] == 1e-5 and cfg.node('ceps')['T'] == 2
+    assert load_config(good).node('ceps').get('optimizer') is None     # the file is untouched
+    written = load_config(cfg.params_file(tmp_path / 'out'))
+    assert written.nodes == cfg.nodes and written.experiment == cfg.experiment
+    assert load_config(good).params_file(tmp_path / 'out') == good.resolve()
     rc = subprocess.run([sys.executable, '-m', 'ceps_node.experiment', '--config', str(tmp_path / 'x.yaml')],
                         capture_output=True, text=True, timeout=60)
     assert rc.returncode == 2 and 'not found' in rc.stderr
+    rc = subprocess.run([sys.executable, '-m', 'ceps_node.experiment', '--config', str(good),
+                         '--set', 'ceps.T=0'], capture_output=True, text=True, timeout=60)
+    assert rc.returncode == 2 and 'ceps.T must be in' in rc.stderr
 
 
 def test_tiny_pipeline_writes_a_valid_report(tmp_path):
@@ -103,10 +125,14 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
         assert len(z['traj_ids']) > 0
         steps = z['steps'][0]                                        # draw 0's episodes
         assert all(0 < len(z[f'traj_{i}']) <= int(steps[i]) for i in z['traj_ids']), f.name
-    # a rerun finds every stage in the cache and does no stage again
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    # a rerun finds every stage in the cache and does no stage again (arm_sim's own noise
+    # seed is in no stage's inputs: the nodes read it from results/tiny/config.yaml)
+    again = subprocess.run(cmd + ['--set', 'arm_sim.seed=4'], capture_output=True, text=True,
+                           timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert again.stdout.count('cached:') == 6 and ' ...' not in again.stdout
+    assert load_config(out / 'config.yaml').node('arm_sim')['seed'] == 4
+    assert json.loads((out / 'report.json').read_text())['config']['overrides'] == ['arm_sim.seed=4']
     assert 'experiment_wall_note' not in rep['timings_extra_s']      # the first run computed all
     note = json.loads((out / 'report.json').read_text())['timings_extra_s']['experiment_wall_note']
     assert note.startswith('this run only; 6 stages came from the cache')

@@ -104,7 +104,7 @@ class Pipeline:
 
     # -- processes
     def start_nodes(self) -> None:
-        pf = [str(self.cfg.path)]
+        pf = [str(self.cfg.params_file(self.out))]
         for k in range(self.e.workers):
             ns = f'/w{k}'
             self.launch.start(NodeSpec('arm_sim_node', 'arm_sim', namespace=ns, params_files=pf,
@@ -311,7 +311,8 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
             per_target['ceps'] = p.evaluate('ceps', final)
     ids = p.figure_ids()
     rep = report.build_report(
-        config={'file': str(cfg.path), 'experiment': cfg.experiment.__dict__, 'nodes': cfg.nodes},
+        config={'file': str(cfg.path), 'overrides': list(cfg.overrides),
+                'experiment': cfg.experiment.__dict__, 'nodes': cfg.nodes},
         targets={'test_xy': p.test.xy, 'learning_xy': p.learning.xy},
         per_target=per_target,
         timings={'qops_plan_per_trajectory': p.timings.get('qops_test_per_trajectory'),
@@ -340,11 +341,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--config', default='ros_ws/config/default.yaml', help='ROS parameter YAML')
     ap.add_argument('--name', default=None, help='results/<name>/ (default: experiment.name)')
+    ap.add_argument('--set', action='append', default=[], metavar='SECTION.KEY=VALUE',
+                    help='override one setting of the config (repeatable), e.g. '
+                         '--set ceps.optimizer=sep_cma --set experiment.name=paper_sep_cma')
     ap.add_argument('--fresh', action='store_true', help='ignore cached stage outputs')
     ap.add_argument('--results-dir', type=Path, default=None, help='parent of <name>/ (default: results/)')
     args = ap.parse_args(argv)
     try:
-        cfg = load_config(args.config, args.name)
+        cfg = load_config(args.config, args.name, args.set)
         run(cfg, args.fresh, args.results_dir)
     except (ValueError, FileNotFoundError) as e:
         print(f"experiment: {e}", file=sys.stderr)

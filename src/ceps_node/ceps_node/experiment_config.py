@@ -9,13 +9,22 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
+from arm_sim_node.param_table import check_value
 
 NODE_SECTIONS = ('arm_sim', 'qops', 'xcsf_policy', 'ceps')
+NODE_PACKAGES = {'arm_sim': 'arm_sim_node', 'qops': 'qops_node',
+                 'xcsf_policy': 'xcsf_policy_node', 'ceps': 'ceps_node'}
+
+
+def node_parameters(section: str) -> dict:
+    """The parameter table (name -> arm_sim_node.param_table.Spec) of a node section."""
+    return importlib.import_module(f'{NODE_PACKAGES[section]}.params').PARAMS
 
 
 @dataclass(frozen=True)
@@ -71,9 +80,26 @@ class Config:
     path: Path
     experiment: ExperimentConfig
     nodes: dict
+    overrides: tuple[str, ...] = ()
+    """The `--set SECTION.KEY=VALUE` settings applied over the file."""
+    raw: dict = dataclasses.field(default_factory=dict)
+    """The file's sections with the overrides applied (what params_file() writes)."""
 
     def node(self, name: str) -> dict:
         return dict(self.nodes.get(name, {}))
+
+    def params_file(self, out: Path) -> Path:
+        """The ROS parameter file the nodes read: the config itself, or with overrides, its
+        sections with the overrides applied, written to out/config.yaml (removed otherwise,
+        so that it always describes the last run)."""
+        f = out / 'config.yaml'
+        if not self.overrides:
+            f.unlink(missing_ok=True)
+            return self.path
+        out.mkdir(parents=True, exist_ok=True)
+        f.write_text(f"# {self.path} with --set {' '.join(self.overrides)}\n"
+                     + yaml.safe_dump(self.raw, sort_keys=False))
+        return f
 
     def key(self, stage: str, *parts) -> str:
         """Cache key of a stage: hash of the stage name and the settings it depends on."""
@@ -81,8 +107,44 @@ class Config:
         return f"{stage}-{hashlib.sha1(blob).hexdigest()[:12]}"
 
 
-def load_config(path: str | Path, name: str | None = None) -> Config:
-    """Parse and validate a config file; raises ValueError with the reason."""
+def apply_overrides(raw: dict, overrides: tuple[str, ...] | list[str]) -> dict:
+    """raw sections with `SECTION.KEY=VALUE` overrides set (VALUE read as YAML: 40, 1.0e-5,
+    true, sep_cma); a section missing from the file is added. ValueError on a malformed one."""
+    raw = {k: ({**v, 'ros__parameters': dict(v.get('ros__parameters') or {})}
+               if isinstance(v, dict) else v) for k, v in raw.items()}
+    for item in overrides:
+        where, eq, value = item.partition('=')
+        section, dot, key = where.partition('.')
+        if not (eq and dot and section and key):
+            raise ValueError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. ceps.T=40")
+        if section not in ('experiment',) + NODE_SECTIONS:
+            raise ValueError(f"--set {item!r}: unknown section {section!r} (expected "
+                             f"experiment or one of {NODE_SECTIONS})")
+        try:
+            parsed = yaml.safe_load(value) if value.strip() else ''
+        except yaml.YAMLError as e:
+            raise ValueError(f"--set {item!r}: value is not valid YAML: {e}") from e
+        if section != 'experiment':
+            table = node_parameters(section)
+            if key not in table:
+                raise ValueError(f"--set {item!r}: {section} has no parameter {key!r} "
+                                 f"(it has {sorted(table)})")
+            why = check_value(table[key], parsed)
+            if why and isinstance(table[key].default, float) and isinstance(parsed, str):
+                why += " (YAML reads 1e-5 as text: write 1.0e-5)"
+            if why:
+                raise ValueError(f"--set {item!r}: {section}.{key} {why}")
+        keys = [k for k in raw if str(k).split('/')[-1] == section]
+        name = keys[0] if keys else (section if section == 'experiment' else f'/**/{section}')
+        sec = raw.setdefault(name, {'ros__parameters': {}})
+        sec['ros__parameters'][key] = parsed
+    return raw
+
+
+def load_config(path: str | Path, name: str | None = None,
+                overrides: tuple[str, ...] | list[str] = ()) -> Config:
+    """Parse and validate a config file, with `SECTION.KEY=VALUE` overrides applied over it;
+    raises ValueError with the reason."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"config file {path} not found")
@@ -92,12 +154,15 @@ def load_config(path: str | Path, name: str | None = None) -> Config:
         raise ValueError(f"{path}: not valid YAML: {e}") from e
     if not isinstance(raw, dict):
         raise ValueError(f"{path}: expected a mapping of node sections")
+    for key, sec in raw.items():
+        if not (isinstance(sec, dict) and isinstance(sec.get('ros__parameters'), dict)):
+            raise ValueError(f"{path}: section {key!r} has no ros__parameters mapping")
+    overrides = tuple(overrides)
+    raw = apply_overrides(raw, overrides)
     nodes, exp = {}, {}
     for key, sec in raw.items():
         short = str(key).split('/')[-1]
-        params = (sec or {}).get('ros__parameters') if isinstance(sec, dict) else None
-        if not isinstance(params, dict):
-            raise ValueError(f"{path}: section {key!r} has no ros__parameters mapping")
+        params = sec['ros__parameters']
         if short == 'experiment':
             exp = params
         elif short in NODE_SECTIONS:
@@ -113,4 +178,4 @@ def load_config(path: str | Path, name: str | None = None) -> Config:
         exp = {**exp, 'name': name}
     cfg = ExperimentConfig(**exp)
     cfg.validate()
-    return Config(path.resolve(), cfg, nodes)
+    return Config(path.resolve(), cfg, nodes, overrides, raw)
