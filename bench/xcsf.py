@@ -245,6 +245,8 @@ def policy_figures() -> dict:
         res['xcsf_policy_eps0_0.003'] = policy_table(tuned, T)
     pol = XCSFPolicy(model)
     s = np.concatenate([[1.0, 1.0], [0.5, 0.59, 0.0, 0.0]])[None]
+    for _ in range(300):        # warm: the serial kernels' first calls load their cache
+        pol.actions(s)
     lat = []
     for _ in range(3000):
         t0 = time.perf_counter()

@@ -11,7 +11,7 @@ experiment:
     eval_seed: 7             # noise seed of the policies' test episodes
     run_ceps: true
     figure_targets: 16       # test targets drawn in Fig. 5 (a 4 x 4 sub-grid)
-    stage_timeout_s: 10800.0  # CEPS at paper scale takes 45-60 min here
+    stage_timeout_s: 10800.0  # CEPS at paper scale takes 30-45 min here
 /**/arm_sim:
   ros__parameters:
     mode: lockstep           # the pipeline runs everything as fast as the loop goes
