@@ -124,6 +124,12 @@ def test_chunk_screen_keeps_every_match_and_prunes(model6):
                 if spread == 0.02:
                     kept, total = kept + n, total + C
     assert kept < 0.5 * total
+    C = table.off[1] - table.off[0]                       # a chunk that keeps everything
+    T = table.screen[:sm.SCREEN * C].reshape(sm.SCREEN, C)
+    X = np.concatenate([np.repeat(G[:1], 2, 0), [[-9.0] * 4, [9.0] * 4]], 1)
+    buf = np.full(C + 8, -7, np.int64)                    # surv = buf[:C], a sentinel after
+    n = sm._screen(X, 2, np.arange(2), 0, 2, T, np.zeros(8 * ((C + 7) // 8), np.uint8), buf[:C])
+    assert n == C and np.array_equal(buf[:C], np.arange(C)) and np.all(buf[C:] == -7)
 
 
 def test_clustered_states_equal_reference(model6):

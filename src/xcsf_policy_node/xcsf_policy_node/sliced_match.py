@@ -231,7 +231,7 @@ def _screen(X, g, idx, r0, r1, T, keep, surv):
     for w in range((C + 7) // 8):
         if words[w] == 0:
             continue
-        for i in range(8 * w, 8 * w + 8):
+        for i in range(8 * w, min(8 * w + 8, C)):
             surv[n] = i
             n += keep[i]
     return n
