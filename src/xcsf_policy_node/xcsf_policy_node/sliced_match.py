@@ -13,8 +13,8 @@ classifiers of the arm policy are candidates of a target).
 Two passes. (1) per group (its coefficient block stays in cache): its states cut into chunks
 of at most CHUNK nearby states (a k-d split); each chunk screened as a whole (`_screen`:
 bounding boxes and a norm bound in single precision, exact in keeping every candidate that
-matches one of its states; ~1,000 of ~3,600 candidates pass late in CEPS episodes, ~150
-early), then D2 = Phi_chunk @ coef_passed, one BLAS product, and each state's matched
+matches one of its states; of ~3,600 candidates ~130 pass early in CEPS episodes,
+~1,000-1,400 late), then D2 = Phi_chunk @ coef_passed, one BLAS product, and each state's matched
 candidates, in ascending order; (2) per segment of
 states that share a weight row (variant), at most SEGMENT states: their (classifier,
 state) pairs in classifier order (a counting sort), so each weight block of the row is
