@@ -153,6 +153,17 @@ def _predict_one(s, X, k, hits, nh, cand, fit, Wtab, x0, out):
     return fsum > 0.0
 
 
+@njit(inline='always')
+def _span(X, idx, lo, hi, col):
+    """(min, max) of X[idx[lo:hi], col]."""
+    mn, mx = np.inf, -np.inf
+    for r in range(lo, hi):
+        v = X[idx[r], col]
+        mn = min(mn, v)
+        mx = max(mx, v)
+    return mn, mx
+
+
 @njit(cache=True, nogil=True)
 def _kd_chunks(idx, X, g, cap, starts):
     """Reorder the states idx in place into runs of at most cap states that lie close in
@@ -171,11 +182,7 @@ def _kd_chunks(idx, X, g, cap, starts):
             continue
         best, wide = 0, -1.0
         for j in range(f):
-            mn, mx = np.inf, -np.inf
-            for r in range(lo, hi):
-                v = X[idx[r], g + j]
-                mn = min(mn, v)
-                mx = max(mx, v)
+            mn, mx = _span(X, idx, lo, hi, g + j)
             if mx - mn > wide:
                 best, wide = j, mx - mn
         sub = idx[lo:hi].copy()
@@ -203,11 +210,7 @@ def _screen(X, g, idx, r0, r1, T, keep, surv):
     c = np.zeros(FREE, np.float32)
     rho = np.zeros(FREE, np.float32)
     for j in range(f):
-        mn, mx = np.inf, -np.inf
-        for r in range(r0, r1):
-            v = X[idx[r], g + j]
-            mn = min(mn, v)
-            mx = max(mx, v)
+        mn, mx = _span(X, idx, r0, r1, g + j)
         c[j] = 0.5 * (mn + mx)
         rho[j] = 0.5 * (mx - mn) * (1.0 + 1e-6) + 1e-6 * (1.0 + abs(mn) + abs(mx))
     c0, c1, c2, c3 = c[0], c[1], c[2], c[3]
