@@ -109,9 +109,10 @@ class Config:
 
 def apply_overrides(raw: dict, overrides: tuple[str, ...] | list[str]) -> dict:
     """raw sections with `SECTION.KEY=VALUE` overrides set (VALUE read as YAML: 40, 1.0e-5,
-    true, sep_cma); a section missing from the file is added. ValueError on a malformed one."""
-    raw = {k: ({**v, 'ros__parameters': dict(v.get('ros__parameters') or {})}
-               if isinstance(v, dict) else v) for k, v in raw.items()}
+    true, sep_cma); a section missing from the file is added. ValueError on a malformed one.
+    raw's sections are mappings with a ros__parameters mapping (load_config checks); they
+    are copied, not changed."""
+    raw = {k: {**v, 'ros__parameters': dict(v['ros__parameters'])} for k, v in raw.items()}
     for item in overrides:
         where, eq, value = item.partition('=')
         section, dot, key = where.partition('.')
