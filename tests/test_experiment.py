@@ -44,6 +44,7 @@ experiment:
     N: 3
     M: 121
     rho: 0.34
+    final: mean              # the search's final mean is the +CEPS policy
     H: 600
 """
 
@@ -101,6 +102,8 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     for row in ('qops', 'xcsf', 'ceps'):
         assert len(rep['per_target'][row]) == 121
     assert len(rep['ceps_history']) == 2
+    (summ,) = (out / 'cache').glob('ceps-*/summary.json')
+    assert json.loads(summ.read_text())['final'] == 'mean'
     na = rep['noise_averaged']                     # draw 1 of 2 is Table 1's evaluation
     for row in ('xcsf', 'ceps'):
         assert na[row]['draws'] == 2

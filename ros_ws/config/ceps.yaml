@@ -13,6 +13,8 @@ ceps:
     sigma0_sq: 0.01        # initial variance sigma_0^2
     sigma_bar_sq: 0.01     # added noise sigma_bar^2 (the new variance with one elite)
     elite_spread: std      # std (as printed) | var (noisy CE); equal for one elite
+    common_noise: false    # true: every sample of an iteration meets the same noise
+    final: best            # policy saved: best (so far, the paper's) | mean (of the final distribution)
     H: 1000                # horizon [steps], set on every worker's arm_sim
     noise_std: 0.02        # activation noise std, set on every worker's arm_sim
     seed: 0                # run seed: sample seeds and episode noise per iteration

@@ -152,12 +152,13 @@ class CepsNode(Node):
                              should_stop=self.stop_event.is_set)
             out = job['out']
             out.mkdir(parents=True, exist_ok=True)
-            pop = save_population(job['model'], opt.best_theta, out / 'population_ceps.npz')
+            pop = save_population(job['model'], opt.result_theta, out / 'population_ceps.npz')
             self.result = summary(opt, population_file=pop,
                                   workers=self.evaluator.stats)
             (out / 'summary.json').write_text(json.dumps(self.result, indent=1))
             self.state.update(state='done')
-            self.get_logger().info(f"CEPS done: best J {opt.best_J:.3f}, policy saved to {pop}")
+            self.get_logger().info(f"CEPS done: best J {opt.best_J:.3f}; the {cfg.final} "
+                                   f"policy saved to {pop}")
         except Cancelled as e:
             self.state.update(state='stopped', error=str(e))
             self.get_logger().warning(f"run stopped: {e} (checkpoint kept)")

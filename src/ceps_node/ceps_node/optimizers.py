@@ -10,6 +10,7 @@ published `Generation` (mu, sigma, seeds) alone. Both *maximise* J.
         J = evaluate(gen, opt.noise_seed)    # (gen.N,) estimated J of each variant
         opt.tell(J)                          # the sample's order (then mu if eval_mean)
     opt.best_theta, opt.best_J               # best evaluated policy so far and its J
+    opt.result_theta                         # the policy the search returns (cfg.final)
 
 CEPS is Algorithm 1 of Marin et al. (2011). Reading of the variance update
 "sigma^2_{t+1} = std(S_rho) + sigma_bar^2": with the paper's rho N = 1 elite, std(S_rho) = 0,
@@ -28,6 +29,14 @@ evaluated at iteration 0): the paper's "CEPS cannot decrease the global performa
 That J is the estimate of its own iteration (M episodes on that iteration's noise), an
 optimistic one, so a final evaluation on fresh noise is the honest figure.
 
+Returned policy (`final`, beyond the paper): 'best' is the best policy so far above (the
+paper's). 'mean' is the mean of the final sampling distribution, the usual
+recommendation of an evolution strategy. When the samples' differences are small next to
+the evaluation noise, the best-of-N choice mostly picks lucky noise (a winner's curse).
+A mean recombined from several parents averages that noise out (sep-CMA-ES: ~N/2
+parents; CEPS: its rho N elites). `final` changes no sample, so a finished search can
+return either policy from the same checkpoint.
+
 Seeds: iteration t draws its N sample seeds and its episode-noise seed from
 numpy.random.default_rng([seed, t]) (`iteration_seeds`), so a resumed run draws the
 same seeds as an uninterrupted one. Seeds are below 2**53 (exact in the float64 wire
@@ -42,13 +51,14 @@ from __future__ import annotations
 
 import json
 from abc import ABC, abstractmethod
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 from arm_sim_node.generation import Generation
 from arm_sim_node.noise import gaussian_vector
 
 OPTIMIZERS = ('ceps', 'sep_cma')
+FINALS = ('best', 'mean')
 SEED_LIMIT = 2 ** 53
 """Sample and noise seeds are drawn in [0, SEED_LIMIT): exact as float64 on the wire."""
 
@@ -86,6 +96,9 @@ class CEPSConfig:
     """Common random numbers: every sample (and the mean) of an iteration meets the same
     activation noise on trial j, so their J differ by their parameters alone (the noise
     still changes from iteration to iteration). False: every episode has its own noise."""
+    final: str = 'best'
+    """Policy the search returns: 'best' (the best evaluated policy so far, the paper's) or
+    'mean' (the final sampling distribution's mean; see the module docstring)."""
 
     def __post_init__(self):
         self.validate()
@@ -111,6 +124,8 @@ class CEPSConfig:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         if self.elite_spread not in ('std', 'var'):
             raise ValueError(f"elite_spread must be 'std' or 'var', got {self.elite_spread!r}")
+        if self.final not in FINALS:
+            raise ValueError(f"final must be one of {FINALS}, got {self.final!r}")
 
     @property
     def n_elite(self) -> int:
@@ -134,6 +149,10 @@ class CEPSConfig:
         d = json.loads(text)
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in known})
+
+    def same_search(self, other: 'CEPSConfig') -> bool:
+        """Do both draw the same samples and updates (every setting but `final` equal)?"""
+        return replace(self, final=other.final) == other
 
 
 def paper() -> CEPSConfig:
@@ -184,6 +203,13 @@ class _SearchBase(ABC):
     @abstractmethod
     def _mean_sigma(self) -> tuple[np.ndarray, np.ndarray]:
         """Mean (D,) and scale (D,) or (1,) of the current sampling distribution."""
+
+    @property
+    def result_theta(self) -> np.ndarray:
+        """The policy (D,) the search returns: best_theta, or the current mean (cfg.final)."""
+        if self.cfg.final == 'mean':
+            return np.array(self._mean_sigma()[0], dtype=np.float64)
+        return self.best_theta.copy()
 
     def ask(self) -> Generation:
         """The generation of the current iteration (the same object until tell)."""
@@ -242,7 +268,7 @@ class _SearchBase(ABC):
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         if str(state['kind']) != self.kind:
             raise ValueError(f"state of a {str(state['kind'])!r} search, not {self.kind!r}")
-        if CEPSConfig.from_json(str(state['config'])) != self.cfg:
+        if not CEPSConfig.from_json(str(state['config'])).same_search(self.cfg):
             raise ValueError("state was saved with a different configuration")
         if not np.array_equal(state['theta0'], self.theta0):
             raise ValueError("state was saved from a different starting policy theta0")

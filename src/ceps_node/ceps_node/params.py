@@ -5,7 +5,7 @@ from pathlib import Path
 
 from arm_sim_node.param_table import Spec, check_value, declare_table
 
-from .optimizers import OPTIMIZERS, CEPSConfig
+from .optimizers import FINALS, OPTIMIZERS, CEPSConfig
 
 
 
@@ -27,6 +27,8 @@ PARAMS: dict[str, Spec] = {
                       'it competes for the best policy so far, not for the elite'),
     'common_noise': Spec(False, 'every sample of an iteration meets the same activation '
                          'noise on trial j (common random numbers)'),
+    'final': Spec('best', "policy saved at the end: 'best' (best evaluated so far, the "
+                  "paper's) or 'mean' (the final sampling distribution's mean)", choices=FINALS),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
               1, 1_000_000),
     'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),
@@ -70,7 +72,8 @@ def search_config(p: dict) -> CEPSConfig:
     return CEPSConfig(optimizer=p['optimizer'], T=p['T'], N=p['N'], M=p['M'], rho=p['rho'],
                       sigma0_sq=p['sigma0_sq'], sigma_bar_sq=p['sigma_bar_sq'], H=p['H'],
                       noise_std=p['noise_std'], seed=p['seed'], elite_spread=p['elite_spread'],
-                      eval_mean=p['eval_mean'], common_noise=p['common_noise'])
+                      eval_mean=p['eval_mean'], common_noise=p['common_noise'],
+                      final=p['final'])
 
 
 def worker_list(p: dict) -> list[str]:

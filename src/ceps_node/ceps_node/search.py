@@ -164,7 +164,7 @@ def check_checkpoint(path: str | os.PathLike, cfg: CEPSConfig, theta0: np.ndarra
             kind, conf, th0 = str(z['kind']), str(z['config']), z['theta0']
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
         raise ValueError(f"cannot read checkpoint {path}: {e}") from e
-    if kind != cfg.optimizer or CEPSConfig.from_json(conf) != cfg:
+    if kind != cfg.optimizer or not CEPSConfig.from_json(conf).same_search(cfg):
         raise ValueError(f"checkpoint {path} is of another configuration ({conf}); "
                          "delete it, name another, or set resume:=false")
     if not np.array_equal(th0, np.asarray(theta0, dtype=np.float64).ravel()):
@@ -213,7 +213,7 @@ def summary(opt: CEPS | SepCMA, **extra) -> dict:
     h = opt.history_J
     best = np.maximum.accumulate(h.max(axis=1)) if len(h) else np.zeros(0)
     return {'config': json.loads(opt.cfg.to_json()), 'optimizer': opt.kind,
-            'iterations': opt.iteration, 'D': opt.dim,
+            'final': opt.cfg.final, 'iterations': opt.iteration, 'D': opt.dim,
             'best_J': float(opt.best_J) if np.isfinite(opt.best_J) else None,
             'best_iteration': opt.best_iteration,
             'curve': {'mean_J': h.mean(axis=1).tolist(), 'max_J': h.max(axis=1).tolist()

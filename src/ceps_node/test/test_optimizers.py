@@ -138,10 +138,47 @@ def test_checkpoint_resume_equals_uninterrupted(tmp_path, name):
         load_checkpoint(ck, cfg, np.zeros(10))
 
 
+def _noisy_bowl(gen, noise_seed):
+    """-|theta - 1|^2 plus evaluation noise that dwarfs the samples' differences."""
+    X = gen.thetas(np.arange(gen.N))
+    return -np.sum((X - 1.0) ** 2, 1) + np.random.default_rng(noise_seed).normal(0, 3, gen.N)
+
+
+def _noisy_cfg(name, seed, final='best'):
+    return CEPSConfig(optimizer=name, T=15, N=12, M=1, rho=0.5, sigma0_sq=0.04,
+                      sigma_bar_sq=1e-4, seed=seed, elite_spread='var', final=final)
+
+
+@pytest.mark.parametrize('name', ['ceps', 'sep_cma'])
+def test_final_mean_is_read_from_the_same_checkpoint(tmp_path, name):
+    cfg, ck = _noisy_cfg(name, 2), tmp_path / 'ck.npz'
+    best = run_search(cfg, np.zeros(20), _noisy_bowl, checkpoint=ck)
+    assert np.array_equal(best.result_theta, best.best_theta)
+    mean_cfg = _noisy_cfg(name, 2, final='mean')
+    assert mean_cfg.same_search(cfg) and not mean_cfg.same_search(_noisy_cfg(name, 3))
+    # the finished search read back with final='mean': no sample changes, no iteration runs
+    mean = run_search(mean_cfg, np.zeros(20), _noisy_bowl, checkpoint=ck)
+    assert mean.iteration == 15 and np.array_equal(mean.history_J, best.history_J)
+    mu = mean._mean_sigma()[0]
+    assert np.array_equal(mean.result_theta, mu) and not np.array_equal(mu, best.best_theta)
+    assert summary(mean)['final'] == 'mean' and summary(best)['final'] == 'best'
+
+
+def test_final_mean_averages_the_evaluation_noise_out():
+    # sep-CMA-ES recombines ~N/2 parents: its mean lies nearer the optimum than the sample
+    # with the luckiest single evaluation, summed over seeds
+    err = {'best': 0.0, 'mean': 0.0}
+    for seed in range(5):
+        opt = run_search(_noisy_cfg('sep_cma', seed), np.zeros(20), _noisy_bowl)
+        err['best'] += np.sum((opt.best_theta - 1.0) ** 2)
+        err['mean'] += np.sum((opt._mean_sigma()[0] - 1.0) ** 2)
+    assert err['mean'] < 0.95 * err['best'] < 0.95 * 5 * 20
+
+
 def test_bad_settings_are_rejected():
     for kw, msg in [({'optimizer': 'adam'}, 'unknown optimizer'), ({'N': 1}, 'N must'),
                     ({'M': 0}, 'M must'), ({'rho': 0.0}, 'rho'), ({'sigma0_sq': -1}, 'sigma0_sq'),
-                    ({'elite_spread': 'x'}, 'elite_spread')]:
+                    ({'elite_spread': 'x'}, 'elite_spread'), ({'final': 'last'}, 'final')]:
         with pytest.raises(ValueError, match=msg):
             CEPSConfig(**kw)
     opt = CEPS(CEPSConfig(N=4, T=1, M=1), np.zeros(3))
