@@ -1,5 +1,5 @@
 # Default experiment (`make experiment`): the paper's pipeline at a quick scale (< 10 min
-# on 2 cores). Same stages and nodes as paper.yaml; smaller XCSF budget and CEPS run.
+# on 2 cores). Same stages and nodes as paper.yaml; 3 merged XCSF runs and a small policy search.
 # ROS 2 parameter file: each node reads its own section; `experiment` is the pipeline's.
 experiment:
   ros__parameters:
@@ -33,13 +33,14 @@ experiment:
     progress_every: 10000
 /**/ceps:
   ros__parameters:
-    optimizer: ceps
-    T: 4                     # quick: 4 iterations (paper: 40)
+    optimizer: sep_cma       # beyond the paper: at this budget CEPS's best-of-8 picks lucky noise (README)
+    T: 8                     # quick: 8 iterations (paper: 40)
     N: 8                     # quick: 8 samples per iteration (paper: 100)
     M: 121                   # one episode per test target, as in the paper
-    rho: 0.125               # one elite of 8, as the paper's 1 of 100
+    rho: 0.125               # CEPS only: one elite of 8, as the paper's 1 of 100
     sigma0_sq: 1.0e-5        # beyond the paper: at 0.01 every sample of our ~230k weights is worse than the start policy (src/ceps_node/README.md)
     sigma_bar_sq: 1.0e-5
+    final: mean              # the final distribution's mean, not the best single evaluation (winner's curse)
     H: 1000
     noise_std: 0.02
     seed: 0
