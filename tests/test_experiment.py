@@ -102,7 +102,7 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     for row in ('qops', 'xcsf', 'ceps'):
         assert len(rep['per_target'][row]) == 121
     assert len(rep['ceps_history']) == 2
-    (summ,) = (out / 'cache').glob('ceps-*/summary.json')
+    (summ,) = (out / 'cache').glob('ceps-*/summary_mean.json')
     assert json.loads(summ.read_text())['final'] == 'mean'
     na = rep['noise_averaged']                     # draw 1 of 2 is Table 1's evaluation
     for row in ('xcsf', 'ceps'):
@@ -139,3 +139,15 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     assert 'experiment_wall_note' not in rep['timings_extra_s']      # the first run computed all
     note = json.loads((out / 'report.json').read_text())['timings_extra_s']['experiment_wall_note']
     assert note.startswith('this run only; 6 stages came from the cache')
+    # the other final policy of the same search: read back from its checkpoint, no iteration
+    best = subprocess.run(cmd + ['--set', 'ceps.final=best'], capture_output=True, text=True,
+                          timeout=600)
+    assert best.returncode == 0, best.stderr[-3000:]
+    assert 'iteration 1/2' in run.stdout
+    assert best.stdout.count('cached:') == 4 and 'iteration 1/2' not in best.stdout
+    (summ_best,) = summ.parent.glob('summary_best.json')
+    a, b = json.loads(summ.read_text()), json.loads(summ_best.read_text())
+    assert (b['final'], b['curve'], b['seconds']) == ('best', a['curve'], a['seconds'])
+    assert len(list((out / 'cache').glob('ceps-*'))) == 1
+    rep_best = json.loads((out / 'report.json').read_text())
+    assert rep_best['timings_s']['ceps_total'] == rep['timings_s']['ceps_total']

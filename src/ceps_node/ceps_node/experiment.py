@@ -216,9 +216,11 @@ class Pipeline:
 
     def run_ceps(self, population: Path) -> tuple[Path, list]:
         c = self.cfg.node('ceps')
-        key = self.cfg.key('ceps', c, population.name, self.e.workers)
-        out = self.cache / key
-        final = out / 'population_ceps.npz'
+        chosen = c.get('final', 'best')
+        search = {k: v for k, v in c.items() if k != 'final'}   # final changes no sample
+        out = self.cache / self.cfg.key('ceps', search, population.name, self.e.workers)
+        final = out / f'population_ceps_{chosen}.npz'    # one search, either policy: a
+        summary_file = out / f'summary_{chosen}.json'      # finished one is read back
         if not self.recall(final):
             with Stage(report.optimizer_name(c.get('optimizer', 'ceps')), self.launch) as st:
                 self.control('xcsf_policy')
@@ -242,11 +244,13 @@ class Pipeline:
                     self.drv.node.destroy_subscription(sub)
                 if status.get('state') != 'done':
                     raise DriverError(f"CEPS failed: {status}")
-                summary = json.loads((out / 'summary.json').read_text())
+                (out / 'population_ceps.npz').replace(final)
+                (out / 'summary.json').replace(summary_file)
+                summary = json.loads(summary_file.read_text())
                 self.remember(final, {'ceps_total': summary.get('seconds', st.elapsed),
                                       'ceps_total_estimated': summary.get('seconds_estimated',
                                                                           False)})
-        summary = json.loads((out / 'summary.json').read_text())
+        summary = json.loads(summary_file.read_text())
         curve = summary.get('curve', {})
         history = [{'best_J': b, 'mean_J': m} for b, m in zip(curve.get('best_J', []),
                                                               curve.get('mean_J', []))]
