@@ -146,6 +146,11 @@ class CepsNode(Node):
 
     def run(self, job: dict) -> None:
         cfg = job['cfg']
+        if job['resume'] and job['checkpoint'].exists():
+            self.get_logger().info(
+                f"resuming from {job['checkpoint']}" + (
+                    ": rebuilding the cma state by replaying its iterations (~2.5 s each "
+                    "at D ~ 230k)" if cfg.optimizer == 'sep_cma' else ''))
         try:
             opt = run_search(cfg, job['theta0'], self.evaluator, checkpoint=job['checkpoint'],
                              resume=job['resume'], on_progress=self.progress,
