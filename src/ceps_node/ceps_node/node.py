@@ -149,7 +149,7 @@ class CepsNode(Node):
         if job['resume'] and job['checkpoint'].exists():
             self.get_logger().info(
                 f"resuming from {job['checkpoint']}" + (
-                    ": rebuilding the cma state by replaying its iterations (~2.5 s each "
+                    ": rebuilding the cma state by replaying its iterations (~1.2 s each "
                     "at D ~ 230k)" if cfg.optimizer == 'sep_cma' else ''))
         try:
             opt = run_search(cfg, job['theta0'], self.evaluator, checkpoint=job['checkpoint'],

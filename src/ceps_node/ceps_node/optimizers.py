@@ -323,7 +323,11 @@ class SepCMA(_SearchBase):
     The samples theta_i = m + sigma * sqrt(diag C) * eps(seed_i) are told to `cma` as they
     are (check_points=False) with f = -J. `cma` insists on an ask() before each tell; its
     own draws are discarded, so they never influence the search. Step size by CSA (the
-    TPA rule that cma picks in large dimensions needs its own mirrored samples)."""
+    TPA rule that cma picks in large dimensions needs its own mirrored samples). The
+    ask() asks for one point only: its draws are discarded, and with CSA and no mirrors
+    tell() reads nothing of them (the same mean, sigma and variances as with a full
+    population, bit for bit; at D = 230k, N = 100: tell 1.1 s instead of 2.1 s per
+    iteration, and a replay 1.2 s per iteration instead of 2.25 s)."""
 
     kind = 'sep_cma'
 
@@ -344,7 +348,7 @@ class SepCMA(_SearchBase):
         """X (N, D) the samples, J (N,) their performance."""
         state = np.random.get_state()  # cma's ask() draws from numpy's global RNG: restore it
         try:
-            self.es.ask()
+            self.es.ask(1)
         finally:
             np.random.set_state(state)
         self.es.tell(X, -J, check_points=False)

@@ -164,6 +164,24 @@ def test_final_mean_is_read_from_the_same_checkpoint(tmp_path, name):
     assert summary(mean)['final'] == 'mean' and summary(best)['final'] == 'best'
 
 
+def test_sep_cma_one_point_ask_changes_nothing():
+    # SepCMA asks cma for one point (its draws are discarded): the state it reaches is the
+    # one that a full-population ask before each tell reaches, bit for bit
+    import cma
+    cfg = _noisy_cfg('sep_cma', 4)
+    opt = make_optimizer(cfg, np.zeros(20))
+    ref = make_optimizer(cfg, np.zeros(20)).es
+    for _ in range(6):
+        gen = opt.ask()
+        J = _noisy_bowl(gen, opt.noise_seed)
+        ref.ask()
+        ref.tell(gen.thetas(np.arange(cfg.N)), -J[:cfg.N], check_points=False)
+        opt.tell(J)
+    assert isinstance(ref, cma.CMAEvolutionStrategy) and ref.countiter == opt.es.countiter == 6
+    assert np.array_equal(ref.mean, opt.es.mean) and ref.sigma == opt.es.sigma
+    assert np.array_equal(ref.stds, opt.es.stds)
+
+
 def test_final_mean_averages_the_evaluation_noise_out():
     # sep-CMA-ES recombines ~N/2 parents: its mean lies nearer the optimum than the sample
     # with the luckiest single evaluation, summed over seeds
