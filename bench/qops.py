@@ -3,7 +3,9 @@
 
 Keys: qops_plan_s_per_trajectory, qops_quality, qops_step_p99_ms (+ p50, the ROS-free
 baseline beside it, and qops_step_node's publish_p50/p99: the part of the step spent in
-rclpy's publish of the command, the messaging floor). Baselines of the planning time: the
+rclpy's publish of the command, the messaging floor). The node runs with its default
+rt_priority (SCHED_FIFO executor thread); qops_step_node_normal_priority is the same
+measurement with rt_priority 0, beside it. Baselines of the planning time: the
 same batched iLQR on one thread (numba.set_num_threads(1)), and a plain-numpy iLQR
 (bench/ilqr_numpy.py) over the same duration search on QOPS_BENCH_NUMPY_TARGETS (3) test
 targets.
@@ -46,9 +48,10 @@ def _quality(p, targets, seed: int, noise_std: float, settings) -> dict:
     return out
 
 
-def _node_step_latency(episodes: int = 13) -> dict:
+def _node_step_latency(episodes: int = 13, *qops_args: str) -> dict:
     """p50/p99 of the qops node's state callback (JointState in -> Float64MultiArray out,
-    its ~/stats), with arm_sim (lock-step) and qops as their own processes."""
+    its ~/stats), with arm_sim (lock-step) and qops (ros args qops_args) as their own
+    processes."""
     import os
     import tempfile
     from tests.support import NodeProcess
@@ -62,7 +65,7 @@ def _node_step_latency(episodes: int = 13) -> dict:
     procs = [NodeProcess('arm_sim_node', 'arm_sim', '--ros-args', '-p', 'mode:=lockstep',
                          log=tmp / 'sim.log'),
              NodeProcess('qops_node', 'qops', '--ros-args', '-p', 'sim_mode:=lockstep',
-                         log=tmp / 'qops.log')]
+                         *qops_args, log=tmp / 'qops.log')]
     ros = ru.Ros()
     try:
         cl = ros.client(listen_commands=False)
@@ -81,7 +84,8 @@ def _node_step_latency(episodes: int = 13) -> dict:
         wall = time.perf_counter() - t0
         st = json.loads(cl.call('stats').message)
         steps = sum(e['steps'] for e in cl.episodes)
-        return {**st['step_ms'], 'episodes': len(cl.episodes),
+        return {**st['step_ms'], 'rt_priority': st['rt_priority'],
+                'priority_error': st['priority_error'], 'episodes': len(cl.episodes),
                 'reached': [bool(e['reached']) for e in cl.episodes],
                 'J': [round(e['J'], 3) for e in cl.episodes],
                 'episode_steps_per_s_incl_planning': steps / wall}
@@ -153,14 +157,18 @@ def run() -> dict:
                'paper': {'full': {'mean': 25.85, 'sd': 7.5}, 'reduced': {'mean': 27.27, 'sd': 1.8}},
                'plan_durations_chosen': np.bincount(np.searchsorted(s.durations, p_test.N),
                                                     minlength=n_problems).tolist()}
-    try:
-        node = _node_step_latency()
-    except Exception as e:  # report, do not hide the other figures
-        node = {'error': repr(e)}
+    node = {}
+    for name, args in (('default', ()), ('normal_priority', ('-p', 'rt_priority:=0'))):
+        try:
+            node[name] = _node_step_latency(13, *args)
+        except Exception as e:  # report, do not hide the other figures
+            node[name] = {'error': repr(e)}
     core = _core_step_latency()
+    d = node['default']
     return {'qops_plan_s_per_trajectory': timing, 'qops_quality': quality,
-            'qops_step_p99_ms': node.get('p99', node), 'qops_step_p50_ms': node.get('p50'),
-            'qops_step_node': node, 'qops_step_core_baseline_ms': core}
+            'qops_step_p99_ms': d.get('p99', d), 'qops_step_p50_ms': d.get('p50'),
+            'qops_step_node': d, 'qops_step_node_normal_priority': node['normal_priority'],
+            'qops_step_core_baseline_ms': core}
 
 
 if __name__ == '__main__':

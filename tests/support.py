@@ -22,6 +22,21 @@ def executable(pkg: str, exe: str) -> Path:
     return path
 
 
+def fifo_threads(pgid: int) -> list[str]:
+    """Names of the SCHED_FIFO threads of every process in process group pgid (Linux)."""
+    out = []
+    for d in filter(str.isdigit, os.listdir('/proc')):
+        try:
+            if int(Path(f'/proc/{d}/stat').read_text().rsplit(')', 1)[1].split()[2]) != pgid:
+                continue
+            for t in os.listdir(f'/proc/{d}/task'):
+                if os.sched_getscheduler(int(t)) == os.SCHED_FIFO:
+                    out.append(Path(f'/proc/{d}/task/{t}/comm').read_text().strip())
+        except (OSError, IndexError, ValueError):   # the process or thread has gone
+            continue
+    return out
+
+
 class NodeProcess:
     """A node started as its own process (own process group), stopped with SIGINT."""
 

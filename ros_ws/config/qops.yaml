@@ -27,3 +27,5 @@ qops:
     record_seed: 0        # noise seed of the recorded batch (episode ids 0..n-1)
     record_repeats: 1     # executions per target (episode id r * targets + i)
     record_timeout_s: 600.0
+    # scheduling
+    rt_priority: 10       # SCHED_FIFO priority of the executor thread (the controller); 0 = normal

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 import threading
 import time
@@ -30,7 +29,7 @@ from std_srvs.srv import SetBool, Trigger
 from .batch_endpoint import BatchEndpoint
 from .dds import use_project_profile
 from .params import PARAMS, declare_all, validate
-from .realtime import RealtimeLoop
+from .realtime import RealtimeLoop, set_fifo_priority
 from .sim_core import EpisodeConfig, LatencyStats, SingleArm, validate_command
 
 COUNTERS = ('steps', 'episodes', 'commands', 'rejected_commands', 'clipped_commands',
@@ -255,10 +254,7 @@ def main(args=None) -> None:
         if prio > 1 and node.p['mode'] == 'realtime':
             # the executor thread (light work in real time) just below the stepping
             # thread: a preempted GIL holder would otherwise stall the real-time loop
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio - 1))
-            except (OSError, AttributeError) as e:
-                node.executor_priority_error = str(e)
+            node.executor_priority_error = set_fifo_priority(prio - 1)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

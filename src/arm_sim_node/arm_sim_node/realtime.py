@@ -21,6 +21,26 @@ from typing import Callable
 from .sim_core import LatencyStats
 
 
+def set_fifo_priority(priority: int) -> str | None:
+    """The calling thread to SCHED_FIFO at `priority` (1-99), or back to normal scheduling
+    (0). Returns why the OS refused (then nothing changed), else None."""
+    priority = int(priority)
+    try:
+        if priority > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        else:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError) as e:   # not permitted / not Linux
+        return f"SCHED_FIFO {priority} refused: {e}" if priority > 0 else str(e)
+    return None
+
+
+def normal_scheduling() -> None:
+    """The calling thread back to normal scheduling (for worker threads, which inherit the
+    SCHED_FIFO policy of the thread that started them: heavy work must not run there)."""
+    set_fifo_priority(0)
+
+
 class RealtimeLoop:
     """Calls step() at rate_hz [Hz] in a daemon thread; pause()/resume()/stop().
 
@@ -78,12 +98,8 @@ class RealtimeLoop:
         self._resync = True
 
     def _set_priority(self) -> None:
-        if self.priority <= 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
-        except (OSError, AttributeError) as e:   # not permitted / not Linux: normal priority
-            self.priority_error = f"SCHED_FIFO {self.priority} refused: {e}"
+        if self.priority > 0:   # refused (not permitted / not Linux): normal priority
+            self.priority_error = set_fifo_priority(self.priority)
 
     def _run(self) -> None:
         self._set_priority()

@@ -31,6 +31,7 @@ from std_srvs.srv import SetBool, Trigger
 from arm_sim_node import batch_protocol as bp
 from arm_sim_node.dds import use_project_profile
 from arm_sim_node.plant import forward_kinematics, start_state
+from arm_sim_node.realtime import normal_scheduling, set_fifo_priority
 from arm_sim_node.task import TargetSet
 
 from .bag import write_bag
@@ -54,7 +55,10 @@ class Qops(Node):
         self.batch = BatchController(self.settings, self.p['horizon'])
         self.lock, self.batch_lock, self.record_lock = (threading.Lock(), threading.Lock(),
                                                         threading.Lock())
-        self.arm_pool, self.batch_pool = ThreadPoolExecutor(1), ThreadPoolExecutor(1)
+        # planning threads at normal priority even when the executor thread is SCHED_FIFO
+        self.arm_pool = ThreadPoolExecutor(1, initializer=normal_scheduling)
+        self.batch_pool = ThreadPoolExecutor(1, initializer=normal_scheduling)
+        self.priority_error = None   # why the OS refused rt_priority, if it did
         self.planning, self.latest, self.recorder = False, None, None
         self.pending = np.zeros(0, dtype=np.int64)   # batch ids with a plan job queued
         self.free_running, self._cmds_at_state = False, 0   # real-time simulator detected?
@@ -84,6 +88,14 @@ class Qops(Node):
         self.get_logger().info(f"qops ready (active={self.active}, durations="
                                f"{list(self.settings.durations)})")
 
+    def set_priority(self, priority: int) -> None:
+        """The calling thread (the executor's: the state callback) to SCHED_FIFO `priority`
+        (0: normal); a refusal is logged and kept for ~/stats, the node runs on as it was."""
+        self.priority_error = set_fifo_priority(priority)
+        if self.priority_error:
+            self.get_logger().warning(f"rt_priority {priority}: {self.priority_error}; the "
+                                      "controller runs at normal priority")
+
     def _declare(self) -> dict:
         values, errors = declare_all(self)
         for name, err in errors.items():   # bad start-up values: defaults
@@ -100,6 +112,8 @@ class Qops(Node):
             reason = '; '.join(f"{k}: {v}" for k, v in errors.items())
             self.get_logger().error(f"parameters rejected: {reason}")
             return SetParametersResult(successful=False, reason=reason)
+        if 'rt_priority' in {p.name for p in params}:   # this is the executor thread
+            self.set_priority(int(new['rt_priority']))
         self.p = new
         self.settings = settings_from(new)
         self.arm.replan_deviation = float(new['replan_deviation'])
@@ -322,6 +336,7 @@ class Qops(Node):
         fut.add_done_callback(lambda _: None)  # completing it then wakes the executor
 
         def run():
+            normal_scheduling()   # started by the (maybe SCHED_FIFO) executor thread
             try:
                 fut.set_result(work(req, resp))
             except BaseException as e:  # noqa: BLE001 -- handed to the awaiting service
@@ -410,6 +425,7 @@ class Qops(Node):
               'goal': None if self.arm.goal_xy is None else self.arm.goal_xy.tolist(),
               'reached': self.arm.reached, 'start_plan_ready': self.arm.start_plan is not None,
               'batch_groups': len(self.batch.groups),
+              'rt_priority': int(self.p['rt_priority']), 'priority_error': self.priority_error,
               'step_ms': {'n': int(lat.size), 'p50': pct(lat, 50), 'p99': pct(lat, 99),
                           'cpu_p50': pct(cpu, 50), 'cpu_p99': pct(cpu, 99),
                           'publish_p50': pct(pub, 50), 'publish_p99': pct(pub, 99)}}
@@ -432,6 +448,7 @@ def main(args=None) -> None:
         # ~30% of its step time); long services run in threads of their own
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        node.set_priority(int(node.p['rt_priority']))   # this thread runs the callbacks
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

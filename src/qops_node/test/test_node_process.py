@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from qops_node import dataset as dsm
+from tests.support import fifo_threads
 
 _spec = importlib.util.spec_from_file_location('qops_rosutil', Path(__file__).with_name('rosutil.py'))
 rosutil = importlib.util.module_from_spec(_spec)
@@ -62,6 +63,9 @@ def test_processes_reach_the_goal(ros, start_node, mode):
         assert res['J'] > 20, (res, qops.output(), sim.output())
     st = json.loads(cl.call('stats').message)
     assert st['plan_failures'] == 0
+    assert st['rt_priority'] == 10
+    if st['priority_error'] is None:   # permitted: the executor thread alone is SCHED_FIFO
+        assert fifo_threads(qops.proc.pid) == ['qops'], fifo_threads(qops.proc.pid)
     if mode == 'lockstep':   # every step is one of our commands
         assert st['commands'] >= res['steps'] and not st['free_running_sim']
     else:   # 500 Hz states: under load some are skipped (newest-only), the arm holds the command
