@@ -19,7 +19,10 @@ import numpy as np
 
 ITER, N = 100_000, 6400
 PREEN = 'xcsf==1.5.0'
-DEMOS = [Path(os.environ.get('XCSF_DEMOS_DIR', '/work/notes')), Path('results/demos')]
+WORK = Path(__file__).resolve().parent / 'work'
+DEMOS = [Path(os.environ['XCSF_DEMOS_DIR'])] if os.environ.get('XCSF_DEMOS_DIR') else []
+"""Folders holding demos_learning.npz and demos_test.npz (XCSF_DEMOS_DIR); without
+them the bench records its own into bench/work/ (QOPS in process, seed 0, noise 0.02)."""
 
 TARGETS = {
     'xcsf_train_s': 'no slower than xcsf_train_s_preen (100k iterations, N = 6400)',
@@ -46,21 +49,26 @@ def sine_in_sine(rng, n):
     return 2 * P - 1, y[:, None]
 
 
-def demo_files():
-    """(learning, test) demonstration files, or None."""
-    for d in DEMOS:
+def demo_files() -> tuple[Path, Path]:
+    """(learning, test) demonstration files: from XCSF_DEMOS_DIR, else recorded once into
+    bench/work/ by the planner in process (the 100 learning and 121 test targets)."""
+    for d in DEMOS + [WORK]:
         lf, tf = d / 'demos_learning.npz', d / 'demos_test.npz'
         if lf.is_file() and tf.is_file():
             return lf, tf
-    return None
+    from arm_sim_node.task import learning_targets, test_targets
+    from qops_node.dataset import generate_demonstrations, save
+    WORK.mkdir(parents=True, exist_ok=True)
+    for name, targets in (('learning', learning_targets(0)), ('test', test_targets())):
+        print(f'   recording QOPS demonstrations of the {name} targets ...', flush=True)
+        save(WORK / f'demos_{name}.npz', generate_demonstrations(targets, seed=0))
+    return WORK / 'demos_learning.npz', WORK / 'demos_test.npz'
 
 
 def demonstrations():
-    """(X_train, Y_train, X_test, Y_test) normalised states -> activations, or None."""
+    """(X_train, Y_train, X_test, Y_test) normalised states -> activations."""
     from xcsf_policy_node.policy import normalise_states
     files = demo_files()
-    if files is None:
-        return None
     from qops_node.dataset import load
     L, T = load(files[0]), load(files[1])
     return (normalise_states(L.states), L.actions, normalise_states(T.states), T.actions)
@@ -134,16 +142,11 @@ def run() -> dict:
         res['xcsf_rmse'][name], res['xcsf_rmse_preen'][name] = r['rmse'], r['rmse_preen']
         res['xcsf_train_s_per_function'][name] = r['train']
         res['xcsf_train_s_preen_per_function'][name] = r['train_preen']
-    demos = demonstrations()
-    if demos is None:
-        res['xcsf_rmse']['demonstrations'] = res['xcsf_rmse_preen']['demonstrations'] = \
-            'not run: no demos_learning.npz / demos_test.npz yet'
-    else:
-        _, _, r = run_pair(*demos)
-        res['xcsf_rmse']['demonstrations'] = r['rmse']
-        res['xcsf_rmse_preen']['demonstrations'] = r['rmse_preen']
-        res['xcsf_train_s_per_function']['demonstrations'] = r['train']
-        res['xcsf_train_s_preen_per_function']['demonstrations'] = r['train_preen']
+    _, _, r = run_pair(*demonstrations())
+    res['xcsf_rmse']['demonstrations'] = r['rmse']
+    res['xcsf_rmse_preen']['demonstrations'] = r['rmse_preen']
+    res['xcsf_train_s_per_function']['demonstrations'] = r['train']
+    res['xcsf_train_s_preen_per_function']['demonstrations'] = r['train_preen']
     res['xcsf_train_s'] = res['xcsf_train_s_per_function']['crossed_ridge']
     res['xcsf_train_s_preen'] = res['xcsf_train_s_preen_per_function']['crossed_ridge']
     # batched prediction of 10,000 states (crossed-ridge populations)
