@@ -28,4 +28,4 @@ qops:
     record_repeats: 1     # executions per target (episode id r * targets + i)
     record_timeout_s: 600.0
     # scheduling
-    rt_priority: 10       # SCHED_FIFO priority of the executor thread (the controller); 0 = normal
+    rt_priority: 10       # SCHED_FIFO priority of the executor thread (the controller) while active; 0 = normal

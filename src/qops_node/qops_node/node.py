@@ -88,10 +88,13 @@ class Qops(Node):
         self.get_logger().info(f"qops ready (active={self.active}, durations="
                                f"{list(self.settings.durations)})")
 
-    def set_priority(self, priority: int) -> None:
+    def set_priority(self, priority: int | None = None) -> None:
         """The calling thread (the executor's: the state callback) to SCHED_FIFO `priority`
-        (0: normal); a refusal is logged and kept for ~/stats, the node runs on as it was."""
-        self.priority_error = set_fifo_priority(priority)
+        (default rt_priority) while the controller is active, to normal scheduling while it
+        is not (an idle controller still takes the batch topics' tables: no claim on the
+        cores then). A refusal is logged and kept for ~/stats; the node runs on as it was."""
+        priority = int(self.p['rt_priority'] if priority is None else priority)
+        self.priority_error = set_fifo_priority(priority if self.active else 0)
         if self.priority_error:
             self.get_logger().warning(f"rt_priority {priority}: {self.priority_error}; the "
                                       "controller runs at normal priority")
@@ -317,6 +320,7 @@ class Qops(Node):
     # ------------------------------------------------------------ services
     def srv_active(self, req, resp):
         self.active = bool(req.data)
+        self.set_priority()   # the executor thread: real-time priority only while active
         resp.success, resp.message = True, json.dumps({'active': self.active})
         self.get_logger().info(f"{'active' if self.active else 'inactive'}")
         if self.active and self.latest is not None:   # lock-step: the arm waits for a command
@@ -448,7 +452,7 @@ def main(args=None) -> None:
         # ~30% of its step time); long services run in threads of their own
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        node.set_priority(int(node.p['rt_priority']))   # this thread runs the callbacks
+        node.set_priority()   # this thread runs the callbacks
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

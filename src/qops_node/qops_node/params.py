@@ -53,8 +53,9 @@ PARAMS: dict[str, Spec] = {
                            1, 1000),
     'record_timeout_s': Spec(600.0, 'give up a recording after this long [s]', 1.0, 86400.0),
     'rt_priority': Spec(10, 'SCHED_FIFO priority of the executor thread, which runs the '
-                        'controller (1-99, below arm_sim\'s 19-20; 0 = normal scheduling; '
-                        'falls back to normal if not permitted). Planning threads stay normal',
+                        'controller, while active (1-99, below arm_sim\'s 19-20; 0 = normal '
+                        'scheduling; falls back to normal if not permitted). Planning threads '
+                        'and an inactive node stay normal',
                         0, 99),
 }
 

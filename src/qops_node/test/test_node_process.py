@@ -66,6 +66,11 @@ def test_processes_reach_the_goal(ros, start_node, mode):
     assert st['rt_priority'] == 10
     if st['priority_error'] is None:   # permitted: the executor thread alone is SCHED_FIFO
         assert fifo_threads(qops.proc.pid) == ['qops'], fifo_threads(qops.proc.pid)
+        if mode == 'lockstep':   # ... and only while the controller is active
+            assert cl.set_active(False).success
+            assert fifo_threads(qops.proc.pid) == []
+            assert cl.set_active(True).success
+            assert fifo_threads(qops.proc.pid) == ['qops']
     if mode == 'lockstep':   # every step is one of our commands
         assert st['commands'] >= res['steps'] and not st['free_running_sim']
     else:   # 500 Hz states: under load some are skipped (newest-only), the arm holds the command
