@@ -59,6 +59,7 @@ class Qops(Node):
         self.arm_pool = ThreadPoolExecutor(1, initializer=normal_scheduling)
         self.batch_pool = ThreadPoolExecutor(1, initializer=normal_scheduling)
         self.priority_error = None   # why the OS refused rt_priority, if it did
+        self._rt_thread = None   # the thread rt_priority applies to (main()'s executor thread)
         self.planning, self.latest, self.recorder = False, None, None
         self.pending = np.zeros(0, dtype=np.int64)   # batch ids with a plan job queued
         self.free_running, self._cmds_at_state = False, 0   # real-time simulator detected?
@@ -88,12 +89,20 @@ class Qops(Node):
         self.get_logger().info(f"qops ready (active={self.active}, durations="
                                f"{list(self.settings.durations)})")
 
-    def set_priority(self, priority: int | None = None) -> None:
-        """The calling thread (the executor's: the state callback) to SCHED_FIFO `priority`
-        (default rt_priority) while the controller is active, to normal scheduling while it
-        is not (an idle controller still takes the batch topics' tables: no claim on the
+    def claim_executor_thread(self) -> None:
+        """The calling thread runs this node's callbacks (main()): rt_priority applies to it
+        from now on. A node spun by someone else's executor leaves its threads alone."""
+        self._rt_thread = threading.get_ident()
+        self.set_priority()
+
+    def set_priority(self) -> None:
+        """The claimed executor thread (the state callback's), when it is the caller, to
+        SCHED_FIFO rt_priority while the controller is active, to normal scheduling while
+        it is not (an idle controller still takes the batch topics' tables: no claim on the
         cores then). A refusal is logged and kept for ~/stats; the node runs on as it was."""
-        priority = int(self.p['rt_priority'] if priority is None else priority)
+        if threading.get_ident() != self._rt_thread:
+            return
+        priority = int(self.p['rt_priority'])
         self.priority_error = set_fifo_priority(priority if self.active else 0)
         if self.priority_error:
             self.get_logger().warning(f"rt_priority {priority}: {self.priority_error}; the "
@@ -115,9 +124,9 @@ class Qops(Node):
             reason = '; '.join(f"{k}: {v}" for k, v in errors.items())
             self.get_logger().error(f"parameters rejected: {reason}")
             return SetParametersResult(successful=False, reason=reason)
-        if 'rt_priority' in {p.name for p in params}:   # this is the executor thread
-            self.set_priority(int(new['rt_priority']))
         self.p = new
+        if 'rt_priority' in {p.name for p in params}:   # called in the executor thread
+            self.set_priority()
         self.settings = settings_from(new)
         self.arm.replan_deviation = float(new['replan_deviation'])
         self.batch.settings, self.batch.horizon = self.settings, int(new['horizon'])
@@ -452,7 +461,7 @@ def main(args=None) -> None:
         # ~30% of its step time); long services run in threads of their own
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        node.set_priority()   # this thread runs the callbacks
+        node.claim_executor_thread()   # this thread runs the callbacks
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from qops_node import dataset as dsm
 from qops_node.execute import execute
 from qops_node.params import settings_from
 from qops_node.planner import load_plans, plan
+from tests.support import fifo_threads
 
 _spec = importlib.util.spec_from_file_location('qops_rosutil', Path(__file__).with_name('rosutil.py'))
 rosutil = importlib.util.module_from_spec(_spec)
@@ -68,6 +70,8 @@ def test_lockstep_single_episode_reaches_like_the_core(ros):
     assert cl.set_active(True).success   # active again: it drives the new episode
     assert ros.until(lambda: len(cl.episodes) >= 2, 30.0)
     assert cl.episodes[1]['reached']
+    # spun by the test's executor, the node leaves that executor's threads' scheduling alone
+    assert fifo_threads(os.getpgid(0)) == [] and st['rt_priority'] == 10
 
 
 def test_batch_request_is_answered_from_plans(ros):
