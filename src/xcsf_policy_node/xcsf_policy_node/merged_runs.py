@@ -43,11 +43,11 @@ def merge(models: Sequence[XCSF]) -> XCSF:
     return out
 
 
-def fit_runs(X: np.ndarray, Y: np.ndarray, config: XCSFConfig, seeds: Sequence[int],
-             callback: Callable[[int, Progress], None] | None = None,
-             report_every: int = 1000, threads: int = 2) -> XCSF:
-    """Learn one XCSF per seed on (X (S, n), Y (S, m)) and merge them (in seed order, so
-    the result does not depend on the threads). callback(run index, Progress) is called
+def fit_models(X: np.ndarray, Y: np.ndarray, config: XCSFConfig, seeds: Sequence[int],
+               callback: Callable[[int, Progress], None] | None = None,
+               report_every: int = 1000, threads: int = 2) -> list[XCSF]:
+    """Learn one XCSF per seed on (X (S, n), Y (S, m)), in threads; returned in seed order,
+    so the result does not depend on the threads. callback(run index, Progress) is called
     under a lock, from the learning threads."""
     X = np.ascontiguousarray(X, dtype=np.float64)
     Y = np.ascontiguousarray(Y, dtype=np.float64)
@@ -62,7 +62,14 @@ def fit_runs(X: np.ndarray, Y: np.ndarray, config: XCSFConfig, seeds: Sequence[i
             report_every=report_every)
 
     if len(seeds) == 1:
-        return one(0)
+        return [one(0)]
     with ThreadPoolExecutor(max(1, min(threads, len(seeds)))) as pool:
-        models = list(pool.map(one, range(len(seeds))))
-    return merge(models)
+        return list(pool.map(one, range(len(seeds))))
+
+
+def fit_runs(X: np.ndarray, Y: np.ndarray, config: XCSFConfig, seeds: Sequence[int],
+             callback: Callable[[int, Progress], None] | None = None,
+             report_every: int = 1000, threads: int = 2) -> XCSF:
+    """fit_models merged (one seed: that run itself)."""
+    models = fit_models(X, Y, config, seeds, callback, report_every, threads)
+    return models[0] if len(models) == 1 else merge(models)

@@ -1,0 +1,98 @@
+"""XCSF runs chosen by how their policies reach validation targets in closed loop.
+
+A run's policy depends on its seed far more than its training error shows: over 24 seeds on
+the default experiment's demonstrations, one run scores 14-100% of QOPS on the reduced set
+with training errors of 0.0058-0.0066 (src/xcsf_policy_node/README.md, "Selected runs").
+`~/train` can learn K candidate runs and keep the merge (merged_runs.merge) of those whose
+policy does best on *validation targets*: targets drawn uniformly over the disc of two
+standard deviations around the demonstrated targets (the region the policy was taught, the
+paper's reduced set is its test-grid part), never the test targets themselves. Each
+candidate's episodes are played on the arm_sim_node plant in process, with the simulator's
+noise model (same seed, same score).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from arm_sim_node.episodes import run_episodes
+from arm_sim_node.plant import DEFAULT, ArmParams, inverse_kinematics
+
+from .merged_runs import merge
+from .policy import XCSFPolicy
+from .xcsf import XCSF
+
+
+def validation_targets(target_xy: np.ndarray, n: int, seed: int, radius_sd: float = 2.0,
+                       params: ArmParams = DEFAULT) -> np.ndarray:
+    """n joint targets (n, 2) [rad] uniform over the disc centred on the mean of target_xy
+    (E, 2) [m] with radius radius_sd x their standard deviation (RMS over x and y),
+    rejection-sampled to those reachable elbow-positive inside the joint box."""
+    xy = np.unique(np.asarray(target_xy, dtype=float).reshape(-1, 2), axis=0)
+    if len(xy) < 2:
+        raise ValueError("validation targets need at least two distinct demonstrated targets")
+    centre, radius = xy.mean(0), radius_sd * float(np.sqrt(xy.var(0).mean()))
+    rng = np.random.default_rng(seed)
+    q_out: list[np.ndarray] = []
+    for _ in range(1000):
+        c = rng.uniform(-1.0, 1.0, (4 * n, 2))
+        c = c[np.sum(c * c, 1) <= 1.0] * radius + centre
+        q, ok = inverse_kinematics(c, params)
+        q_out.extend(q[ok & (q[:, 1] > 0)])
+        if len(q_out) >= n:
+            return np.array(q_out[:n])
+    raise ValueError(f"the disc of radius {radius:.3f} m around {centre.round(3).tolist()} "
+                     "holds too few reachable targets")
+
+
+def closed_loop_J(model: XCSF, q_targets: np.ndarray, *, draws: int, seed: int,
+                  noise_std: float, params: ArmParams = DEFAULT) -> float:
+    """Mean J of model's policy over `draws` noise draws of episodes toward q_targets (n, 2)
+    (episode ids d n + j, noise seed `seed`)."""
+    q = np.tile(np.asarray(q_targets, dtype=float), (draws, 1))
+    return float(run_episodes(XCSFPolicy(model, params=params), q, seed=seed,
+                              noise_std=noise_std, params=params).J.mean())
+
+
+@dataclass
+class Selection:
+    """The kept runs (indices into the candidates, in the order they were added) and every
+    score computed on the way: {candidate indices (sorted tuple): mean J}."""
+
+    kept: list[int]
+    scores: dict[tuple[int, ...], float]
+
+    @property
+    def score(self) -> float:
+        return self.scores[tuple(sorted(self.kept))]
+
+
+def greedy_selection(models: Sequence[XCSF], score: Callable[[XCSF], float], keep: int,
+                     on_score: Callable[[tuple[int, ...], float], None] | None = None,
+                     finalists: int | None = None) -> Selection:
+    """Forward selection: every candidate scored alone; from the `finalists` best of them
+    (default all), the best one, then, while fewer than `keep` runs are kept, the finalist
+    whose addition to the merge scores best, if it raises the score.
+    score(model) -> higher is better; on_score(indices, value) after each evaluation."""
+    if not models or keep < 1 or (finalists is not None and finalists < 1):
+        raise ValueError("need at least one candidate, keep >= 1 and finalists >= 1")
+    scores: dict[tuple[int, ...], float] = {}
+
+    def of(idx: list[int]) -> float:
+        key = tuple(sorted(idx))
+        if key not in scores:
+            scores[key] = score(models[key[0]] if len(key) == 1 else merge([models[i] for i in key]))
+            if on_score is not None:
+                on_score(key, scores[key])
+        return scores[key]
+
+    ranked = sorted(range(len(models)), key=lambda i: -of([i]))[:finalists]
+    kept = ranked[:1]
+    while len(kept) < min(keep, len(ranked)):
+        best = max((i for i in ranked if i not in kept), key=lambda i: of(kept + [i]))
+        if of(kept + [best]) <= of(kept):
+            break
+        kept.append(best)
+    return Selection(kept, scores)
