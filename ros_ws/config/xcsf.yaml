@@ -11,4 +11,11 @@
     train_beta: 1.0
     train_epsilon0: 0.01
     train_seed: 0
+    train_runs: 1                # runs merged into one population (1: the paper)
+    train_candidates: 0          # > train_runs: runs learned, the merge chosen in closed loop
+    select_targets: 500          # validation targets, uniform over 2 sd of the dataset's targets
+    select_draws: 1
+    select_finalists: 4
+    select_seed: 1
+    select_noise_std: 0.02
     progress_every: 5000

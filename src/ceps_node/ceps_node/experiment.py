@@ -166,10 +166,7 @@ class Pipeline:
                 self.drv.set_parameters('/w0/xcsf_policy', {'dataset_file': str(demo_path),
                                                            'population_file': str(path)})
                 progress, sub = self.drv.subscribe_json('/w0/xcsf_policy/progress')
-                check = st.follow(progress, lambda p: 'iteration' in p and (
-                    (f"run {p['run']}/{p['runs']}: " if p.get('runs', 1) > 1 else '') +
-                    f"{p['iteration']}/{p['iterations']} iterations, {p['size']} classifiers, "
-                    f"error {p['mean_error']:.4f}"))
+                check = st.follow(progress, training_line)
                 try:
                     self.drv.trigger('/w0/xcsf_policy/train', 60.0, st.check, idempotent=False)
                     self.drv.spin_until(lambda: progress and ('done' in progress[-1] or
@@ -273,6 +270,19 @@ class Pipeline:
         side = int(np.ceil(np.sqrt(n)))
         g = np.linspace(1, 9, side).round().astype(int)
         return [int(i * 11 + j) for i in g for j in g][:n]
+
+
+def training_line(p: dict) -> str | None:
+    """A progress line of xcsf_policy/progress (learning or run selection), or None."""
+    if 'iteration' in p:
+        return ((f"run {p['run']}/{p['runs']}: " if p.get('runs', 1) > 1 else '') +
+                f"{p['iteration']}/{p['iterations']} iterations, {p['size']} classifiers, "
+                f"error {p['mean_error']:.4f}")
+    if p.get('selecting'):
+        return f"selection: seeds {p['seeds']}, J {p['J']:.2f} on the validation targets"
+    if p.get('done') and 'kept_seeds' in p:
+        return f"kept seeds {p['kept_seeds']} of {p['candidates']} (J {p['selection_J']:.2f})"
+    return None
 
 
 def trajectories(ds: demos.Dataset, ids) -> list[dict]:

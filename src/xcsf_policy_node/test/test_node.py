@@ -26,6 +26,7 @@ from xcsf_policy_node import population_file
 from xcsf_policy_node.config import XCSFConfig
 from xcsf_policy_node.merged_runs import merge
 from xcsf_policy_node.policy import XCSFPolicy, normalise_states
+from xcsf_policy_node.run_selection import closed_loop_J, validation_targets
 from xcsf_policy_node.xcsf import XCSF
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -230,6 +231,31 @@ def test_inprocess_train_merges_runs(ros, files):
     np.testing.assert_array_equal(node.model.pop.view('W'), ref.pop.view('W'))
     assert cl.info()['population']['size'] == ref.pop.size
     assert node.set_parameters([Parameter('train_runs', value=0)])[0].successful is False
+
+
+def test_inprocess_train_selects_runs(ros, files):
+    """train_candidates 3, train_runs 2: three runs learned, the merge of at most two kept by
+    their closed-loop J on validation targets (run_selection), progress for each score."""
+    node = ros.policy_node(dataset_file=files['dataset'], train_iterations=1000,
+                           train_max_size=60, progress_every=1000, train_seed=4, train_runs=2,
+                           train_candidates=3, select_targets=3, select_draws=1, select_seed=2)
+    cl = ros.add(Client(ros.ctx))
+    r = cl.call('train', idempotent=False)
+    assert r.success and json.loads(r.message)['keep'] == 2, r.message
+    assert wait_for(lambda: any(p.get('done') for p in cl.progress), 120), cl.progress
+    done = cl.progress[-1]
+    scored = [tuple(p['seeds']) for p in cl.progress if p.get('selecting')]
+    assert {(4,), (5,), (6,)} <= set(scored) and len(scored) == done['scores']
+    kept = done['kept_seeds']
+    assert done['candidates'] == 3 and 1 <= len(kept) <= 2 and set(kept) <= {4, 5, 6}
+    ds = files['ds']
+    fit = lambda s: XCSF(6, 6, node.model.config.replace(max_size=60)).fit(  # noqa: E731
+        normalise_states(ds.states), ds.actions, iterations=1000, rng=s)
+    ref = merge([fit(s) for s in kept]) if len(kept) > 1 else fit(kept[0])
+    np.testing.assert_array_equal(node.model.pop.view('W'), ref.pop.view('W'))
+    q = validation_targets(ds.target_xy, 3, seed=2)
+    assert done['selection_J'] == closed_loop_J(ref, q, draws=1, seed=2, noise_std=0.02)
+    assert node.set_parameters([Parameter('select_draws', value=0)])[0].successful is False
 
 
 def test_inprocess_missing_files(ros, files):

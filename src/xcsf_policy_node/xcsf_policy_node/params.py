@@ -20,7 +20,19 @@ PARAMS: dict[str, Spec] = {
     'train_epsilon0': Spec(_P.epsilon0, 'XCSF target error epsilon_0 of ~/train', 1e-9, 10.0),
     'train_seed': Spec(0, 'random seed of ~/train (same seed, same population)', 0, 2 ** 31 - 1),
     'train_runs': Spec(1, 'independent XCSF runs of ~/train (seeds train_seed, train_seed + 1, '
-                       '...) merged into one population (1: the paper)', 1, 16),
+                       '...) merged into one population (1: the paper); with train_candidates: '
+                       'the most runs kept', 1, 16),
+    'train_candidates': Spec(0, 'runs learned by ~/train (seeds train_seed, ...); above train_runs, '
+                             'up to train_runs of them are kept by their policies\' closed-loop J on '
+                             'validation targets (run_selection; 0: no selection)', 0, 64),
+    'select_targets': Spec(500, 'validation targets of the run selection, uniform over the disc of '
+                           '2 sd around the demonstrated targets', 2, 10000),
+    'select_finalists': Spec(4, 'best-scoring single runs among which the merge is built', 1, 64),
+    'select_draws': Spec(1, 'noise draws of each validation target', 1, 100),
+    'select_seed': Spec(1, 'seed of the validation targets and of their episodes\' noise',
+                        0, 2 ** 31 - 1),
+    'select_noise_std': Spec(0.02, 'muscle noise std of the validation episodes (as arm_sim '
+                             'noise_std)', 0.0, 1.0),
     'progress_every': Spec(5000, 'iterations between progress reports of ~/train', 1, 10 ** 7),
 }
 

@@ -1,5 +1,6 @@
 """~/train of the xcsf_policy node: learn a population from a QOPS demonstration file in
-a thread (the numba learning loop releases the GIL), progress on xcsf_policy/progress."""
+a thread (the numba learning loop releases the GIL), progress on xcsf_policy/progress.
+With train_candidates > train_runs the runs are chosen by run_selection before the merge."""
 from __future__ import annotations
 
 import json
@@ -8,9 +9,10 @@ import time
 
 from std_msgs.msg import String
 
-from .merged_runs import fit_runs
+from .merged_runs import fit_models, merge
 from .params import train_config
 from .policy import normalise_states
+from .run_selection import closed_loop_J, greedy_selection, validation_targets
 from .xcsf import Progress
 
 
@@ -28,26 +30,56 @@ def start_training(node) -> dict:
         ds = load(path)
         X, Y = normalise_states(ds.states), ds.actions
         cfg = train_config(node.p)
+        keep = int(node.p['train_runs'])
+        runs = max(keep, int(node.p['train_candidates']))
+        val_q = None if runs == keep else validation_targets(
+            ds.target_xy, int(node.p['select_targets']), int(node.p['select_seed']))
     except (OSError, ValueError) as e:
         node.training = None
         node.count['file_errors'] += 1
         node.get_logger().error(f"~/train: {e}")
         return {'error': str(e)}
     seed, every = int(node.p['train_seed']), int(node.p['progress_every'])
-    seeds = [seed + r for r in range(int(node.p['train_runs']))]
+    seeds = [seed + r for r in range(runs)]
+    select = None if val_q is None else {
+        'keep': keep, 'q_targets': val_q, 'draws': int(node.p['select_draws']),
+        'finalists': int(node.p['select_finalists']),
+        'seed': int(node.p['select_seed']), 'noise_std': float(node.p['select_noise_std'])}
     node.training = {'iteration': 0, 'iterations': cfg.iterations, 'dataset': path}
-    node.train_thread = threading.Thread(target=_run, args=(node, X, Y, cfg, seeds, every, path),
-                                         daemon=True)
+    node.train_thread = threading.Thread(target=_run, daemon=True,
+                                         args=(node, X, Y, cfg, seeds, every, path, select))
     node.train_thread.start()
     return {'started': True, 'dataset': path, 'samples': len(X), 'iterations': cfg.iterations,
-            'max_size': cfg.max_size, 'beta': cfg.beta, 'seed': seed, 'runs': len(seeds)}
+            'max_size': cfg.max_size, 'beta': cfg.beta, 'seed': seed, 'runs': len(seeds),
+            **({} if select is None else {'keep': keep, 'validation_targets': len(val_q)})}
 
 
 def _publish(node, d: dict) -> None:
     node.pub_progress.publish(String(data=json.dumps(d)))
 
 
-def _run(node, X, Y, cfg, seeds, every, path) -> None:
+def _select(node, models, seeds, select, t0) -> tuple:
+    """greedy_selection of the trained runs; (population, done-message fields)."""
+    def on_score(idx: tuple, J: float) -> None:
+        runs = [seeds[i] for i in idx]
+        d = {'selecting': True, 'seeds': runs, 'J': J,
+             'elapsed_s': round(time.perf_counter() - t0, 3)}
+        node.training = d
+        _publish(node, d)
+        node.get_logger().info(f"selection: seeds {runs} J {J:.3f} on "
+                               f"{len(select['q_targets'])} validation targets")
+
+    def score(model) -> float:
+        return closed_loop_J(model, select['q_targets'], draws=select['draws'],
+                             seed=select['seed'], noise_std=select['noise_std'])
+    sel = greedy_selection(models, score, select['keep'], on_score, select['finalists'])
+    kept = sorted(sel.kept)
+    model = models[kept[0]] if len(kept) == 1 else merge([models[i] for i in kept])
+    return model, {'kept_seeds': [seeds[i] for i in kept], 'selection_J': sel.score,
+                   'candidates': len(seeds), 'scores': len(sel.scores)}
+
+
+def _run(node, X, Y, cfg, seeds, every, path, select) -> None:
     t0 = time.perf_counter()
     runs = len(seeds)
 
@@ -60,10 +92,14 @@ def _run(node, X, Y, cfg, seeds, every, path) -> None:
         node.get_logger().info(f"train run {r + 1}/{runs} {p.iteration}/{cfg.iterations}: "
                                f"{p.size} classifiers ({p.micro} micro), error {p.mean_error:.5f}")
     try:
-        model = fit_runs(X, Y, cfg, seeds, callback=report, report_every=every)
+        models = fit_models(X, Y, cfg, seeds, callback=report, report_every=every)
+        if select is not None:
+            model, chosen = _select(node, models, seeds, select, t0)
+        else:
+            model, chosen = models[0] if runs == 1 else merge(models), {}
         node._install(model, f"training on {path}")
         _publish(node, {'done': True, 'train_s': round(time.perf_counter() - t0, 3),
-                        **model.info()})
+                        **chosen, **model.info()})
     except Exception as e:  # a failed training must not kill the node
         node.get_logger().error(f"training failed: {e!r}")
         _publish(node, {'error': repr(e)})
