@@ -1,5 +1,5 @@
 # Default experiment (`make experiment`): the paper's pipeline at a quick scale (< 10 min
-# on 2 cores). Same stages and nodes as paper.yaml; 3 merged XCSF runs and a small policy search.
+# on 2 cores). Same stages and nodes as paper.yaml; the best of 8 XCSF runs in closed loop, a small policy search.
 # ROS 2 parameter file: each node reads its own section; `experiment` is the pipeline's.
 experiment:
   ros__parameters:
@@ -29,7 +29,10 @@ experiment:
     train_max_size: 6400
     train_beta: 1.0
     train_seed: 0
-    train_runs: 3            # 3 runs (seeds 0, 1, 2) merged into one population (merged_runs)
+    train_runs: 1            # one population (merged runs scored worse after selection: xcsf README) ...
+    train_candidates: 8      # ... the best of 8 runs (seeds 0-7) by its policy's closed-loop J on
+    select_targets: 500      #     500 validation targets uniform over 2 sd of the learning targets
+    select_draws: 1          #     (run_selection; the test targets are never used)
     progress_every: 10000
 /**/ceps:
   ros__parameters:
