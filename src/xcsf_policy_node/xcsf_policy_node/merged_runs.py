@@ -23,10 +23,12 @@ from .xcsf import XCSF, Progress
 
 def merge(models: Sequence[XCSF]) -> XCSF:
     """One XCSF whose population is the union of the models' (same inputs, outputs and
-    hyperparameters but max_size: the sum of their numerosities)."""
+    hyperparameters but max_size: the sum of their numerosities); one model: itself."""
     if not models:
         raise ValueError("nothing to merge")
     first = models[0]
+    if len(models) == 1:
+        return first
     for m in models[1:]:
         if (m.n_in, m.n_out) != (first.n_in, first.n_out):
             raise ValueError(f"cannot merge populations of {m.n_in} -> {m.n_out} and "
@@ -71,5 +73,4 @@ def fit_runs(X: np.ndarray, Y: np.ndarray, config: XCSFConfig, seeds: Sequence[i
              callback: Callable[[int, Progress], None] | None = None,
              report_every: int = 1000, threads: int = 2) -> XCSF:
     """fit_models merged (one seed: that run itself)."""
-    models = fit_models(X, Y, config, seeds, callback, report_every, threads)
-    return models[0] if len(models) == 1 else merge(models)
+    return merge(fit_models(X, Y, config, seeds, callback, report_every, threads))

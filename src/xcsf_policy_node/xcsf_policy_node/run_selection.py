@@ -83,7 +83,7 @@ def greedy_selection(models: Sequence[XCSF], score: Callable[[XCSF], float], kee
     def of(idx: list[int]) -> float:
         key = tuple(sorted(idx))
         if key not in scores:
-            scores[key] = score(models[key[0]] if len(key) == 1 else merge([models[i] for i in key]))
+            scores[key] = score(merge([models[i] for i in key]))
             if on_score is not None:
                 on_score(key, scores[key])
         return scores[key]

@@ -74,7 +74,7 @@ def _select(node, models, seeds, select, t0) -> tuple:
                              seed=select['seed'], noise_std=select['noise_std'])
     sel = greedy_selection(models, score, select['keep'], on_score, select['finalists'])
     kept = sorted(sel.kept)
-    model = models[kept[0]] if len(kept) == 1 else merge([models[i] for i in kept])
+    model = merge([models[i] for i in kept])
     return model, {'kept_seeds': [seeds[i] for i in kept], 'selection_J': sel.score,
                    'candidates': len(seeds), 'scores': len(sel.scores)}
 
@@ -96,7 +96,7 @@ def _run(node, X, Y, cfg, seeds, every, path, select) -> None:
         if select is not None:
             model, chosen = _select(node, models, seeds, select, t0)
         else:
-            model, chosen = models[0] if runs == 1 else merge(models), {}
+            model, chosen = merge(models), {}
         node._install(model, f"training on {path}")
         _publish(node, {'done': True, 'train_s': round(time.perf_counter() - t0, 3),
                         **chosen, **model.info()})
