@@ -7,6 +7,7 @@ end-effector is within `reach_radius` of the target after step h; the episode en
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -68,18 +69,30 @@ def test_targets(params: ArmParams = DEFAULT, n: int = 11) -> TargetSet:
     return TargetSet('test', q, forward_kinematics(q, params))
 
 
-def learning_targets(seed: int = 0, n: int = 100, params: ArmParams = DEFAULT) -> TargetSet:
-    """n Cartesian targets ~ N(LEARNING_MEAN, LEARNING_SD^2 I), rejection-sampled to those
-    reachable elbow-positive inside the joint box; same seed, same targets."""
-    rng = np.random.default_rng(seed)
+def reachable_targets(name: str, n: int, draw: Callable[[], np.ndarray],
+                      params: ArmParams = DEFAULT, max_draws: int = 1000) -> TargetSet:
+    """The first n of the Cartesian candidates (k, 2) [m] of successive draw() calls that
+    are reachable elbow-positive (q2 > 0) inside the joint box; raises after max_draws."""
     xy, q = [], []
-    while len(xy) < n:
-        cand = rng.normal(LEARNING_MEAN, LEARNING_SD, size=(n, 2))
+    for _ in range(max_draws):
+        if len(xy) >= n:
+            break
+        cand = draw()
         qc, ok = inverse_kinematics(cand, params)
         ok &= qc[:, 1] > 0
         xy.extend(cand[ok])
         q.extend(qc[ok])
-    return TargetSet('learning', np.array(q[:n]), np.array(xy[:n]))
+    if len(xy) < n:
+        raise ValueError(f"{name}: too few reachable targets in {max_draws} draws")
+    return TargetSet(name, np.array(q[:n]), np.array(xy[:n]))
+
+
+def learning_targets(seed: int = 0, n: int = 100, params: ArmParams = DEFAULT) -> TargetSet:
+    """n Cartesian targets ~ N(LEARNING_MEAN, LEARNING_SD^2 I), rejection-sampled to those
+    reachable elbow-positive inside the joint box; same seed, same targets."""
+    rng = np.random.default_rng(seed)
+    return reachable_targets('learning', n, lambda: rng.normal(LEARNING_MEAN, LEARNING_SD,
+                                                               size=(n, 2)), params)
 
 
 def reduced_indices(test: TargetSet, radius: float = REDUCED_RADIUS) -> np.ndarray:

@@ -18,7 +18,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from arm_sim_node.episodes import run_episodes
-from arm_sim_node.plant import DEFAULT, ArmParams, inverse_kinematics
+from arm_sim_node.plant import DEFAULT, ArmParams
+from arm_sim_node.task import reachable_targets
 
 from .merged_runs import merge
 from .policy import XCSFPolicy
@@ -35,16 +36,12 @@ def validation_targets(target_xy: np.ndarray, n: int, seed: int, radius_sd: floa
         raise ValueError("validation targets need at least two distinct demonstrated targets")
     centre, radius = xy.mean(0), radius_sd * float(np.sqrt(xy.var(0).mean()))
     rng = np.random.default_rng(seed)
-    q_out: list[np.ndarray] = []
-    for _ in range(1000):
+
+    def disc() -> np.ndarray:
         c = rng.uniform(-1.0, 1.0, (4 * n, 2))
-        c = c[np.sum(c * c, 1) <= 1.0] * radius + centre
-        q, ok = inverse_kinematics(c, params)
-        q_out.extend(q[ok & (q[:, 1] > 0)])
-        if len(q_out) >= n:
-            return np.array(q_out[:n])
-    raise ValueError(f"the disc of radius {radius:.3f} m around {centre.round(3).tolist()} "
-                     "holds too few reachable targets")
+        return c[np.sum(c * c, 1) <= 1.0] * radius + centre
+    name = f"validation disc of radius {radius:.3f} m around {centre.round(3).tolist()}"
+    return reachable_targets(name, n, disc, params).q
 
 
 def closed_loop_J(model: XCSF, q_targets: np.ndarray, *, draws: int, seed: int,
