@@ -162,6 +162,10 @@ def run() -> dict:
     return res
 
 
+SUPPORT_RADIUS = 0.2
+"""Support radius [normalised input units] of the gated policy figures."""
+
+
 def policy_table(model, demos_test) -> dict:
     """The XCSF policy on the 121 test targets (noise seed 0) beside QOPS's demonstrations
     of the same targets: mean, sd, reached on the full and reduced sets, %QOPS."""
@@ -182,11 +186,12 @@ def policy_table(model, demos_test) -> dict:
     return out
 
 
-def ceps_policy_cost(model, K: int = 100, H: int = 60) -> dict:
+def ceps_policy_cost(model, K: int = 100, H: int = 60, support=None) -> dict:
     """Policy time per state while playing CEPS episodes (K theta variants x the 121 test
     targets: one batch of K x 121 states per step, H steps): matching sliced per target
     against the quadratic-form test over all classifiers (the path before) as the baseline;
-    both play the same episodes (same predictions up to rounding)."""
+    both play the same episodes (same predictions up to rounding). With a support
+    (support.Support), also the sliced path acting only inside it."""
     from arm_sim_node.episodes import run_episodes
     from arm_sim_node.task import test_targets
     from xcsf_policy_node.policy import XCSFPolicy, normalise_states
@@ -213,6 +218,12 @@ def ceps_policy_cost(model, K: int = 100, H: int = 60) -> dict:
     clock('sliced_per_target', XCSFPolicy(model, thetas, variant_of))
     clock('all_classifiers', lambda S, e: np.clip(model.predict_variants(
         normalise_states(S), variant_of(e), thetas), 0.0, 1.0))
+    if support is not None:
+        model.support = support
+        try:
+            clock('sliced_inside_support', XCSFPolicy(model, thetas, variant_of))
+        finally:
+            model.support = None
     base = timed['all_classifiers']['us_per_state']
     for v in timed.values():
         v['speed-up'] = base / v['us_per_state']
@@ -224,8 +235,10 @@ def policy_figures() -> dict:
     population (N = 6400) trained
     with the paper preset on the learning demonstrations (else a synthetic 6-D map); with
     demonstrations also the policy's scores on the test targets (paper preset and a tuned
-    epsilon0)."""
+    epsilon0, and the paper preset acting within its demonstrations' support of radius
+    SUPPORT_RADIUS)."""
     from xcsf_policy_node.config import paper
+    from xcsf_policy_node.support import Support
     from xcsf_policy_node.policy import XCSFPolicy, normalise_states
     from xcsf_policy_node.xcsf import XCSF
     from arm_sim_node.task import test_targets
@@ -246,18 +259,30 @@ def policy_figures() -> dict:
         res['xcsf_policy_paper'] = policy_table(model, T)
         tuned = XCSF(6, 6, paper().replace(epsilon0=0.003)).fit(X, Y, rng=0)
         res['xcsf_policy_eps0_0.003'] = policy_table(tuned, T)
-    pol = XCSFPolicy(model)
-    s = np.concatenate([[1.0, 1.0], [0.5, 0.59, 0.0, 0.0]])[None]
-    for _ in range(300):        # warm: the serial kernels' first calls load their cache
-        pol.actions(s)
-    lat = []
-    for _ in range(3000):
-        t0 = time.perf_counter()
-        pol.actions(s)
-        lat.append(time.perf_counter() - t0)
-    res['xcsf_ceps_policy_us_per_state'] = ceps_policy_cost(model)
-    res.update({'xcsf_predict_p50_ms': float(np.percentile(lat, 50) * 1e3),
-                'xcsf_predict_p99_ms': float(np.percentile(lat, 99) * 1e3),
+    support = Support(X, SUPPORT_RADIUS)
+    if files is not None:
+        model.support = support
+        res[f'xcsf_policy_paper_support_{SUPPORT_RADIUS}'] = policy_table(model, T)
+        model.support = None
+    # one episode's first state (target and start posture of a demonstration)
+    s = np.concatenate([L.target_q[0] if files is not None else [1.0, 1.0], [0.5, 0.59, 0, 0]])[None]
+    lat = {}
+    for name, sup in (('', None), ('_support', support)):
+        model.support = sup
+        pol = XCSFPolicy(model)
+        for _ in range(300):        # warm: the serial kernels' first calls load their cache
+            pol.actions(s)
+        t = []
+        for _ in range(3000):
+            t0 = time.perf_counter()
+            pol.actions(s)
+            t.append(time.perf_counter() - t0)
+        lat[name] = t
+    model.support = None
+    res['xcsf_ceps_policy_us_per_state'] = ceps_policy_cost(model, support=support)
+    res.update({'xcsf_predict_p50_ms': float(np.percentile(lat[''], 50) * 1e3),
+                'xcsf_predict_p99_ms': float(np.percentile(lat[''], 99) * 1e3),
+                'xcsf_predict_p99_ms_support': float(np.percentile(lat['_support'], 99) * 1e3),
                 'xcsf_policy_population': model.pop.size,
                 'xcsf_policy_data': 'demonstrations' if files is not None else 'synthetic 6-D'})
     return res

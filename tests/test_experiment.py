@@ -151,3 +151,16 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     assert len(list((out / 'cache').glob('ceps-*'))) == 1
     rep_best = json.loads((out / 'report.json').read_text())
     assert rep_best['timings_s']['ceps_total'] == rep['timings_s']['ceps_total']
+
+
+def test_training_lines_name_runs_selection_and_support():
+    from ceps_node.experiment import training_line
+    assert training_line({'iteration': 10, 'iterations': 20, 'size': 3, 'mean_error': 0.1,
+                          'run': 2, 'runs': 8}).startswith('run 2/8: 10/20 iterations')
+    assert 'seeds [1]' in training_line({'selecting': True, 'seeds': [1], 'J': 2.0})
+    assert training_line({'support': True, 'radius': 0.2, 'J': 7.5}) == \
+        'support radius 0.2: J 7.50 on the workspace targets'
+    done = {'done': True, 'kept_seeds': [1], 'candidates': 8, 'selection_J': 27.97,
+            'support_scores': {'0.0': 1.7, '0.2': 7.7}, 'support_radius': 0.2}
+    assert training_line(done) == 'kept seeds [1] of 8 (J 27.97); support radius 0.2'
+    assert training_line({'done': True}) is None and training_line({'other': 1}) is None

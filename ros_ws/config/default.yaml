@@ -1,5 +1,6 @@
 # Default experiment (`make experiment`): the paper's pipeline at a quick scale (< 10 min
-# on 2 cores). Same stages and nodes as paper.yaml; the best of 8 XCSF runs in closed loop, a small policy search.
+# on 2 cores). Same stages and nodes as paper.yaml; the best of 8 XCSF runs in closed loop, acting
+# within its demonstrations' support, and a small policy search.
 # ROS 2 parameter file: each node reads its own section; `experiment` is the pipeline's.
 experiment:
   ros__parameters:
@@ -33,6 +34,8 @@ experiment:
     train_candidates: 8      # ... the best of 8 runs (seeds 0-7) by its policy's closed-loop J on
     select_targets: 500      #     500 validation targets uniform over 2 sd of the learning targets
     select_draws: 1          #     (run_selection; the test targets are never used)
+    support_radii: [0.0, 0.1, 0.15, 0.2, 0.3]   # beyond the paper: the policy acts within this radius
+    support_targets: 300     # of its demonstrations, the best on 300 workspace targets (0: everywhere)
     progress_every: 10000
 /**/ceps:
   ros__parameters:

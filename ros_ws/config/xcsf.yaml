@@ -18,4 +18,6 @@
     select_finalists: 4
     select_seed: 1
     select_noise_std: 0.02
+    support_radii: [0.0]         # the policy acts everywhere (the paper); several radii: the best on
+    support_targets: 300         #   workspace validation targets (support.py, normalised input units)
     progress_every: 5000

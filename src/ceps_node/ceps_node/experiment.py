@@ -172,6 +172,7 @@ class Pipeline:
                     self.drv.spin_until(lambda: progress and ('done' in progress[-1] or
                                                               'error' in progress[-1]),
                                         self.timeout, 'XCSF training', period=0.5, check=check)
+                    check()     # the last message (done: kept seeds, support radius)
                 finally:
                     self.drv.node.destroy_subscription(sub)
                 if 'error' in progress[-1]:
@@ -273,15 +274,21 @@ class Pipeline:
 
 
 def training_line(p: dict) -> str | None:
-    """A progress line of xcsf_policy/progress (learning or run selection), or None."""
+    """A progress line of xcsf_policy/progress (learning, run selection or support radius),
+    or None."""
     if 'iteration' in p:
         return ((f"run {p['run']}/{p['runs']}: " if p.get('runs', 1) > 1 else '') +
                 f"{p['iteration']}/{p['iterations']} iterations, {p['size']} classifiers, "
                 f"error {p['mean_error']:.4f}")
     if p.get('selecting'):
         return f"selection: seeds {p['seeds']}, J {p['J']:.2f} on the validation targets"
-    if p.get('done') and 'kept_seeds' in p:
-        return f"kept seeds {p['kept_seeds']} of {p['candidates']} (J {p['selection_J']:.2f})"
+    if p.get('support'):
+        return f"support radius {p['radius']}: J {p['J']:.2f} on the workspace targets"
+    if p.get('done'):
+        parts = ([f"kept seeds {p['kept_seeds']} of {p['candidates']} "
+                  f"(J {p['selection_J']:.2f})"] if 'kept_seeds' in p else []) + \
+                ([f"support radius {p['support_radius']}"] if 'support_scores' in p else [])
+        return '; '.join(parts) or None
     return None
 
 

@@ -26,7 +26,8 @@ from xcsf_policy_node import population_file
 from xcsf_policy_node.config import XCSFConfig
 from xcsf_policy_node.merged_runs import merge
 from xcsf_policy_node.policy import XCSFPolicy, normalise_states
-from xcsf_policy_node.run_selection import closed_loop_J, validation_targets
+from xcsf_policy_node.run_selection import closed_loop_J, validation_targets, workspace_targets
+from xcsf_policy_node.support import Support
 from xcsf_policy_node.xcsf import XCSF
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -256,6 +257,41 @@ def test_inprocess_train_selects_runs(ros, files):
     q = validation_targets(ds.target_xy, 3, seed=2)
     assert done['selection_J'] == closed_loop_J(ref, q, draws=1, seed=2, noise_std=0.02)
     assert node.set_parameters([Parameter('select_draws', value=0)])[0].successful is False
+
+
+def test_inprocess_train_chooses_the_support_radius(ros, files, tmp_path):
+    """support_radii [0, 0.1, 0.3]: each scored on workspace targets, the best kept with the
+    population (and in its file); a bad radius list is refused."""
+    node = ros.policy_node(dataset_file=files['dataset'], train_iterations=1000,
+                           train_max_size=60, progress_every=1000, train_seed=3,
+                           support_radii=[0.0, 0.1, 0.3], support_targets=4, select_seed=2)
+    cl = ros.add(Client(ros.ctx))
+    r = cl.call('train', idempotent=False)
+    assert r.success and json.loads(r.message)['workspace_targets'] == 4, r.message
+    assert wait_for(lambda: any(p.get('done') for p in cl.progress), 120), cl.progress
+    done = cl.progress[-1]
+    scored = {p['radius']: p['J'] for p in cl.progress if p.get('support')}
+    assert set(scored) == {0.0, 0.1, 0.3} and done['support_scores'] == {
+        str(k): v for k, v in scored.items()}
+    best = max(scored, key=scored.get)
+    ds = files['ds']
+    Z = normalise_states(ds.states)
+    ref = XCSF(6, 6, node.model.config).fit(Z, ds.actions, iterations=1000, rng=3)
+    np.testing.assert_array_equal(node.model.pop.view('W'), ref.pop.view('W'))
+    q = workspace_targets(4, seed=2)
+    for radius, J in scored.items():
+        ref.support = None if radius == 0 else Support(Z, radius)
+        assert J == closed_loop_J(ref, q, draws=1, seed=2, noise_std=0.02)
+    if best == 0:
+        assert node.model.support is None and done['support_radius'] is None
+    else:
+        assert node.model.support.radius == best == done['support_radius']
+        np.testing.assert_array_equal(node.model.support.points, np.unique(Z, axis=0))
+        node.set_parameters([Parameter('population_file', value=str(tmp_path / 'sup.npz'))])
+        assert cl.call('save').success
+        assert population_file.load(tmp_path / 'sup.npz').support.radius == best
+    assert node.set_parameters([Parameter('support_radii', value=[-1.0])])[0].successful is False
+    assert node.set_parameters([Parameter('support_radii', value=[0.0, 0.2])])[0].successful
 
 
 def test_inprocess_missing_files(ros, files):

@@ -18,12 +18,14 @@ import numpy as np
 
 from .config import XCSFConfig
 from .population import FLOAT_FIELDS, INT_FIELDS, Population
+from .support import Support
 from .xcsf import XCSF, Progress
 
 
 def merge(models: Sequence[XCSF]) -> XCSF:
     """One XCSF whose population is the union of the models' (same inputs, outputs and
-    hyperparameters but max_size: the sum of their numerosities); one model: itself."""
+    hyperparameters but max_size: the sum of their numerosities) and whose support is the
+    union of theirs (all or none, same radius); one model: itself."""
     if not models:
         raise ValueError("nothing to merge")
     first = models[0]
@@ -35,6 +37,11 @@ def merge(models: Sequence[XCSF]) -> XCSF:
                              f"{first.n_in} -> {first.n_out}")
         if m.config.replace(max_size=first.config.max_size) != first.config:
             raise ValueError("cannot merge populations learned with other hyperparameters")
+    sups = [m.support for m in models]
+    if any(s is not None for s in sups) and (
+            any(s is None for s in sups) or len({s.radius for s in sups}) > 1):
+        raise ValueError("cannot merge populations with and without supports, or with "
+                         "supports of other radii")
     states = [m.pop.state_dict() for m in models]
     d = {f: np.concatenate([s[f] for s in states]) for f in FLOAT_FIELDS + INT_FIELDS}
     micro = sum(m.pop.micro for m in models)
@@ -42,6 +49,9 @@ def merge(models: Sequence[XCSF]) -> XCSF:
                           max(m.pop.time for m in models)], np.int64)
     out = XCSF(first.n_in, first.n_out, first.config.replace(max_size=max(micro, 1)))
     out.pop = Population.from_state(d, out.config.max_size)
+    if sups[0] is not None:
+        out.support = Support(np.concatenate([s.points for s in sups]), sups[0].radius,
+                              sups[0].lead)
     return out
 
 

@@ -4,7 +4,8 @@ arm_sim_node.episodes.run_episodes.
 Policy state s = (q*, q, qdot) (B, 6) [rad, rad/s]; the XCSF input is
 z = (2 (q* - q_min) / (q_max - q_min) - 1, same for q, qdot / 100) in [-1, 1]^6; the output
 is the 6 muscle activations, clipped to [0, 1] (zeros where nothing matches: the default
-action of the paper).
+action of the paper, and where the population's `support`, if it has one, says the state is
+farther than its radius from every training input: support.py).
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import numpy as np
 
 from arm_sim_node.plant import DEFAULT, ArmParams
 
+from .support import extend
 from .xcsf import XCSF
 
 VELOCITY_BOUND = 100.0
@@ -40,7 +42,8 @@ class XCSFPolicy:
     thetas (K, D) with variant_of(episode_indices) -> (A,) rows: per-episode theta variants
     (CEPS); without them the population's own weights. Matching is pruned per target q*
     (constant during an episode): the match data of each distinct target
-    (XCSF.candidates) is computed once, when the target is first seen."""
+    (XCSF.candidates, and Support.candidates if model.support is set) is computed once,
+    when the target is first seen."""
 
     def __init__(self, model: XCSF, thetas: np.ndarray | None = None,
                  variant_of: Callable[[np.ndarray], np.ndarray] | None = None,
@@ -54,13 +57,15 @@ class XCSFPolicy:
         self._model_key = None
         self._group_ids: dict[bytes, int] = {}
         self._cand: tuple | None = None
+        self._support, self._sup = None, None   # the support the tables were built for
 
     def _groups(self, Z: np.ndarray) -> tuple:
         """(group (A,), *match data) over the distinct targets in Z[:, :2]; everything is
         recomputed after the population has learned."""
         key = (self.model.pop.time, self.model.pop.size)
-        if key != self._model_key:
+        if key != self._model_key or self.model.support is not self._support:
             self._model_key, self._group_ids, self._cand = key, {}, None
+            self._support, self._sup = self.model.support, None
         T = Z[:, :2]
         if len(T) and (T == T[0]).all():  # one target (a single episode): no sort
             G, inv = T[:1].copy(), np.zeros(len(T), np.int64)
@@ -73,12 +78,16 @@ class XCSFPolicy:
         if new:
             for k in new:
                 self._group_ids[k] = len(self._group_ids)
+            newG = np.array([np.frombuffer(k) for k in new])
             if self.model.n_in > 2 and self._cand is not None:   # slice tables extend
-                more = self.model.candidates(np.array([np.frombuffer(k) for k in new]))
-                self._cand = (self._cand[0].extend(more[0]),)
+                self._cand = (self._cand[0].extend(self.model.candidates(newG)[0]),)
             else:
                 allG = np.array([np.frombuffer(k) for k in self._group_ids])
                 self._cand = self.model.candidates(allG)
+            sup = self.model.support
+            if sup is not None:
+                more = sup.candidates(newG)
+                self._sup = more if self._sup is None else extend(*self._sup, more)
         ids = np.array([self._group_ids[k] for k in keys], np.int64)
         return (ids[inv.ravel()], *self._cand)
 
@@ -93,6 +102,8 @@ class XCSFPolicy:
         else:
             Y = self.model.predict_variants(Z, variant, self.thetas if thetas is None else thetas,
                                             groups)
+        if self.model.support is not None:
+            Y[~self.model.support.inside(Z, (groups[0], *self._sup))] = 0.0
         return np.clip(Y, 0.0, 1.0)
 
     def __call__(self, states: np.ndarray, episode_indices: np.ndarray) -> np.ndarray:

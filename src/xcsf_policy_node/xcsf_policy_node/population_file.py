@@ -7,8 +7,10 @@ Keys (S = macro-classifiers, n inputs, m outputs):
 - `meta`: int array [S, micro, iterations];
 - every field of population.FLOAT_FIELDS and INT_FIELDS, rows [0, S): center (S, n),
   stretch (S, n), angles (S, n(n-1)/2), inv (S, n, n), fwd (S, n, n), hw (S, n),
-  W (S, n+1, m), P (S, n+1, n+1), err, fit, setsize (S,), num, exp, stamp (S,) int.
-A truncated, foreign or inconsistent file raises ValueError; load(save(x)) predicts
+  W (S, n+1, m), P (S, n+1, n+1), err, fit, setsize (S,), num, exp, stamp (S,) int;
+- since version 2, optionally the policy's demonstration support (support.py):
+  `support_points` (P, n), `support_radius` [r], `support_lead` int [g].
+Version 1 files (no support) are read as they were. A truncated, foreign or inconsistent file raises ValueError; load(save(x)) predicts
 identically (all derived matrices are stored, not recomputed).
 """
 from __future__ import annotations
@@ -23,10 +25,12 @@ import numpy as np
 
 from .config import XCSFConfig
 from .population import FLOAT_FIELDS, INT_FIELDS, Population
+from .support import Support
 from .xcsf import XCSF
 
 FORMAT = 'xcsf_policy_node.population'
-VERSION = 1
+VERSION = 2
+READABLE = (1, 2)
 
 
 def save(model: XCSF, path: str | os.PathLike) -> Path:
@@ -36,6 +40,10 @@ def save(model: XCSF, path: str | os.PathLike) -> Path:
         path = path.with_name(path.name + '.npz')
     d = model.pop.state_dict()
     arrays = {f: d[f] for f in FLOAT_FIELDS + INT_FIELDS}
+    if model.support is not None:
+        arrays.update(support_points=model.support.points,
+                      support_radius=np.array([model.support.radius]),
+                      support_lead=np.array([model.support.lead]))
     buf = io.BytesIO()
     np.savez(buf, format=np.array(FORMAT), version=np.array([VERSION]),
              config=np.array(json.dumps(model.config.as_dict())),
@@ -59,9 +67,9 @@ def load(path: str | os.PathLike, n_in: int | None = None, n_out: int | None = N
         raise ValueError(f"{path}: not a readable .npz population file ({e})") from e
     if 'format' not in data or str(data['format']) != FORMAT:
         raise ValueError(f"{path}: not an XCSF population file (format key missing or foreign)")
-    if int(data['version'][0]) != VERSION:
+    if int(data['version'][0]) not in READABLE:
         raise ValueError(f"{path}: population file version {int(data['version'][0])}, "
-                         f"this reader knows {VERSION}")
+                         f"this reader knows {list(READABLE)}")
     missing = {'config', 'shape', 'meta', *FLOAT_FIELDS, *INT_FIELDS} - set(data)
     if missing:
         raise ValueError(f"{path}: population file lacks {sorted(missing)}")
@@ -82,4 +90,13 @@ def load(path: str | os.PathLike, n_in: int | None = None, n_out: int | None = N
             np.any(model.pop.view('stretch') <= 0) or model.pop.micro > config.max_size:
         raise ValueError(f"{path}: population has non-finite values, bad stretches or "
                          f"more than N = {config.max_size} micro-classifiers ({s} rows)")
+    if 'support_points' in data:
+        try:
+            model.support = Support(data['support_points'], float(data['support_radius'][0]),
+                                    int(data['support_lead'][0]))
+        except (KeyError, IndexError, ValueError, TypeError) as e:
+            raise ValueError(f"{path}: bad support in population file ({e})") from e
+        if model.support.n_in != fn_in:
+            raise ValueError(f"{path}: support of {model.support.n_in} inputs for a "
+                             f"population of {fn_in}")
     return model

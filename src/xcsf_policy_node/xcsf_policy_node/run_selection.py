@@ -9,6 +9,10 @@ standard deviations around the demonstrated targets (the region the policy was t
 paper's reduced set is its test-grid part), never the test targets themselves. Each
 candidate's episodes are played on the arm_sim_node plant in process, with the simulator's
 noise model (same seed, same score).
+
+The same closed-loop score chooses the radius of the policy's demonstration support
+(support.py) on *workspace* validation targets, uniform over the joint box: the region of
+the paper's full test set, whose grid targets are never used either.
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ from arm_sim_node.task import reachable_targets
 
 from .merged_runs import merge
 from .policy import XCSFPolicy
+from .support import Support
 from .xcsf import XCSF
 
 
@@ -42,6 +47,36 @@ def validation_targets(target_xy: np.ndarray, n: int, seed: int, radius_sd: floa
         return c[np.sum(c * c, 1) <= 1.0] * radius + centre
     name = f"validation disc of radius {radius:.3f} m around {centre.round(3).tolist()}"
     return reachable_targets(name, n, disc, params).q
+
+
+def workspace_targets(n: int, seed: int, params: ArmParams = DEFAULT) -> np.ndarray:
+    """n joint targets (n, 2) [rad] uniform over the joint box (all reachable)."""
+    if n < 1:
+        raise ValueError(f"need at least one workspace target, got {n}")
+    rng = np.random.default_rng(seed)
+    return rng.uniform(params.q_min, params.q_max, (n, 2))
+
+
+def choose_support(model: XCSF, points: np.ndarray, radii: Sequence[float],
+                   score: Callable[[XCSF], float],
+                   on_score: Callable[[float, float], None] | None = None) -> dict[float, float]:
+    """Give model the support of the training inputs points (S, n) whose radius in radii
+    (0: no support, act everywhere) scores best; returns {radius: score} (on_score(radius,
+    score) after each). One radius: set without scoring."""
+    radii = [float(r) for r in radii]
+    if not radii or any(not (np.isfinite(r) and r >= 0) for r in radii):
+        raise ValueError(f"support radii must be finite and >= 0 (0: none), got {radii}")
+    base = None if all(r == 0 for r in radii) else Support(points, max(radii))
+    scores: dict[float, float] = {}
+    for r in dict.fromkeys(radii):
+        model.support = None if r == 0 else base.with_radius(r)
+        if len(radii) > 1:
+            scores[r] = score(model)
+            if on_score is not None:
+                on_score(r, scores[r])
+    best = max(scores, key=scores.get) if scores else radii[0]
+    model.support = None if best == 0 else base.with_radius(best)
+    return scores
 
 
 def closed_loop_J(model: XCSF, q_targets: np.ndarray, *, draws: int, seed: int,

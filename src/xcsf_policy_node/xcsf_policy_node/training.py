@@ -1,6 +1,7 @@
 """~/train of the xcsf_policy node: learn a population from a QOPS demonstration file in
 a thread (the numba learning loop releases the GIL), progress on xcsf_policy/progress.
-With train_candidates > train_runs the runs are chosen by run_selection before the merge."""
+With train_candidates > train_runs the runs are chosen by run_selection before the merge;
+with several support_radii, the policy's demonstration support (support.py) is chosen after."""
 from __future__ import annotations
 
 import json
@@ -12,7 +13,8 @@ from std_msgs.msg import String
 from .merged_runs import fit_models, merge
 from .params import train_config
 from .policy import normalise_states
-from .run_selection import closed_loop_J, greedy_selection, validation_targets
+from .run_selection import (choose_support, closed_loop_J, greedy_selection, validation_targets,
+                            workspace_targets)
 from .xcsf import Progress
 
 
@@ -34,6 +36,9 @@ def start_training(node) -> dict:
         runs = max(keep, int(node.p['train_candidates']))
         val_q = None if runs == keep else validation_targets(
             ds.target_xy, int(node.p['select_targets']), int(node.p['select_seed']))
+        radii = [float(r) for r in node.p['support_radii']]
+        sup_q = workspace_targets(int(node.p['support_targets']), int(node.p['select_seed'])) \
+            if len(radii) > 1 else None
     except (OSError, ValueError) as e:
         node.training = None
         node.count['file_errors'] += 1
@@ -41,17 +46,22 @@ def start_training(node) -> dict:
         return {'error': str(e)}
     seed, every = int(node.p['train_seed']), int(node.p['progress_every'])
     seeds = [seed + r for r in range(runs)]
+    episodes = {'draws': int(node.p['select_draws']), 'seed': int(node.p['select_seed']),
+                'noise_std': float(node.p['select_noise_std'])}
     select = None if val_q is None else {
-        'keep': keep, 'q_targets': val_q, 'draws': int(node.p['select_draws']),
-        'finalists': int(node.p['select_finalists']),
-        'seed': int(node.p['select_seed']), 'noise_std': float(node.p['select_noise_std'])}
+        'keep': keep, 'q_targets': val_q, 'finalists': int(node.p['select_finalists']),
+        **episodes}
+    support = {'radii': radii, 'q_targets': sup_q, **episodes}
     node.training = {'iteration': 0, 'iterations': cfg.iterations, 'dataset': path}
     node.train_thread = threading.Thread(target=_run, daemon=True,
-                                         args=(node, X, Y, cfg, seeds, every, path, select))
+                                         args=(node, X, Y, cfg, seeds, every, path, select,
+                                               support))
     node.train_thread.start()
     return {'started': True, 'dataset': path, 'samples': len(X), 'iterations': cfg.iterations,
             'max_size': cfg.max_size, 'beta': cfg.beta, 'seed': seed, 'runs': len(seeds),
-            **({} if select is None else {'keep': keep, 'validation_targets': len(val_q)})}
+            **({} if select is None else {'keep': keep, 'validation_targets': len(val_q)}),
+            'support_radii': radii,
+            **({} if sup_q is None else {'workspace_targets': len(sup_q)})}
 
 
 def _publish(node, d: dict) -> None:
@@ -69,17 +79,33 @@ def _select(node, models, seeds, select, t0) -> tuple:
         node.get_logger().info(f"selection: seeds {runs} J {J:.3f} on "
                                f"{len(select['q_targets'])} validation targets")
 
-    def score(model) -> float:
-        return closed_loop_J(model, select['q_targets'], draws=select['draws'],
-                             seed=select['seed'], noise_std=select['noise_std'])
-    sel = greedy_selection(models, score, select['keep'], on_score, select['finalists'])
+    sel = greedy_selection(models, _score(select), select['keep'], on_score, select['finalists'])
     kept = sorted(sel.kept)
     model = merge([models[i] for i in kept])
     return model, {'kept_seeds': [seeds[i] for i in kept], 'selection_J': sel.score,
                    'candidates': len(seeds), 'scores': len(sel.scores)}
 
 
-def _run(node, X, Y, cfg, seeds, every, path, select) -> None:
+def _score(v: dict):
+    """score(model): closed_loop_J on the validation episodes v."""
+    return lambda model: closed_loop_J(model, v['q_targets'], draws=v['draws'], seed=v['seed'],
+                                       noise_std=v['noise_std'])
+
+
+def _support(node, model, X, support, t0) -> dict:
+    """choose_support of the trained population; the done-message fields."""
+    def on_score(r: float, J: float) -> None:
+        d = {'support': True, 'radius': r, 'J': J,
+             'elapsed_s': round(time.perf_counter() - t0, 3)}
+        node.training = d
+        _publish(node, d)
+        node.get_logger().info(f"support radius {r}: J {J:.3f} on "
+                               f"{len(support['q_targets'])} workspace targets")
+    scores = choose_support(model, X, support['radii'], _score(support), on_score)
+    return {'support_scores': {str(r): J for r, J in scores.items()}} if scores else {}
+
+
+def _run(node, X, Y, cfg, seeds, every, path, select, support) -> None:
     t0 = time.perf_counter()
     runs = len(seeds)
 
@@ -97,6 +123,7 @@ def _run(node, X, Y, cfg, seeds, every, path, select) -> None:
             model, chosen = _select(node, models, seeds, select, t0)
         else:
             model, chosen = merge(models), {}
+        chosen.update(_support(node, model, X, support, t0))
         node._install(model, f"training on {path}")
         _publish(node, {'done': True, 'train_s': round(time.perf_counter() - t0, 3),
                         **chosen, **model.info()})

@@ -17,6 +17,7 @@ from .config import (H_ALPHA, H_BETA, H_EPS0, H_ERR0, H_FIT0, H_LAMBDA, H_NU, H_
 from .ga import run_ga
 from .population import Population, enforce_limit, match_set, new_row
 from .predictions import extend, predict, reset_gain, rls_update
+from .support import Support
 
 SERIAL_BELOW = 64
 """Batches smaller than this are predicted on one thread."""
@@ -113,12 +114,16 @@ def _train(pop, hp, rng, X, Y, iters):
 
 
 class XCSF:
-    """XCSF with rotating hyperellipsoid conditions and RLS linear predictions."""
+    """XCSF with rotating hyperellipsoid conditions and RLS linear predictions.
+
+    `support` (support.Support or None) is not used here: it travels with the population
+    (population_file, merge) for the policy, which acts only inside it."""
 
     def __init__(self, n_in: int, n_out: int, config: XCSFConfig | None = None):
         self.config = config or XCSFConfig()
         self.n_in, self.n_out = int(n_in), int(n_out)
         self.pop = Population(self.n_in, self.n_out, self.config.max_size)
+        self.support: Support | None = None
         self._hp = self.config.hp_vector()
         self._all = None
         self._quad_cache = None
@@ -272,4 +277,6 @@ class XCSF:
         return {'n_in': self.n_in, 'n_out': self.n_out, 'size': s, 'micro': p.micro,
                 'iterations': p.time, 'D': self.n_theta,
                 'mean_error': float(np.average(p.err[:s], weights=p.num[:s])) if s else None,
-                'mean_experience': float(np.mean(p.exp[:s])) if s else None}
+                'mean_experience': float(np.mean(p.exp[:s])) if s else None,
+                'support_points': None if self.support is None else len(self.support.points),
+                'support_radius': None if self.support is None else self.support.radius}
