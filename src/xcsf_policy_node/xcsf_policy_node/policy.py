@@ -103,7 +103,9 @@ class XCSFPolicy:
             Y = self.model.predict_variants(Z, variant, self.thetas if thetas is None else thetas,
                                             groups)
         if self.model.support is not None:
-            Y[~self.model.support.inside(Z, (groups[0], *self._sup))] = 0.0
+            inside = self.model.support.inside(Z, (groups[0], *self._sup))
+            if not inside.all():
+                Y[~inside] = 0.0
         return np.clip(Y, 0.0, 1.0)
 
     def __call__(self, states: np.ndarray, episode_indices: np.ndarray) -> np.ndarray:
