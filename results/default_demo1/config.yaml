@@ -1,4 +1,4 @@
-# /work/main/ros_ws/config/default.yaml with --set experiment.name=default_demo1 experiment.demo_seed=1 experiment.run_ceps=false
+# /work/main/ros_ws/config/default.yaml with --set experiment.demo_seed=1 experiment.run_ceps=false experiment.name=default_demo1
 experiment:
   ros__parameters:
     name: default_demo1
@@ -31,6 +31,13 @@ experiment:
     train_candidates: 8
     select_targets: 500
     select_draws: 1
+    support_radii:
+    - 0.0
+    - 0.1
+    - 0.15
+    - 0.2
+    - 0.3
+    support_targets: 300
     progress_every: 10000
 /**/ceps:
   ros__parameters:

@@ -68,16 +68,21 @@ def _publish(node, d: dict) -> None:
     node.pub_progress.publish(String(data=json.dumps(d)))
 
 
+def _progress(node, d: dict, t0: float, log: str) -> None:
+    """Progress message d (with elapsed_s since t0) as node.training, published and logged."""
+    d['elapsed_s'] = round(time.perf_counter() - t0, 3)
+    node.training = d
+    _publish(node, d)
+    node.get_logger().info(log)
+
+
 def _select(node, models, seeds, select, t0) -> tuple:
     """greedy_selection of the trained runs; (population, done-message fields)."""
     def on_score(idx: tuple, J: float) -> None:
         runs = [seeds[i] for i in idx]
-        d = {'selecting': True, 'seeds': runs, 'J': J,
-             'elapsed_s': round(time.perf_counter() - t0, 3)}
-        node.training = d
-        _publish(node, d)
-        node.get_logger().info(f"selection: seeds {runs} J {J:.3f} on "
-                               f"{len(select['q_targets'])} validation targets")
+        _progress(node, {'selecting': True, 'seeds': runs, 'J': J}, t0,
+                  f"selection: seeds {runs} J {J:.3f} on {len(select['q_targets'])} "
+                  f"validation targets")
 
     sel = greedy_selection(models, _score(select), select['keep'], on_score, select['finalists'])
     kept = sorted(sel.kept)
@@ -95,12 +100,9 @@ def _score(v: dict):
 def _support(node, model, X, support, t0) -> dict:
     """choose_support of the trained population; the done-message fields."""
     def on_score(r: float, J: float) -> None:
-        d = {'support': True, 'radius': r, 'J': J,
-             'elapsed_s': round(time.perf_counter() - t0, 3)}
-        node.training = d
-        _publish(node, d)
-        node.get_logger().info(f"support radius {r}: J {J:.3f} on "
-                               f"{len(support['q_targets'])} workspace targets")
+        _progress(node, {'support': True, 'radius': r, 'J': J}, t0,
+                  f"support radius {r}: J {J:.3f} on {len(support['q_targets'])} "
+                  f"workspace targets")
     scores = choose_support(model, X, support['radii'], _score(support), on_score)
     return {'support_scores': {str(r): J for r, J in scores.items()}} if scores else {}
 
@@ -110,13 +112,11 @@ def _run(node, X, Y, cfg, seeds, every, path, select, support) -> None:
     runs = len(seeds)
 
     def report(r: int, p: Progress) -> None:
-        d = {'iteration': p.iteration, 'iterations': cfg.iterations, 'size': p.size,
-             'micro': p.micro, 'mean_error': p.mean_error, 'run': r + 1, 'runs': runs,
-             'elapsed_s': round(time.perf_counter() - t0, 3)}
-        node.training = d
-        _publish(node, d)
-        node.get_logger().info(f"train run {r + 1}/{runs} {p.iteration}/{cfg.iterations}: "
-                               f"{p.size} classifiers ({p.micro} micro), error {p.mean_error:.5f}")
+        _progress(node, {'iteration': p.iteration, 'iterations': cfg.iterations,
+                         'size': p.size, 'micro': p.micro, 'mean_error': p.mean_error,
+                         'run': r + 1, 'runs': runs}, t0,
+                  f"train run {r + 1}/{runs} {p.iteration}/{cfg.iterations}: {p.size} "
+                  f"classifiers ({p.micro} micro), error {p.mean_error:.5f}")
     try:
         models = fit_models(X, Y, cfg, seeds, callback=report, report_every=every)
         if select is not None:
