@@ -9,6 +9,7 @@ farther than its radius from every training input: support.py).
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -22,16 +23,22 @@ VELOCITY_BOUND = 100.0
 """Velocities are normalised by [-100, 100] rad/s."""
 
 
+@lru_cache(maxsize=8)
+def _joint_box(params: ArmParams) -> tuple[np.ndarray, np.ndarray]:
+    """(q_min, q_max - q_min) for (q*, q), each (4,)."""
+    lo, hi = np.asarray(params.q_min), np.asarray(params.q_max)
+    return np.tile(lo, 2), np.tile(hi - lo, 2)
+
+
 def normalise_states(S: np.ndarray, params: ArmParams = DEFAULT) -> np.ndarray:
     """(B, 6) policy states -> (B, 6) XCSF inputs in [-1, 1] (velocities beyond the bound
     map outside)."""
     S = np.atleast_2d(np.asarray(S, dtype=np.float64))
     if S.shape[1] != 6:
         raise ValueError(f"policy states must be (B, 6), got {S.shape}")
-    lo, hi = np.asarray(params.q_min), np.asarray(params.q_max)
+    lo, width = _joint_box(params)
     Z = np.empty_like(S)
-    Z[:, 0:2] = 2.0 * (S[:, 0:2] - lo) / (hi - lo) - 1.0
-    Z[:, 2:4] = 2.0 * (S[:, 2:4] - lo) / (hi - lo) - 1.0
+    Z[:, 0:4] = 2.0 * (S[:, 0:4] - lo) / width - 1.0
     Z[:, 4:6] = S[:, 4:6] / VELOCITY_BOUND
     return Z
 
