@@ -7,7 +7,7 @@ joint bound and held there, at a cost of up to -64 J per episode (src/xcsf_polic
 README.md, "Demonstration support"). `Support` holds the XCSF inputs of the training
 samples, P (S, n), and a radius r [normalised input units]; a state z is inside when some
 training input lies within Euclidean distance r of it. Outside, XCSFPolicy takes the
-paper's default action (zeros), which costs nothing.
+paper's default action (zeros), which costs no effort (the passive arm drifts).
 
 The test is pruned like the policy's match: states come in groups sharing their leading g
 inputs (the target q*), a group's candidates are the training inputs whose leading g inputs
