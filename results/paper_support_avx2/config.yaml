@@ -1,4 +1,4 @@
-# /work/main/ros_ws/config/paper.yaml with --set experiment.name=paper_support_avx2 experiment.run_ceps=false xcsf_policy.train_candidates=8 xcsf_policy.support_radii=[0.0,0.1,0.15,0.2,0.3]
+# /work/main/ros_ws/config/paper.yaml with --set experiment.name=paper_support_avx2 xcsf_policy.train_candidates=8 xcsf_policy.support_radii=[0.0,0.1,0.15,0.2,0.3]
 experiment:
   ros__parameters:
     name: paper_support_avx2
@@ -6,7 +6,7 @@ experiment:
     learning_seed: 0
     demo_seed: 0
     eval_seed: 7
-    run_ceps: false
+    run_ceps: true
     figure_targets: 16
     stage_timeout_s: 10800.0
 /**/arm_sim:
