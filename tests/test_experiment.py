@@ -69,14 +69,19 @@ def test_config_errors_are_clear(tmp_path):
                       ('ceps.T=zero', 'must be a int'), ('ceps.N=1', r'in \[2'),
                       ('ceps.sigma0_sq=1e-5', 'write 1.0e-5'),
                       ('ceps.optimizer=adam', 'must be one of'),
+                      ('xcsf_policy.support_radii=[0,0.2]', 'list of floats'),
+                      ('xcsf_policy.support_radii=[-1.0]', r'floats in \[0.0'),
+                      ('qops.durations=[]', 'non-empty list of ints'),
                       ('experiment.workers=0', 'workers'),
                       ('experiment.nme=x', 'unknown experiment settings')):
         with pytest.raises(ValueError, match=why):
             load_config(good, overrides=[item])
     cfg = load_config(good, overrides=['ceps.optimizer=sep_cma', 'ceps.sigma0_sq=1.0e-5',
-                                       'experiment.name=other', 'arm_sim.seed=4'])
+                                       'experiment.name=other', 'arm_sim.seed=4',
+                                       'xcsf_policy.support_radii=[0.0,0.2]'])
     assert cfg.experiment.name == 'other' and cfg.node('ceps')['optimizer'] == 'sep_cma'
     assert cfg.node('ceps')['sigma0_sq'] == 1e-5 and cfg.node('ceps')['T'] == 2
+    assert cfg.node('xcsf_policy')['support_radii'] == [0.0, 0.2]
     assert load_config(good).node('ceps').get('optimizer') is None     # the file is untouched
     written = load_config(cfg.params_file(tmp_path / 'out'))
     assert written.nodes == cfg.nodes and written.experiment == cfg.experiment

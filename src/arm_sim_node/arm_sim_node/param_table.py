@@ -21,9 +21,14 @@ class Spec:
 
 
 def check_value(spec: Spec, v) -> str | None:
-    """Why scalar value v does not fit spec (type, choices, range), or None if it does.
+    """Why value v does not fit spec (type, choices, range), or None if it does.
 
-    An int is accepted for a float parameter; a bool only for a bool parameter."""
+    An int is accepted for a float parameter; a bool only for a bool parameter. A list
+    parameter (its default a list) takes a non-empty list whose elements all have the type
+    of the default's elements (a ROS array has one element type; an empty one has none),
+    each in [lo, hi] if the spec has a range."""
+    if isinstance(spec.default, list):
+        return _check_list(spec, v)
     want = type(spec.default)
     if want is float and isinstance(v, int) and not isinstance(v, bool):
         v = float(v)
@@ -33,6 +38,15 @@ def check_value(spec: Spec, v) -> str | None:
         return f"must be one of {spec.choices}, got {v!r}"
     if spec.lo is not None and not (spec.lo <= v <= spec.hi):
         return f"must be in [{spec.lo}, {spec.hi}], got {v!r}"
+    return None
+
+
+def _check_list(spec: Spec, v) -> str | None:
+    want = type(spec.default[0])
+    if not isinstance(v, (list, tuple)) or not v or not all(type(a) is want for a in v):
+        return f"must be a non-empty list of {want.__name__}s, got {v!r}"
+    if spec.lo is not None and not all(spec.lo <= a <= spec.hi for a in v):
+        return f"must be {want.__name__}s in [{spec.lo}, {spec.hi}], got {list(v)!r}"
     return None
 
 

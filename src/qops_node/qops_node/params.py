@@ -67,18 +67,10 @@ def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
         if name not in PARAMS:
             continue
         spec, v = PARAMS[name], values.get(name)
-        if isinstance(spec.default, list):
-            if not isinstance(v, (list, tuple)) or len(v) == 0:
-                errors[name] = f"must be a non-empty array, got {v!r}"
-                continue
-            v = list(v)
-            if name == 'targets_xy':
-                if len(v) % 2 or not all(isinstance(a, float) and abs(a) < 1.0 for a in v):
-                    errors[name] = f"must be [x, y, ...] pairs of finite floats (|v| < 1 m), got {v}"
-            elif not all(isinstance(a, int) and spec.lo <= a <= spec.hi for a in v):
-                errors[name] = f"must be integers in [{spec.lo}, {spec.hi}], got {v}"
-        elif (err := check_value(spec, v)):
+        if (err := check_value(spec, v)):
             errors[name] = err
+        elif name == 'targets_xy' and (len(v) % 2 or not all(abs(a) < 1.0 for a in v)):
+            errors[name] = f"must be [x, y, ...] pairs of finite floats (|v| < 1 m), got {list(v)}"
     if not errors:
         try:
             settings_from(values)

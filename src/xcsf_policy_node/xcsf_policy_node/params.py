@@ -2,8 +2,6 @@
 their validation (pure; used by the node's set-parameters callback and by tests)."""
 from __future__ import annotations
 
-import math
-
 from arm_sim_node.param_table import Spec, check_value, declare_table
 
 from .config import XCSFConfig, paper
@@ -38,7 +36,7 @@ PARAMS: dict[str, Spec] = {
                              'noise_std)', 0.0, 1.0),
     'support_radii': Spec([0.0], 'radii of the demonstration support the trained policy acts '
                           'in, in normalised input units (support.py; 0: everywhere, the '
-                          'paper); several: the best on support_targets'),
+                          'paper); several: the best on support_targets', 0.0, 10.0),
     'support_targets': Spec(300, 'workspace validation targets, uniform over the joint box, on '
                             'which ~/train compares support_radii', 2, 10000),
     'progress_every': Spec(5000, 'iterations between progress reports of ~/train', 1, 10 ** 7),
@@ -51,18 +49,10 @@ def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
     for name in (only if only is not None else list(PARAMS)):
         if name not in PARAMS:
             continue
-        v = values.get(name)
-        err = _check_radii(v) if name == 'support_radii' else check_value(PARAMS[name], v)
+        err = check_value(PARAMS[name], values.get(name))
         if err:
             errors[name] = err
     return errors
-
-
-def _check_radii(radii) -> str | None:
-    if not isinstance(radii, (list, tuple)) or not radii or not all(
-            isinstance(r, float) and math.isfinite(r) and 0 <= r <= 10 for r in radii):
-        return f"must be a non-empty list of radii in [0, 10] (0: no support), got {radii!r}"
-    return None
 
 
 def declare_all(node) -> tuple[dict, dict[str, str]]:
