@@ -67,15 +67,15 @@ def choose_support(model: XCSF, points: np.ndarray, radii: Sequence[float],
     if not radii or any(not (np.isfinite(r) and r >= 0) for r in radii):
         raise ValueError(f"support radii must be finite and >= 0 (0: none), got {radii}")
     base = None if all(r == 0 for r in radii) else Support(points, max(radii))
+    supports = {r: None if r == 0 else base.with_radius(r) for r in radii}
     scores: dict[float, float] = {}
-    for r in dict.fromkeys(radii):
-        model.support = None if r == 0 else base.with_radius(r)
+    for r, support in supports.items():
+        model.support = support
         if len(radii) > 1:
             scores[r] = score(model)
             if on_score is not None:
                 on_score(r, scores[r])
-    best = max(scores, key=scores.get) if scores else radii[0]
-    model.support = None if best == 0 else base.with_radius(best)
+    model.support = supports[max(scores, key=scores.get) if scores else radii[0]]
     return scores
 
 
