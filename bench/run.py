@@ -10,30 +10,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import os
-import platform
 import sys
 import time
 import traceback
 from pathlib import Path
 
+from ceps_node.provenance import commit, machine
+
 SECTIONS = ['plant', 'sim_node', 'qops', 'xcsf', 'ceps']
 OUT = Path(__file__).resolve().parent / 'results.json'
-
-
-def _cpu() -> dict:
-    """The CPU's model and widest SIMD (the figures, and the last bits of results, differ
-    between AVX2 and AVX-512 machines)."""
-    try:
-        info = Path('/proc/cpuinfo').read_text()
-    except OSError:
-        return {'cpu': platform.processor()}
-    model = next((ln.split(':', 1)[1].strip() for ln in info.splitlines()
-                  if ln.startswith('model name')), platform.processor())
-    flags = next((ln.split(':', 1)[1].split() for ln in info.splitlines()
-                  if ln.startswith('flags')), [])
-    simd = next((f for f in ('avx512f', 'avx2', 'avx', 'sse4_2') if f in flags), 'unknown')
-    return {'cpu': model, 'simd': simd, 'cores': len(os.sched_getaffinity(0))}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,8 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('sections', nargs='*', default=SECTIONS, help=f'subset of {SECTIONS}')
     args = ap.parse_args(argv)
     results = json.loads(OUT.read_text()) if OUT.exists() else {}
-    results['_machine'] = {'python': sys.version.split()[0], 'platform': platform.platform(),
-                           'date': time.strftime('%Y-%m-%d %H:%M:%S'), **_cpu()}
+    results['_machine'] = {**machine(), 'commit': commit()['sha']}
     for name in args.sections:
         t0 = time.perf_counter()
         print(f'== bench {name}', flush=True)

@@ -3,8 +3,8 @@
 Both: 100,000 iterations, N = 6,400, tournament selection 0.4, RLS linear predictions,
 one thread for Preen (omp_num_threads=1). Preen's hyperellipsoids are axis-aligned, ours
 rotate. Functions: crossed ridge on [-1, 1]^2, sine-in-sine on [0, 1]^2 (mapped to
-[-1, 1]^2 for both), and the QOPS demonstrations (if /work/notes/demos_*.npz or
-results/demos exist). Also: 10,000-state batched prediction, single-state p99 latency, and
+[-1, 1]^2 for both), and the QOPS demonstrations (from XCSF_DEMOS_DIR, else recorded
+once into bench/work). Also: 10,000-state batched prediction, single-state p99 latency, and
 the time of one CEPS batch step (12,100 states x 100 theta variants).
 """
 from __future__ import annotations

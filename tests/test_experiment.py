@@ -73,6 +73,10 @@ def test_config_errors_are_clear(tmp_path):
                       ('xcsf_policy.support_radii=[-1.0]', r'floats in \[0.0'),
                       ('qops.durations=[]', 'non-empty list of ints'),
                       ('experiment.workers=0', 'workers'),
+                      ('experiment.seeds=0', 'seeds must be'),
+                      ('experiment.seeds=[1,1]', 'seeds must be'),
+                      ('experiment.seeds=true', 'seeds must be'),
+                      ('experiment.ceps_seeds=2', r'ceps_seeds must be in \[0, 1\]'),
                       ('experiment.nme=x', 'unknown experiment settings')):
         with pytest.raises(ValueError, match=why):
             load_config(good, overrides=[item])
@@ -92,6 +96,10 @@ def test_config_errors_are_clear(tmp_path):
     rc = subprocess.run([sys.executable, '-m', 'ceps_node.experiment', '--config', str(good),
                          '--set', 'ceps.T=0'], capture_output=True, text=True, timeout=60)
     assert rc.returncode == 2 and 'ceps.T must be in' in rc.stderr
+    rc = subprocess.run([sys.executable, '-m', 'ceps_node.experiment', '--config', str(good),
+                         '--set', 'experiment.seeds=[3,4]'], capture_output=True, text=True,
+                        timeout=60)
+    assert rc.returncode == 2 and 'must start with xcsf_policy.train_seed 0' in rc.stderr
 
 
 def test_tiny_pipeline_writes_a_valid_report(tmp_path):
@@ -156,6 +164,31 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     assert len(list((out / 'cache').glob('ceps-*'))) == 1
     rep_best = json.loads((out / 'report.json').read_text())
     assert rep_best['timings_s']['ceps_total'] == rep['timings_s']['ceps_total']
+    # over two training seeds (pools of train_runs = 2: seeds 0 and 2), the search on the
+    # first only: the first seed's stages come from the cache, the second's are computed
+    two = subprocess.run(cmd + ['--set', 'experiment.seeds=2', '--set', 'experiment.ceps_seeds=1'],
+                         capture_output=True, text=True, timeout=900)
+    assert two.returncode == 0, two.stdout[-3000:] + two.stderr[-3000:]
+    assert two.stdout.count('cached:') == 6 and 'XCSF training (train_seed 2) ...' in two.stdout
+    rep2 = json.loads((out / 'report.json').read_text())
+    os_ = rep2['over_seeds']
+    assert os_['seeds'] == [0, 2] and os_['per_seed'][0] == rep2['table1'] == rep['table1']
+    assert os_['per_seed_noise_averaged'][0] == rep2['noise_averaged']
+    assert os_['per_seed'][1]['xcsf'] != os_['per_seed'][0]['xcsf'] and not os_['per_seed'][1]['ceps']
+    for name in ('full', 'reduced'):
+        means = [na['xcsf'][name]['mean'] for na in os_['per_seed_noise_averaged']]
+        st = os_['xcsf'][name]
+        assert st['mean'] == pytest.approx(np.mean(means)) and st['n'] == 2
+        assert (st['min'], st['max']) == (min(means), max(means))
+        assert st['sd'] == pytest.approx(np.std(means, ddof=1))
+        ceps = os_['ceps'][name]
+        assert ceps['n'] == 1 and ceps['sd'] is None
+        assert ceps['diff_vs_xcsf']['mean'] == pytest.approx(
+            rep2['noise_averaged']['ceps'][name]['mean'] - means[0])
+        assert os_['qops'][name]['mean'] == rep2['table1']['qops'][name]['mean']
+    assert os_['ceps']['seeds'] == [0] and 'Over XCSF training seeds [0, 2]' in (out / 'table1.md').read_text()
+    assert rep2['provenance']['machine']['cores'] >= 1 and 'sha' in rep2['provenance']['commit']
+    assert not rep2['config']['file'].startswith('/')
 
 
 def test_training_lines_name_runs_selection_and_support():

@@ -31,8 +31,9 @@ from qops_node import dataset as demos
 
 from . import figures, report
 from .driver import DriverError, SystemDriver
-from .experiment_config import Config, load_config
+from .experiment_config import Config, load_config, node_parameters
 from .launcher import Launcher, NodeDied, NodeSpec, workspace_root
+from .provenance import commit, machine
 
 
 class Stage:
@@ -123,10 +124,12 @@ class Pipeline:
         self.drv.set_bool(f'/w0/{who}/active', True)
 
     # -- stages
-    def demonstrations(self, which: str) -> tuple[Path, demos.Dataset]:
+    def demonstrations(self, which: str, demo_seed: int | None = None) -> tuple[Path, demos.Dataset]:
         """QOPS demonstrations of the learning or test targets, recorded through /w0. The
         learning set may use its own noise and repeats (experiment.demo_noise_std,
-        demo_repeats); the test set is always one episode per target at arm_sim's noise."""
+        demo_repeats) and noise seed (default experiment.demo_seed); the test set is always
+        one episode per target at arm_sim's noise."""
+        demo_seed = self.e.demo_seed if demo_seed is None else demo_seed
         q = self.cfg.node('qops')
         sim_noise = float(self.cfg.node('arm_sim').get('noise_std', 0.02))
         learning = which == 'learning'
@@ -135,14 +138,14 @@ class Pipeline:
         repeats = self.e.demo_repeats if learning else 1
         extra = () if (noise, repeats) == (sim_noise, 1) else (noise, repeats)  # old keys stay
         key = self.cfg.key(f'demos_{which}', q, sim_noise, self.e.learning_seed,
-                           self.e.demo_seed, *extra)
+                           demo_seed, *extra)
         path = self.cache / f'{key}.npz'
         if not self.recall(path):
             with Stage(f'QOPS demonstrations ({which} targets)', self.launch) as st:
                 self.control('qops')
                 self.drv.set_parameters('/w0/qops', {
                     'target_set': which, 'learning_seed': self.e.learning_seed,
-                    'record_seed': self.e.demo_seed, 'record_repeats': repeats,
+                    'record_seed': demo_seed, 'record_repeats': repeats,
                     'dataset_file': str(path)})
                 if noise != sim_noise:
                     self.drv.set_parameters('/w0/arm_sim', {'noise_std': noise})
@@ -157,14 +160,21 @@ class Pipeline:
                                      f'qops_{which}_per_trajectory': wall / max(1, info.get('episodes', 1))})
         return path, demos.load(path)
 
-    def train_xcsf(self, demo_path: Path) -> Path:
+    def train_xcsf(self, demo_path: Path, seed: int | None = None) -> Path:
+        """XCSF trained on demo_path by /w0's ~/train, with train_seed `seed` (None: the
+        config's); returns the population file."""
         x = self.cfg.node('xcsf_policy')
+        own = int(x.get('train_seed', node_parameters('xcsf_policy')['train_seed'].default))
+        seed = own if seed is None else int(seed)
+        if seed != own:
+            x['train_seed'] = seed          # the config's own seed keeps its cache key
         key = self.cfg.key('xcsf', x, demo_path.name)
         path = self.cache / f'{key}.npz'
         if not self.recall(path):
-            with Stage('XCSF training', self.launch) as st:
+            with Stage(f'XCSF training (train_seed {seed})', self.launch) as st:
                 self.drv.set_parameters('/w0/xcsf_policy', {'dataset_file': str(demo_path),
-                                                           'population_file': str(path)})
+                                                           'population_file': str(path),
+                                                           'train_seed': seed})
                 progress, sub = self.drv.subscribe_json('/w0/xcsf_policy/progress')
                 check = st.follow(progress, training_line)
                 try:
@@ -263,6 +273,17 @@ class Pipeline:
             status.update(self.drv.trigger('/ceps/status', 30.0))
         return status.get('state') in ('done', 'failed', 'stopped')
 
+    def learn_and_tune(self, demo_path: Path, seed: int | None, tune: bool) -> tuple[dict, list]:
+        """The training-dependent stages for one XCSF training seed: train, evaluate and (if
+        tune) search and evaluate the tuned policy. Returns (per_target rows 'xcsf' and
+        'ceps' as evaluate() gives them, the search's history)."""
+        pop = self.train_xcsf(demo_path, seed)
+        per_target, history = {'xcsf': self.evaluate('xcsf', pop)}, []
+        if tune:
+            final, history = self.run_ceps(pop)
+            per_target['ceps'] = self.evaluate('ceps', final)
+        return per_target, history
+
     def figure_ids(self) -> list[int]:
         """Test targets drawn in Fig. 5: a sub-grid spread over the 11 x 11 joint grid."""
         n = self.e.figure_targets
@@ -271,6 +292,28 @@ class Pipeline:
         side = int(np.ceil(np.sqrt(n)))
         g = np.linspace(1, 9, side).round().astype(int)
         return [int(i * 11 + j) for i in g for j in g][:n]
+
+
+def training_seeds(cfg: Config) -> list[int]:
+    """experiment.seeds as XCSF train_seed values, the config's own first (ValueError if a
+    given list does not start with it)."""
+    x = cfg.node('xcsf_policy')
+    own = int(x.get('train_seed', node_parameters('xcsf_policy')['train_seed'].default))
+    pool = max(int(x.get('train_candidates', 1)), int(x.get('train_runs', 1)))
+    seeds = cfg.experiment.seed_list(own, pool)
+    if seeds[0] != own:
+        raise ValueError(f"experiment.seeds {seeds} must start with xcsf_policy.train_seed {own} "
+                         "(the report's own run)")
+    return seeds
+
+
+def seed_run(seed: int, per_target: dict, test) -> dict:
+    """One seed's {'seed', 'table1', 'noise_averaged'} (report.over_seeds's input)."""
+    red = reduced_indices(test)
+    return {'seed': int(seed), 'table1': report.table1_of(per_target, red),
+            'noise_averaged': report.noise_averaged(
+                {row: {'J': per_target[row]['J_draws'], 'reached': per_target[row]['reached_draws']}
+                 for row in ('xcsf', 'ceps') if row in per_target}, red)}
 
 
 def training_line(p: dict) -> str | None:
@@ -318,21 +361,28 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
         shutil.rmtree(out / 'cache')
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
+    seeds = training_seeds(cfg)
     with Launcher(out / 'logs', echo=True) as launch, SystemDriver('experiment') as drv:
         p = Pipeline(cfg, out, launch, drv)
         p.start_nodes()
         learn_path, learn_ds = p.demonstrations('learning')
         _, test_ds = p.demonstrations('test')
-        pop = p.train_xcsf(learn_path)
-        xcsf = p.evaluate('xcsf', pop)
-        per_target = {'qops': {'J': test_ds.J, 'reached': test_ds.reached}, 'xcsf': xcsf}
-        history = []
-        if cfg.experiment.run_ceps:
-            final, history = p.run_ceps(pop)
-            per_target['ceps'] = p.evaluate('ceps', final)
-    ids = p.figure_ids()
+        qops = {'J': test_ds.J, 'reached': test_ds.reached}
+        per_target, history = p.learn_and_tune(learn_path, None, cfg.experiment.run_ceps)
+        per_target['qops'] = qops
+        runs = [seed_run(seeds[0], per_target, p.test)]
+        main_timings = dict(p.timings)             # the report's timings are the first run's
+        n_ceps = cfg.experiment.ceps_seeds or len(seeds)
+        for i, seed in enumerate(seeds[1:], start=1):
+            path_i = p.demonstrations('learning', cfg.experiment.demo_seed + i)[0] \
+                if cfg.experiment.seeds_demos else learn_path
+            res, _ = p.learn_and_tune(path_i, seed, cfg.experiment.run_ceps and i < n_ceps)
+            runs.append(seed_run(seed, {**res, 'qops': qops}, p.test))
+        p.timings = main_timings
+    ids, xcsf = p.figure_ids(), per_target['xcsf']
+    extra = {'over_seeds': report.over_seeds(runs)} if len(runs) > 1 else {}
     rep = report.build_report(
-        config={'file': str(cfg.path), 'overrides': list(cfg.overrides),
+        config={'file': cfg.display_path, 'overrides': list(cfg.overrides),
                 'experiment': cfg.experiment.__dict__, 'nodes': cfg.nodes},
         targets={'test_xy': p.test.xy, 'learning_xy': p.learning.xy},
         per_target=per_target,
@@ -346,10 +396,9 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
             'qops_test': trajectories(test_ds, ids),
             'xcsf_test': [{'xy': xcsf['traj'][i].tolist(), 'target': p.test.xy[i].tolist(),
                            'reached': bool(xcsf['reached'][i])} for i in ids if i in xcsf['traj']]},
-            'ceps_history': history,
-            'noise_averaged': report.noise_averaged(
-                {row: {'J': per_target[row]['J_draws'], 'reached': per_target[row]['reached_draws']}
-                 for row in ('xcsf', 'ceps') if row in per_target}, reduced_indices(p.test)),
+            'ceps_history': history, **extra,
+            'provenance': {'machine': machine(), 'commit': commit()},
+            'noise_averaged': runs[0]['noise_averaged'],
             'timings_extra_s': {**p.timings, **wall_timings(time.monotonic() - t_start, p.cached)}})
     path = report.write_report(rep, out)
     figures.draw_all(rep, out)

@@ -55,6 +55,22 @@ class ExperimentConfig:
     """Test targets whose trajectories are drawn in Fig. 5."""
     stage_timeout_s: float = 3600.0
     """A stage that takes longer fails [s]."""
+    seeds: int | list = 1
+    """XCSF training seeds of report.json's over_seeds: K (the config's train_seed and K - 1
+    more pools, train_seed + i * max(train_candidates, train_runs), so that no two pools share
+    a run) or the list of train_seed values (its first must be the config's). 1: no
+    over_seeds. The training-dependent stages (XCSF training, evaluation, policy search) are
+    repeated per seed; the demonstrations are the same unless seeds_demos."""
+    ceps_seeds: int = 0
+    """How many of the seeds (the first ones) also run the policy search; 0: all of them."""
+    seeds_demos: bool = False
+    """Seed i also records its own learning demonstrations, with demo_seed + i."""
+
+    def seed_list(self, train_seed: int, pool: int) -> list[int]:
+        """The XCSF training seeds: train_seed first (pool: runs per training)."""
+        if isinstance(self.seeds, list):
+            return [int(s) for s in self.seeds]
+        return [train_seed + i * pool for i in range(int(self.seeds))]
 
     def validate(self) -> None:
         if not self.name or '/' in self.name or self.name.startswith('.'):
@@ -71,6 +87,20 @@ class ExperimentConfig:
             raise ValueError(f"experiment.eval_repeats must be in [1, 100], got {self.eval_repeats}")
         if self.stage_timeout_s <= 0:
             raise ValueError("experiment.stage_timeout_s must be > 0")
+        seeds = self.seeds
+        if isinstance(seeds, bool) or not (
+                (isinstance(seeds, int) and 1 <= seeds <= 100) or
+                (isinstance(seeds, list) and 1 <= len(seeds) <= 100 and len(set(seeds)) == len(seeds)
+                 and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds))):
+            raise ValueError("experiment.seeds must be a count in [1, 100] or a list of distinct "
+                             f"non-negative ints, got {seeds!r}")
+        k = len(seeds) if isinstance(seeds, list) else seeds
+        if isinstance(self.ceps_seeds, bool) or not isinstance(self.ceps_seeds, int) \
+                or not 0 <= self.ceps_seeds <= k:
+            raise ValueError(f"experiment.ceps_seeds must be in [0, {k}] (0: all seeds), "
+                             f"got {self.ceps_seeds!r}")
+        if not isinstance(self.seeds_demos, bool):
+            raise ValueError(f"experiment.seeds_demos must be true or false, got {self.seeds_demos!r}")
 
 
 @dataclass(frozen=True)
@@ -97,9 +127,19 @@ class Config:
             f.unlink(missing_ok=True)
             return self.path
         out.mkdir(parents=True, exist_ok=True)
-        f.write_text(f"# {self.path} with --set {' '.join(self.overrides)}\n"
+        f.write_text(f"# {self.display_path} with --set {' '.join(self.overrides)}\n"
                      + yaml.safe_dump(self.raw, sort_keys=False))
         return f
+
+    @property
+    def display_path(self) -> str:
+        """The config's path relative to the workspace root where it lies inside it (reports
+        name no machine's absolute path), else its file name."""
+        from .launcher import workspace_root
+        try:
+            return str(self.path.relative_to(workspace_root().resolve()))
+        except (ValueError, FileNotFoundError):
+            return self.path.name
 
     def key(self, stage: str, *parts) -> str:
         """Cache key of a stage: hash of the stage name and the settings it depends on."""

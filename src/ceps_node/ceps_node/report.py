@@ -54,6 +54,26 @@ def set_stats(J: np.ndarray, reached: np.ndarray) -> dict:
             'reached': float(np.mean(np.asarray(reached, dtype=bool)))}
 
 
+def table1_of(per_target: dict, reduced: list[int]) -> dict:
+    """Table 1 of one run: row -> {'full', 'reduced'} x {'mean', 'sd', 'reached', 'pct_qops'}
+    from per_target: row -> {'J': (n,), 'reached': (n,)} (a missing row gives {})."""
+    red = [int(i) for i in reduced]
+    table1 = {}
+    for row in ROWS:
+        res = per_target.get(row)
+        if not res:
+            table1[row] = {}
+            continue
+        J, reached = np.asarray(res['J'], float), np.asarray(res['reached'], bool)
+        table1[row] = {'full': set_stats(J, reached), 'reduced': set_stats(J[red], reached[red])}
+    if table1['qops']:
+        for row in ROWS:
+            for s in ('full', 'reduced'):
+                if table1[row]:
+                    table1[row][s]['pct_qops'] = 100.0 * table1[row][s]['mean'] / table1['qops'][s]['mean']
+    return table1
+
+
 def build_report(config: dict, targets: dict, per_target: dict, timings: dict,
                  reduced: list[int], extra: dict | None = None) -> dict:
     """Assemble report.json.
@@ -64,21 +84,11 @@ def build_report(config: dict, targets: dict, per_target: dict, timings: dict,
     per_target_reached, in test-target order;
     timings: seconds under TIMING_KEYS; reduced: indices of the reduced set."""
     red = [int(i) for i in reduced]
-    table1, pt, ptr = {}, {}, {}
+    table1, pt, ptr = table1_of(per_target, red), {}, {}
     for row in ROWS:
         res = per_target.get(row)
-        if not res:
-            table1[row], pt[row], ptr[row] = {}, [], []
-            continue
-        J, reached = np.asarray(res['J'], float), np.asarray(res['reached'], bool)
-        table1[row] = {'full': set_stats(J, reached), 'reduced': set_stats(J[red], reached[red])}
-        pt[row] = [float(j) for j in J]
-        ptr[row] = [bool(r) for r in reached]
-    if table1['qops']:
-        for row in ROWS:
-            for s in ('full', 'reduced'):
-                if table1[row]:
-                    table1[row][s]['pct_qops'] = 100.0 * table1[row][s]['mean'] / table1['qops'][s]['mean']
+        pt[row] = [float(j) for j in res['J']] if res else []
+        ptr[row] = [bool(r) for r in res['reached']] if res else []
     report = {
         'config': config,
         'table1': table1,
@@ -120,6 +130,46 @@ def noise_averaged(repeats: dict, reduced: list[int], baseline: str = 'xcsf') ->
         for name in ('full', 'reduced'):
             d = means[row, name] - means[baseline, name]
             out[row][name][f'diff_vs_{baseline}'] = {'mean': float(d.mean()), 'se': _se(d)}
+    return out
+
+
+def over_seeds(runs: list[dict]) -> dict:
+    """Table 1 over XCSF training seeds.
+
+    runs: one {'seed', 'table1', 'noise_averaged'} per seed (the first is the report's own
+    run). Per row and set, 'mean', 'sd' (over seeds, ddof 1; None for one seed), 'min',
+    'max', 'n' and 'pct_qops' of the seeds' noise-averaged mean J (QOPS: its Table 1 mean,
+    the same for every seed); per tuned row, 'diff_vs_xcsf' of the paired seeds. Rows a seed
+    did not run (e.g. +CEPS on fewer seeds) are left out of its statistics."""
+    def stats(x: list[float]) -> dict:
+        a = np.asarray(x, float)
+        return {'mean': float(a.mean()), 'sd': float(a.std(ddof=1)) if len(a) > 1 else None,
+                'min': float(a.min()), 'max': float(a.max()), 'n': len(a)}
+
+    out: dict = {'seeds': [int(r['seed']) for r in runs],
+                 'per_seed': [r['table1'] for r in runs],
+                 'per_seed_noise_averaged': [r['noise_averaged'] for r in runs]}
+    qops = runs[0]['table1'].get('qops') or {}
+
+    def value(r: dict, row: str, name: str) -> float | None:
+        if row == 'qops':
+            return (r['table1'].get('qops') or {}).get(name, {}).get('mean')
+        return (r['noise_averaged'].get(row) or {}).get(name, {}).get('mean')
+
+    for row in ROWS:
+        have = [r for r in runs if value(r, row, 'full') is not None]
+        if not have:
+            out[row] = {}
+            continue
+        out[row] = {'seeds': [int(r['seed']) for r in have]}
+        for name in ('full', 'reduced'):
+            st = stats([value(r, row, name) for r in have])
+            if qops:
+                st['pct_qops'] = 100.0 * st['mean'] / qops[name]['mean']
+            if row not in ('qops', 'xcsf'):
+                st['diff_vs_xcsf'] = stats([value(r, row, name) - value(r, 'xcsf', name)
+                                            for r in have])
+            out[row][name] = st
     return out
 
 
@@ -187,6 +237,8 @@ def table1_markdown(report: dict) -> str:
     na = report.get('noise_averaged')
     if na:
         lines += _noise_averaged_markdown(na, names) + ['']
+    if report.get('over_seeds'):
+        lines += _over_seeds_markdown(report['over_seeds'], names) + ['']
     lines += ['| timing | ours | paper |', '|---|---|---|']
     estimated = {'ceps_total'} if report.get('timings_extra_s', {}).get('ceps_total_estimated') \
         else set()
@@ -217,6 +269,28 @@ def _noise_averaged_markdown(na: dict, names: dict = ROW_NAMES) -> list[str]:
         lines.append(f"| {names.get(row, row)} | {_pm(f)} | {100 * f['reached']:.0f}% | "
                      f"{_pm(f.get('diff_vs_xcsf'), True)} | {_pm(r)} | {100 * r['reached']:.0f}% | "
                      f"{_pm(r.get('diff_vs_xcsf'), True)} |")
+    return lines
+
+
+def _over_seeds_markdown(os_: dict, names: dict = ROW_NAMES) -> list[str]:
+    def cell(st: dict | None) -> str:
+        if not st:
+            return 'n/a'
+        sd = f" ± {st['sd']:.2f}" if st.get('sd') is not None else ''
+        pct = f" ({st['pct_qops']:.0f}%)" if 'pct_qops' in st else ''
+        return f"{st['mean']:.2f}{sd}{pct} [{st['min']:.2f}, {st['max']:.2f}]"
+
+    lines = [f"Over XCSF training seeds {os_['seeds']} (the first is the run above): mean ± sd "
+             "over the seeds of the noise-averaged mean J (%QOPS) [min, max]; \"vs XCSF\": the "
+             "paired difference.", '',
+             '| | seeds | full set | vs XCSF | reduced set | vs XCSF |', '|---|---|---|---|---|---|']
+    for row in ROWS:
+        st = os_.get(row)
+        if not st:
+            continue
+        f, r = st['full'], st['reduced']
+        lines.append(f"| {names.get(row, row)} | {len(st['seeds'])} | {cell(f)} | "
+                     f"{cell(f.get('diff_vs_xcsf'))} | {cell(r)} | {cell(r.get('diff_vs_xcsf'))} |")
     return lines
 
 

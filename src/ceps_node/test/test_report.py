@@ -82,3 +82,30 @@ def test_the_search_row_names_its_optimizer(sample_report, tmp_path):
     rep = {**sample_report, 'config': {'nodes': {'ceps': {'optimizer': 'sep_cma'}}}}
     assert report.optimizer_label(rep) == 'sep-CMA-ES'
     assert '| +sep-CMA-ES |' in report.table1_markdown(rep)
+
+
+def test_over_seeds_summarises_the_seeds_noise_averaged_means(sample_report, tmp_path):
+    red = sample_report['targets']['reduced']
+    rng = np.random.default_rng(0)
+    runs = []
+    for seed, tuned in ((0, True), (8, True), (16, False)):
+        rows = {'xcsf': {'J': rng.normal(size=(3, 121)), 'reached': rng.random((3, 121)) < 0.5}}
+        if tuned:
+            rows['ceps'] = {'J': rows['xcsf']['J'] + 1.0, 'reached': rows['xcsf']['reached']}
+        per_target = {'qops': {'J': np.full(121, 20.0), 'reached': np.ones(121, bool)},
+                      **{k: {'J': v['J'][0], 'reached': v['reached'][0]} for k, v in rows.items()}}
+        runs.append({'seed': seed, 'table1': report.table1_of(per_target, red),
+                     'noise_averaged': report.noise_averaged(rows, red)})
+    os_ = report.over_seeds(runs)
+    assert os_['seeds'] == [0, 8, 16] and os_['ceps']['seeds'] == [0, 8]
+    for name in ('full', 'reduced'):
+        x = [r['noise_averaged']['xcsf'][name]['mean'] for r in runs]
+        st = os_['xcsf'][name]
+        assert st['mean'] == pytest.approx(np.mean(x)) and st['sd'] == pytest.approx(np.std(x, ddof=1))
+        assert (st['min'], st['max'], st['n']) == (min(x), max(x), 3)
+        assert st['pct_qops'] == pytest.approx(100 * np.mean(x) / 20.0)
+        assert os_['ceps'][name]['diff_vs_xcsf']['mean'] == pytest.approx(1.0)
+        assert os_['qops'][name]['sd'] == 0.0
+    rep = {**sample_report, 'over_seeds': os_}
+    report.write_report(rep, tmp_path)
+    assert 'Over XCSF training seeds [0, 8, 16]' in (tmp_path / 'table1.md').read_text()
