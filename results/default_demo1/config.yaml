@@ -1,4 +1,4 @@
-# /work/main/ros_ws/config/default.yaml with --set experiment.demo_seed=1 experiment.run_ceps=false experiment.name=default_demo1
+# ros_ws/config/default.yaml with --set experiment.demo_seed=1 experiment.run_ceps=false experiment.name=default_demo1
 experiment:
   ros__parameters:
     name: default_demo1

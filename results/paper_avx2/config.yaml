@@ -1,4 +1,4 @@
-# /work/main/ros_ws/config/paper.yaml with --set experiment.name=paper_avx2
+# ros_ws/config/paper.yaml with --set experiment.name=paper_avx2
 experiment:
   ros__parameters:
     name: paper_avx2

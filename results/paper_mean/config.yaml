@@ -1,4 +1,4 @@
-# /work/main/ros_ws/config/paper.yaml with --set ceps.final=mean experiment.name=paper_mean
+# ros_ws/config/paper.yaml with --set ceps.final=mean experiment.name=paper_mean
 experiment:
   ros__parameters:
     name: paper_mean

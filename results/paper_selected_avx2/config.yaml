@@ -1,4 +1,4 @@
-# /work/main/ros_ws/config/paper.yaml with --set experiment.name=paper_selected_avx2 xcsf_policy.train_candidates=8 xcsf_policy.select_targets=500 xcsf_policy.select_draws=1
+# ros_ws/config/paper.yaml with --set experiment.name=paper_selected_avx2 xcsf_policy.train_candidates=8 xcsf_policy.select_targets=500 xcsf_policy.select_draws=1
 experiment:
   ros__parameters:
     name: paper_selected_avx2

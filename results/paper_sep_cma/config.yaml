@@ -1,4 +1,4 @@
-# /work/main/ros_ws/config/paper.yaml with --set ceps.optimizer=sep_cma experiment.name=paper_sep_cma
+# ros_ws/config/paper.yaml with --set ceps.optimizer=sep_cma experiment.name=paper_sep_cma
 experiment:
   ros__parameters:
     name: paper_sep_cma

@@ -1,4 +1,4 @@
-# /work/main/ros_ws/config/paper.yaml with --set ceps.optimizer=sep_cma ceps.final=mean experiment.name=paper_sep_cma_mean
+# ros_ws/config/paper.yaml with --set ceps.optimizer=sep_cma ceps.final=mean experiment.name=paper_sep_cma_mean
 experiment:
   ros__parameters:
     name: paper_sep_cma_mean

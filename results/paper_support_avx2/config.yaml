@@ -1,4 +1,4 @@
-# /work/main/ros_ws/config/paper.yaml with --set experiment.name=paper_support_avx2 xcsf_policy.train_candidates=8 xcsf_policy.support_radii=[0.0,0.1,0.15,0.2,0.3]
+# ros_ws/config/paper.yaml with --set experiment.name=paper_support_avx2 xcsf_policy.train_candidates=8 xcsf_policy.support_radii=[0.0,0.1,0.15,0.2,0.3]
 experiment:
   ros__parameters:
     name: paper_support_avx2
