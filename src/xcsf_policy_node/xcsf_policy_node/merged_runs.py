@@ -3,9 +3,8 @@
 The union of R populations learned from the same data with different seeds is itself an
 XCSF population: its prediction (Eq. 2) at x is the fitness-weighted mean over the
 classifiers of every run that match x, i.e. the runs' predictions averaged with weights
-F_r(x), the fitness each run's match set carries there. A single run's policy depends a
-lot on its seed (reduced set 50-88% of QOPS over five seeds); the merge of three scores
-~91% (src/xcsf_policy_node/README.md). The runs learn in parallel threads (the learning
+F_r(x), the fitness each run's match set carries there; merging averages out part of the
+variance of a single run's policy across seeds. The runs learn in parallel threads (the learning
 loop releases the GIL).
 """
 from __future__ import annotations

@@ -1,8 +1,7 @@
 """XCSF runs chosen by how their policies reach validation targets in closed loop.
 
-A run's policy depends on its seed far more than its training error shows: over 24 seeds on
-the default experiment's demonstrations, one run scores 14-100% of QOPS on the reduced set
-with training errors of 0.0058-0.0066 (src/xcsf_policy_node/README.md, "Selected runs").
+A run's policy depends on its seed far more than its training error shows (report.json's
+over_seeds of results/default: the spread of the best-of-8 across pools of seeds).
 `~/train` can learn K candidate runs and keep the merge (merged_runs.merge) of those whose
 policy does best on *validation targets*: targets drawn uniformly over the disc of two
 standard deviations around the demonstrated targets (the region the policy was taught, the

@@ -3,8 +3,7 @@
 An XCSF population covers the whole input box (the GA grows conditions where no sample
 contradicts them), so its prediction far from the demonstrations is a linear
 extrapolation: toward most targets outside the learning region the arm is driven into a
-joint bound and held there, at a cost of up to -64 J per episode (src/xcsf_policy_node/
-README.md, "Demonstration support"). `Support` holds the XCSF inputs of the training
+joint bound and held there, paying the effort term all episode long. `Support` holds the XCSF inputs of the training
 samples, P (S, n), and a radius r [normalised input units]; a state z is inside when some
 training input lies within Euclidean distance r of it. Outside, XCSFPolicy takes the
 paper's default action (zeros), which costs no effort (the passive arm drifts).
