@@ -28,6 +28,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from .batch_endpoint import BatchEndpoint
 from .dds import use_project_profile
+from .marker_publisher import MarkerPublisher
 from .params import PARAMS, declare_all, validate
 from .realtime import RealtimeLoop, set_fifo_priority
 from .sim_core import EpisodeConfig, LatencyStats, SingleArm, validate_command
@@ -68,6 +69,7 @@ class ArmSim(Node):
         self.create_service(Trigger, '~/last_episode', self.srv_last_episode)
         self.create_service(Trigger, '~/stats', self.srv_stats)
         self.batch = BatchEndpoint(self)
+        self.markers = MarkerPublisher(self, self.p['markers_rate_hz'])
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.add_post_set_parameters_callback(self.after_set_parameters)
         if math.isfinite(self.p['goal_x']) and math.isfinite(self.p['goal_y']):
@@ -226,6 +228,8 @@ class ArmSim(Node):
         names = {p.name for p in params}
         if 'rate_hz' in names:
             self.loop.set_rate(self.p['rate_hz'])
+        if 'markers_rate_hz' in names:
+            self.markers.set_rate(self.p['markers_rate_hz'])
         if 'rt_priority' in names:
             self.loop.priority = self.p['rt_priority']   # applies when the loop (re)starts
         if 'mode' in names:

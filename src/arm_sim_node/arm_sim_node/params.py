@@ -40,6 +40,9 @@ PARAMS: dict[str, Spec] = {
     'batch_resend_s': Spec(2.0, 'batch mode: a batch without commands for this long [s] sends '
                            'its states again (a message lost before discovery completed); '
                            '0 = never', 0.0, 3600.0),
+    'markers_rate_hz': Spec(30.0, 'arm/markers (visualization_msgs/MarkerArray) rate [Hz] of the '
+                            'live arm (0 = off); nothing is computed while nobody subscribes',
+                            0.0, 100.0),
     'goal_x': Spec(math.nan, 'initial / new Cartesian goal x [m] (NaN: none)'),
     'goal_y': Spec(math.nan, 'initial / new Cartesian goal y [m] (NaN: none)'),
 }
