@@ -3,8 +3,11 @@
 Topics (types of DESIGN.md section 2): /arm/goal (geometry_msgs/PointStamped, once per
 episode, offered TRANSIENT_LOCAL), /arm/joint_states (sensor_msgs/JointState, the state
 before every step), /arm/muscle_activation (std_msgs/Float64MultiArray,
-every step). Episodes follow each other on one simulated clock (dt per step, `gap_s`
-between episodes); message stamps and bag timestamps are that clock.
+every step), /arm/markers (visualization_msgs/MarkerArray, one per recorded state, stamped
+like its joint state: the arm, a trail and the goal as arm_sim publishes them, built by
+the same arm_sim_node.marker_msgs builder and serialised by rclpy). Episodes follow each
+other on one simulated clock (dt per step, `gap_s` between episodes); message stamps and
+bag timestamps are that clock.
 """
 from __future__ import annotations
 
@@ -16,11 +19,14 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from arm_sim_node.markers import FRAME_ID, Trail, arm_points, scene
+
 from .dataset import Dataset
 
 TOPICS = {'/arm/goal': 'geometry_msgs/msg/PointStamped',
           '/arm/joint_states': 'sensor_msgs/msg/JointState',
-          '/arm/muscle_activation': 'std_msgs/msg/Float64MultiArray'}
+          '/arm/muscle_activation': 'std_msgs/msg/Float64MultiArray',
+          '/arm/markers': 'visualization_msgs/msg/MarkerArray'}
 JOINT_NAMES = ['shoulder', 'elbow']
 
 
@@ -34,9 +40,13 @@ def _qos(durability: QosDurability) -> Qos:
 
 
 def write_bag(path: str | Path, ds: Dataset, dt: float = 0.002, gap_s: float = 0.5,
-              frame_id: str = 'arm_base') -> Path:
+              frame_id: str = FRAME_ID) -> Path:
     """Write ds to a new MCAP bag directory `path` (must not exist); returns the path."""
+    from rclpy.serialization import serialize_message   # the markers: rclpy messages
+
+    from arm_sim_node.marker_msgs import MarkerArrayBuilder
     path = Path(path)
+    markers = MarkerArrayBuilder(frame_id)
     ts = get_typestore(Stores.ROS2_JAZZY)
     T = ts.types
     Time, Header = T['builtin_interfaces/msg/Time'], T['std_msgs/msg/Header']
@@ -65,6 +75,7 @@ def write_bag(path: str | Path, ds: Dataset, dt: float = 0.002, gap_s: float = 0
                 PointStamped(header=header(t0), point=Point(x=float(gx), y=float(gy), z=0.0)),
                 TOPICS['/arm/goal']))
             n = len(S)  # the state before each step and the command of that step
+            pts, trail = arm_points(S[:, 2:4]), Trail()
             for h in range(n):
                 tn = t0 + h * dt_ns
                 w.write(conn['/arm/joint_states'], tn, ts.serialize_cdr(
@@ -75,6 +86,9 @@ def write_bag(path: str | Path, ds: Dataset, dt: float = 0.002, gap_s: float = 0
                 w.write(conn['/arm/muscle_activation'], tn, ts.serialize_cdr(
                     F64(layout=Layout(dim=[], data_offset=0),
                         data=np.ascontiguousarray(A[h])), TOPICS['/arm/muscle_activation']))
+                trail.add(h * dt_ns, pts[h, 2])
+                w.write(conn['/arm/markers'], tn, serialize_message(
+                    markers.build(scene(pts[h], ds.target_xy[e], trail.points), tn)))
             t0 += n * dt_ns + gap_ns
     return path
 

@@ -8,6 +8,8 @@ import pytest
 from arm_sim_node.task import TASK, TargetSet
 from arm_sim_node import task
 from qops_node import dataset as dsm
+from arm_sim_node.markers import FRAME_ID, NAMESPACES, TRAIL_LENGTH
+from arm_sim_node.plant import forward_kinematics
 from qops_node.bag import read_bag, write_bag
 from qops_node.planner import PlannerSettings
 
@@ -120,6 +122,30 @@ def test_bag_written_and_readable(demo, tmp_path):
     assert np.all(np.diff(stamps) > 0)
     assert 'transient_local' in (out / 'metadata.yaml').read_text()
     json.dumps(demo.metadata)
+
+
+def test_bag_has_one_marker_array_per_recorded_state(demo, tmp_path):
+    """The markers of the bag (read back with rosbags): one per joint state, same stamp,
+    the end-effector at the forward kinematics of that state, the goal at the target."""
+    msgs = read_bag(write_bag(tmp_path / 'bag', demo))
+    js, mk = msgs['/arm/joint_states'], msgs['/arm/markers']
+    assert len(mk) == demo.n_steps == len(js)
+    assert [t for t, _ in mk] == [t for t, _ in js]
+    for (_, j), (_, m) in zip(js, mk):
+        assert m.markers[0].header.stamp == j.header.stamp
+    by_ns = [{mm.ns: mm for mm in m.markers} for _, m in mk]
+    assert all(set(d) == set(NAMESPACES) for d in by_ns)
+    assert {mm.header.frame_id for _, m in mk for mm in m.markers} == {FRAME_ID}
+    hand = np.array([[d['end_effector'].pose.position.x, d['end_effector'].pose.position.y]
+                     for d in by_ns])
+    np.testing.assert_allclose(hand, forward_kinematics(demo.states[:, 2:4]), rtol=0, atol=1e-12)
+    goal = np.array([[d['goal'].pose.position.x, d['goal'].pose.position.y] for d in by_ns])
+    np.testing.assert_array_equal(goal, demo.target_xy[demo.episode])
+    assert by_ns[0]['goal'].scale.x == pytest.approx(2 * TASK.reach_radius)
+    # the trail: within an episode it grows (20 ms spacing) up to its length, then slides
+    first = np.flatnonzero(demo.t == 0)
+    assert len(by_ns[first[1]]['trail'].points) == 2          # a new episode starts afresh
+    assert max(len(d['trail'].points) for d in by_ns) <= TRAIL_LENGTH + 1
 
 
 def test_repeats_execute_each_plan_under_independent_noise(demo):
