@@ -116,8 +116,10 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     assert 'diff_vs_xcsf' in na['ceps']['full'] and 'noise draws' in (out / 'table1.md').read_text()
     assert all(rep['timings_s'][k] is not None and rep['timings_s'][k] > 0 for k in rep['timings_s'])
     for name in ('table1.md', 'fig4_workspace.png', 'fig5_trajectories.png', 'fig6_performance.png',
-                 'ceps_curve.png'):
+                 'ceps_curve.png', 'reaches.gif'):
         assert (out / name).stat().st_size > 0
+    trajs = rep['trajectories']                    # the tuned policy's paths too (the GIF's)
+    assert len(trajs['ceps_test']) == len(trajs['xcsf_test']) == len(trajs['qops_test']) == 4
     assert 'stopped 6 nodes' in run.stderr
     # the learning demonstrations at noise 0.2 x 2 repeats, the test set back at arm_sim's 0.02
     settings = settings_from({'durations': [90, 150, 240]})

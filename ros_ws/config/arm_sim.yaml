@@ -10,5 +10,6 @@
     rate_hz: 500.0        # real-time stepping rate [Hz]
     watchdog_s: 0.25      # real time: no command for this long -> zero activation (0: off)
     rt_priority: 20       # real time: SCHED_FIFO priority of the stepping thread (0: normal)
+    markers_rate_hz: 30.0 # arm/markers rate [Hz] (0: off); nothing computed without a subscriber
     goal_x: -0.059        # initial Cartesian goal [m] (.nan: none)
     goal_y: 0.44

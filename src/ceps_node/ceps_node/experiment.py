@@ -301,6 +301,13 @@ def trajectories(ds: demos.Dataset, ids) -> list[dict]:
     return out
 
 
+def policy_trajectories(ev: dict, test_xy: np.ndarray, ids) -> list[dict]:
+    """The figure trajectories of a policy's evaluation (Pipeline.evaluate): end-effector
+    path, target and reached flag per recorded test target."""
+    return [{'xy': ev['traj'][i].tolist(), 'target': test_xy[i].tolist(),
+             'reached': bool(ev['reached'][i])} for i in ids if i in ev['traj']]
+
+
 def wall_timings(wall: float, cached: list[str]) -> dict:
     """experiment_wall [s] of this run; with cached stages, which ones (the stage times
     of the report are those of the runs that computed them)."""
@@ -344,8 +351,8 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
         extra={'trajectories': {
             'qops_learning': trajectories(learn_ds, range(len(learn_ds.J))),
             'qops_test': trajectories(test_ds, ids),
-            'xcsf_test': [{'xy': xcsf['traj'][i].tolist(), 'target': p.test.xy[i].tolist(),
-                           'reached': bool(xcsf['reached'][i])} for i in ids if i in xcsf['traj']]},
+            **{f'{row}_test': policy_trajectories(per_target[row], p.test.xy, ids)
+               for row in ('xcsf', 'ceps') if row in per_target}},
             'ceps_history': history,
             'noise_averaged': report.noise_averaged(
                 {row: {'J': per_target[row]['J_draws'], 'reached': per_target[row]['reached_draws']}

@@ -4,9 +4,17 @@ fig4_workspace: the workspace, learning and test targets, the arm at its start p
 fig5_trajectories: end-effector paths of QOPS (learning, test) and of the XCSF policy.
 fig6_performance: performance maps of QOPS, XCSF and XCSF+CEPS over the workspace.
 ceps_curve: CEPS learning curve (best and mean J per iteration).
+reaches.gif: the arm reaching, QOPS, XCSF and the tuned policy side by side (reaches.py).
+
+Again from an existing results directory (its report.json), e.g. after a change here:
+
+    python -m ceps_node.figures results/default [--only reaches]
 """
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -23,7 +31,7 @@ from . import report as report_mod  # noqa: E402
 TITLES = {'qops': 'QOPS', 'xcsf': 'XCSF policy'}  # 'ceps': named after the optimiser that ran
 
 
-def _workspace_outline(ax, params=DEFAULT) -> None:
+def workspace_outline(ax, params=DEFAULT) -> None:
     """Boundary of the reachable space: the joint box's edges mapped through the kinematics."""
     lo, hi = np.asarray(params.q_min), np.asarray(params.q_max)
     t = np.linspace(0, 1, 200)
@@ -51,7 +59,7 @@ def _frame(ax, title: str) -> None:
 
 def fig4_workspace(report: dict, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 5.5))
-    _workspace_outline(ax)
+    workspace_outline(ax)
     _arm(ax)
     test, learn = np.asarray(report['targets']['test_xy']), np.asarray(report['targets']['learning_xy'])
     ax.plot(test[:, 0], test[:, 1], 'x', color='tab:red', label=f'test targets ({len(test)})')
@@ -68,7 +76,7 @@ def fig5_trajectories(report: dict, path: Path) -> Path:
     fig, axes = plt.subplots(1, 3, figsize=(15, 5))
     learn = np.asarray(report['targets']['learning_xy'])
     for ax, (key, title) in zip(axes, panels):
-        _workspace_outline(ax)
+        workspace_outline(ax)
         for tr in trajs.get(key, []):
             p = np.asarray(tr['xy'])
             ax.plot(p[:, 0], p[:, 1], lw=0.8, color='tab:green' if tr.get('reached', True) else 'tab:red')
@@ -131,11 +139,45 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def draw_all(report: dict, out_dir: Path | str) -> list[Path]:
-    """Every figure of the report into out_dir; returns the paths written."""
+def _reaches(report: dict, path: Path) -> Path | None:
+    from .reaches import reaches_gif   # it draws with workspace_outline of this module
+    return reaches_gif(report, path)
+
+
+FIGURES = {'fig4_workspace': (fig4_workspace, 'fig4_workspace.png'),
+           'fig5_trajectories': (fig5_trajectories, 'fig5_trajectories.png'),
+           'fig6_performance': (fig6_performance, 'fig6_performance.png'),
+           'ceps_curve': (ceps_curve, 'ceps_curve.png'),
+           'reaches': (_reaches, 'reaches.gif')}
+"""Every figure: name -> (drawing function (report, path) -> path or None, file name)."""
+
+
+def draw_all(report: dict, out_dir: Path | str, only: list[str] | None = None) -> list[Path]:
+    """Every figure of the report (or those named in `only`, keys of FIGURES) into
+    out_dir; returns the paths written."""
     out = Path(out_dir)
-    paths = [fig4_workspace(report, out / 'fig4_workspace.png'),
-             fig5_trajectories(report, out / 'fig5_trajectories.png'),
-             fig6_performance(report, out / 'fig6_performance.png'),
-             ceps_curve(report, out / 'ceps_curve.png')]
+    paths = [draw(report, out / name) for key, (draw, name) in FIGURES.items()
+             if only is None or key in only]
     return [p for p in paths if p is not None]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Draw the figures of results/<name>/ again from its report.json."""
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument('results', type=Path, help='a results directory holding report.json')
+    ap.add_argument('--only', action='append', choices=list(FIGURES), default=None,
+                    help='draw only this figure (repeatable)')
+    args = ap.parse_args(argv)
+    try:
+        rep = json.loads((args.results / 'report.json').read_text())
+        report_mod.validate_report(rep)
+    except (OSError, ValueError) as e:
+        print(f"figures: {e}", file=sys.stderr)
+        return 2
+    for p in draw_all(rep, args.results, args.only):
+        print(f"[figures] wrote {p}", flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

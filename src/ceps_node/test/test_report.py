@@ -53,9 +53,13 @@ def test_validate_rejects_broken_reports(sample_report, breakage):
 def test_figures_are_drawn_from_a_report(sample_report, tmp_path):
     paths = figures.draw_all(sample_report, tmp_path)
     names = {p.name for p in paths}
-    assert names == {'fig4_workspace.png', 'fig5_trajectories.png', 'fig6_performance.png', 'ceps_curve.png'}
+    assert names == {'fig4_workspace.png', 'fig5_trajectories.png', 'fig6_performance.png',
+                     'ceps_curve.png', 'reaches.gif'}
     for p in paths:
-        assert p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and p.stat().st_size > 10_000
+        if p.suffix == '.png':
+            assert p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and p.stat().st_size > 10_000
+        else:
+            assert p.read_bytes()[:6] == b'GIF89a' and p.stat().st_size > 1_000
 
 
 def test_noise_averaged_pairs_the_draws():
