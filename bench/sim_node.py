@@ -11,6 +11,9 @@ nothing else. Real time: the sim process in its default mode (SCHED_FIFO steppin
 thread, rt_priority 20) for 10 s after 2 s of warm-up; missed steps and lateness come
 from its own schedule (~/stats), the achieved rate from its step counter. The same run
 with rt_priority 0 (normal scheduling) is reported beside, with the machine's load.
+Markers (arm/markers, 30 Hz by default): real time with `markers_rate_hz:=0` (`baseline`),
+with the default and nobody subscribed (`no_subscriber`), and with this process subscribed
+and receiving them (`subscriber`), interleaved over BENCH_MARKER_ROUNDS rounds (2).
 """
 from __future__ import annotations
 
@@ -18,8 +21,11 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 WORK = ROOT / 'bench' / 'work'
@@ -31,6 +37,8 @@ TARGETS = {
     'lockstep_roundtrip_per_s': 'baseline: bare cross-process round trip (~2700/s)',
     'realtime_missed_steps': '0 in 10 s at 500 Hz',
     'realtime_p99_lateness_ms': '< 1 ms',
+    'realtime_markers_p99_lateness_ms': 'no_subscriber = baseline (markers off); subscriber < 1 ms',
+    'realtime_markers_missed_steps': 'no_subscriber = baseline; subscriber 0',
 }
 
 
@@ -130,25 +138,65 @@ class _Stats:
         self.ex.shutdown()
 
 
-def _realtime(ctx, log: Path, *args: str) -> dict:
-    """Run the sim in real time: 2 s warm-up, then REALTIME_S seconds measured."""
+class _MarkerListener:
+    """Subscribes to /arm/markers and receives them in a thread of its own."""
+
+    def __init__(self, ctx):
+        from rclpy.executors import SingleThreadedExecutor
+        from visualization_msgs.msg import MarkerArray
+
+        self.node = ctx['rclpy'].create_node('bench_markers', context=ctx['ctx'])
+        self.ex = SingleThreadedExecutor(context=ctx['ctx'])
+        self.ex.add_node(self.node)
+        self.n = 0
+        self.node.create_subscription(MarkerArray, '/arm/markers', self._on_msg, 10)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _on_msg(self, _msg) -> None:
+        self.n += 1
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.ex.remove_node(self.node)
+        self.node.destroy_node()
+        self.ex.shutdown()
+
+
+def _realtime(ctx, log: Path, *args: str, markers_listener: bool = False) -> dict:
+    """Run the sim in real time: 2 s warm-up, then REALTIME_S seconds measured (with
+    markers_listener, this process receives arm/markers all along)."""
     from tests.support import NodeProcess
 
     sim = NodeProcess('arm_sim_node', 'arm_sim', '--ros-args', *args, log=log)
     stats = _Stats(ctx, '/arm_sim/stats')
+    listener = _MarkerListener(ctx) if markers_listener else None
     try:
         stats()
         time.sleep(2.0)
         a = stats()
+        n0 = listener.n if listener else 0
         t0 = time.monotonic()
         time.sleep(REALTIME_S)
         b = stats()
         wall = time.monotonic() - t0
+        received = (listener.n - n0) if listener else 0
     finally:
+        if listener:
+            listener.close()
         stats.close()
         sim.stop()
     rt = b['realtime']
-    return {'missed_steps': rt['missed_steps'] - a['realtime']['missed_steps'],
+    return {'markers_published_per_s': round((b.get('marker_messages', 0) -
+                                              a.get('marker_messages', 0)) / wall, 1),
+            'markers_received_per_s': round(received / wall, 1),
+            'missed_steps': rt['missed_steps'] - a['realtime']['missed_steps'],
             'lateness_ms_p99': round(rt['lateness_ms_p99'], 4),
             'lateness_ms_p50': round(rt['lateness_ms_p50'], 4),
             'lateness_ms_max': round(rt['lateness_ms_max'], 4),
@@ -156,6 +204,33 @@ def _realtime(ctx, log: Path, *args: str) -> dict:
             'achieved_rate_hz': round((rt['loop_steps'] - a['realtime']['loop_steps']) / wall, 1),
             'window_steps': rt['window'], 'loop_errors': b['loop_errors'],
             'rt_priority': rt['rt_priority'], 'priority_error': rt['priority_error']}
+
+
+MARKER_ROUNDS = int(os.environ.get('BENCH_MARKER_ROUNDS', '2'))
+MARKER_RUNS = {'baseline': ('-p', 'markers_rate_hz:=0.0'), 'no_subscriber': (), 'subscriber': ()}
+
+
+def _markers(ctx) -> dict:
+    """Real time with markers off (baseline), on with nobody subscribed, and on with this
+    process receiving them, interleaved over MARKER_ROUNDS rounds (load drifts): per
+    case the median p99 lateness and the total of missed steps."""
+    runs: dict = {k: [] for k in MARKER_RUNS}
+    for r in range(MARKER_ROUNDS):
+        for case, args in MARKER_RUNS.items():
+            runs[case].append(_realtime(ctx, WORK / f'arm_sim_realtime_{case}_{r}.log', *args,
+                                        markers_listener=case == 'subscriber'))
+    return {'realtime_markers_p99_lateness_ms': {
+                k: round(float(np.median([x['lateness_ms_p99'] for x in v])), 4)
+                for k, v in runs.items()},
+            'realtime_markers_missed_steps': {k: sum(x['missed_steps'] for x in v)
+                                              for k, v in runs.items()},
+            'realtime_markers_detail': {
+                'rounds': MARKER_ROUNDS, 'seconds_each': REALTIME_S,
+                'load_avg_1min': os.getloadavg()[0],
+                **{k: {f: [x[f] for x in v] for f in (
+                    'lateness_ms_p99', 'lateness_ms_p50', 'lateness_ms_max', 'missed_steps',
+                    'achieved_rate_hz', 'markers_published_per_s', 'markers_received_per_s')}
+                   for k, v in runs.items()}}}
 
 
 def run() -> dict:
@@ -190,6 +265,7 @@ def run() -> dict:
         out['realtime_normal_priority'] = _realtime(ctx, WORK / 'arm_sim_realtime_nice.log',
                                                     '-p', 'rt_priority:=0')
         out['realtime_normal_priority']['load_avg_1min'] = os.getloadavg()[0]
+        out.update(_markers(ctx))
     finally:
         rclpy.shutdown(context=ctx['ctx'])
     return out

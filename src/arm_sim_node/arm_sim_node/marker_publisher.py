@@ -1,10 +1,15 @@
-"""`arm/markers` of the live arm (rclpy, thin): a timer at `markers_rate_hz` in the node's
-executor that, only while someone subscribes, reads the arm's state under the node's lock
-and publishes markers.scene of it, stamped with the simulated time of that step (the
-stamp of the arm/joint_states message of the same step). Batch episodes publish none.
+"""`arm/markers` of the live arm (rclpy, thin): while someone subscribes, a timer at
+`markers_rate_hz` in the node's executor reads the arm's state under the node's lock and
+publishes markers.scene of it, stamped with the simulated time of that step (the stamp of
+the arm/joint_states message of the same step). Batch episodes publish none.
+
+The timer exists only while the publisher has subscribers (its `matched` event starts and
+stops it): even an idle 30 Hz timer costs the real-time loop (each executor wake-up holds
+the GIL; measured: p99 lateness 0.04-0.11 ms without it, 0.54-0.58 ms with it, under load).
 """
 from __future__ import annotations
 
+from rclpy.event_handler import PublisherEventCallbacks
 from visualization_msgs.msg import MarkerArray
 
 from .marker_msgs import MarkerArrayBuilder
@@ -16,21 +21,37 @@ class MarkerPublisher:
 
     def __init__(self, node, rate_hz: float):
         self.node = node
-        self.pub = node.create_publisher(MarkerArray, 'arm/markers', 10)
         self.builder = MarkerArrayBuilder()
         self.trail = Trail()
         self._episode = None
         self.timer = None
+        self.rate_hz = float(rate_hz)
         node.count['marker_messages'] = 0
-        self.set_rate(rate_hz)
+        self.pub = node.create_publisher(MarkerArray, 'arm/markers', 10, event_callbacks=
+                                         PublisherEventCallbacks(matched=self._on_matched))
+        self._sync()
 
     def set_rate(self, rate_hz: float) -> None:
-        """Publish at rate_hz [Hz] from now on (0: stop)."""
+        """Publish at rate_hz [Hz] from now on (0: never)."""
+        self.rate_hz = float(rate_hz)
+        self._stop()
+        self._sync()
+
+    def _on_matched(self, _status) -> None:
+        self._sync()
+
+    def _stop(self) -> None:
         if self.timer is not None:
             self.node.destroy_timer(self.timer)
             self.timer = None
-        if rate_hz > 0:
-            self.timer = self.node.create_timer(1.0 / rate_hz, self.tick)
+
+    def _sync(self) -> None:
+        """Timer on while someone subscribes and the rate is > 0, else off."""
+        if self.rate_hz > 0 and self.pub.get_subscription_count():
+            if self.timer is None:
+                self.timer = self.node.create_timer(1.0 / self.rate_hz, self.tick)
+        else:
+            self._stop()
 
     def tick(self) -> None:
         if not self.pub.get_subscription_count():   # nobody listening: compute nothing

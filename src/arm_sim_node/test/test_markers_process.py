@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 from visualization_msgs.msg import MarkerArray
 
 from arm_sim_node.markers import FRAME_ID, NAMESPACES
@@ -33,7 +35,7 @@ def test_markers_match_the_joint_state_of_their_step(start_node, ros):
     assert ros.call(cl.srv['reset']).success
 
     got: list[MarkerArray] = []
-    cl.create_subscription(MarkerArray, 'arm/markers', got.append, 10)
+    sub = cl.create_subscription(MarkerArray, 'arm/markers', got.append, 10)
 
     def stamp(h):
         return h.stamp.sec * 1_000_000_000 + h.stamp.nanosec
@@ -59,4 +61,24 @@ def test_markers_match_the_joint_state_of_their_step(start_node, ros):
     assert len({stamp(m.markers[0].header) for m in got}) > 5       # the arm moves on
     assert max(len(m.markers[3].points) for m in got) > 5           # the trail grows
     assert stats()['marker_messages'] >= len(got)
+
+    def stops() -> bool:
+        ros.spin(0.5)
+        n = stats()['marker_messages']
+        ros.spin(0.5)
+        return stats()['marker_messages'] == n
+    # markers_rate_hz 0: none; a bad value is refused; back on: they come again
+    pc = cl.create_client(SetParameters, f'{NS}/arm_sim/set_parameters')
+
+    def set_rate(v):
+        req = SetParameters.Request(parameters=[Parameter('markers_rate_hz', value=v)
+                                                .to_parameter_msg()])
+        return ros.call(pc, req).results[0].successful
+    assert set_rate(0.0) and stops()
+    assert not set_rate(1000.0) and not set_rate(-1.0)
+    n = len(got)
+    assert set_rate(20.0) and ros.until(lambda: len(got) > n + 3, 10.0)
+    # the subscriber gone, publishing stops (and its timer: nothing runs without one)
+    cl.destroy_subscription(sub)
+    assert stops()
     assert node.alive()
