@@ -108,6 +108,9 @@ def reaches_gif(report: dict, path: Path, n_targets: int = 4, stride: int = 20,
     for ax, row in zip(axes, ROWS):
         workspace_outline(ax)
         ax.plot(test[:, 0], test[:, 1], '.', color='0.8', ms=2)
+        x0, y0, w, h = ax.dataLim.bounds        # room for the ring of an edge target
+        ax.set_xlim(x0 - 0.04, x0 + w + 0.04)
+        ax.set_ylim(y0 - 0.04, y0 + h + 0.04)
         ax.set_aspect('equal')
         ax.set_xticks([])
         ax.set_yticks([])
