@@ -204,3 +204,21 @@ def test_training_lines_name_runs_selection_and_support():
             'support_scores': {'0.0': 1.7, '0.2': 7.7}, 'support_radius': 0.2}
     assert training_line(done) == 'kept seeds [1] of 8 (J 27.97); support radius 0.2'
     assert training_line({'done': True}) is None and training_line({'other': 1}) is None
+
+
+def test_refuses_to_run_beside_a_system_of_the_same_names(start_node, tmp_path):
+    """Another /ceps in this ROS domain would answer the pipeline's calls: refused, clearly."""
+    start_node('ceps_node', 'ceps')
+    probe = ("import time, rclpy; rclpy.init(); n = rclpy.create_node('probe'); end = time.time() + 90\n"
+             "while ('ceps', '/') not in n.get_node_names_and_namespaces() and time.time() < end:\n"
+             "    rclpy.spin_once(n, timeout_sec=0.1)\n"
+             "print(('ceps', '/') in n.get_node_names_and_namespaces())")
+    seen = subprocess.run([sys.executable, '-c', probe], capture_output=True, text=True, timeout=120)
+    assert seen.stdout.strip() == 'True', seen.stderr[-2000:]
+    cfg = tmp_path / 'tiny.yaml'
+    cfg.write_text(TINY)
+    run = subprocess.run([sys.executable, '-m', 'ceps_node.experiment', '--config', str(cfg),
+                          '--results-dir', str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1, run.stderr[-2000:]
+    assert "nodes ['/ceps'] already run in ROS domain" in run.stderr
+    assert 'ROS_DOMAIN_ID' in run.stderr and not (tmp_path / 'tiny' / 'report.json').exists()

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import time
@@ -105,6 +106,7 @@ class Pipeline:
 
     # -- processes
     def start_nodes(self) -> None:
+        self.refuse_if_taken()
         pf = [str(self.cfg.params_file(self.out))]
         for k in range(self.e.workers):
             ns = f'/w{k}'
@@ -116,6 +118,23 @@ class Pipeline:
                                    parameters={'start_active': False}))
         self.launch.start(NodeSpec('ceps_node', 'ceps', params_files=pf,
                                    parameters={'workers': [f'/w{k}' for k in range(self.e.workers)]}))
+
+    def refuse_if_taken(self, listen_s: float = 4.0) -> None:
+        """DriverError if nodes with the names this pipeline starts already run in this ROS
+        domain (another experiment or a bench): their services would answer our calls.
+        Listens to discovery for listen_s (less when one is seen)."""
+        ours = {f'/w{k}/{n}' for k in range(self.e.workers) for n in ('arm_sim', 'xcsf_policy')}
+        ours |= {'/w0/qops', '/ceps'}
+
+        def taken() -> list[str]:
+            seen = {(ns.rstrip('/') + '/' + name) for name, ns in
+                    self.drv.node.get_node_names_and_namespaces()}
+            return sorted(ours & seen)
+        self.drv.spin_until(lambda: bool(taken()), listen_s, '', quiet=True)
+        if taken():
+            raise DriverError(f"nodes {taken()} already run in ROS domain "
+                              f"{os.environ.get('ROS_DOMAIN_ID', '0')}: stop them, or run the "
+                              "experiment in another domain (ROS_DOMAIN_ID=N)")
 
     def control(self, who: str) -> None:
         """Make `who` ('qops' or 'xcsf_policy') the only active controller of /w0."""
