@@ -12,6 +12,7 @@ experiment:
     run_ceps: true
     figure_targets: 16       # test targets drawn in Fig. 5 (a 4 x 4 sub-grid)
     stage_timeout_s: 3600.0
+    seeds: 3                 # Table 1 over 3 XCSF training seeds (pools 0-7, 8-15, 16-23): over_seeds
 /**/arm_sim:
   ros__parameters:
     mode: lockstep           # the pipeline runs everything as fast as the loop goes
@@ -30,7 +31,7 @@ experiment:
     train_max_size: 6400
     train_beta: 1.0
     train_seed: 0
-    train_runs: 1            # one population (merged runs scored worse after selection: xcsf README) ...
+    train_runs: 1            # one population ...
     train_candidates: 8      # ... the best of 8 runs (seeds 0-7) by its policy's closed-loop J on
     select_targets: 500      #     500 validation targets uniform over 2 sd of the learning targets
     select_draws: 1          #     (run_selection; the test targets are never used)
