@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -45,6 +46,18 @@ class NodeProcess:
         self._log = open(log, 'wb')
         self.proc = subprocess.Popen([str(executable(pkg, exe)), *args], stdout=self._log,
                                      stderr=subprocess.STDOUT, start_new_session=True)
+
+    @classmethod
+    def script(cls, path: Path, *args: str, log: Path, env: dict | None = None
+               ) -> 'NodeProcess':
+        """A Python script of the tests run as its own process (a user's publisher), with
+        `env` added to the environment."""
+        self = cls.__new__(cls)
+        self.log_path, self._log = log, open(log, 'wb')
+        self.proc = subprocess.Popen([sys.executable, str(path), *args], stdout=self._log,
+                                     stderr=subprocess.STDOUT, start_new_session=True,
+                                     env={**os.environ, **(env or {})})
+        return self
 
     def output(self) -> str:
         self._log.flush()

@@ -20,7 +20,6 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -28,12 +27,13 @@ from std_srvs.srv import SetBool, Trigger
 
 from .batch_endpoint import BatchEndpoint
 from .dds import use_project_profile
+from .goal import subscribe_goal
 from .params import PARAMS, declare_all, validate
 from .realtime import RealtimeLoop, set_fifo_priority
 from .sim_core import EpisodeConfig, LatencyStats, SingleArm, validate_command
 
 COUNTERS = ('steps', 'episodes', 'commands', 'rejected_commands', 'clipped_commands',
-            'rejected_goals', 'rejected_params', 'rejected_resets', 'watchdog_trips',
+            'goals', 'rejected_goals', 'rejected_params', 'rejected_resets', 'watchdog_trips',
             'paused_commands', 'batch_requests', 'batch_rejected_requests', 'batch_steps',
             'batch_ignored_rows', 'batch_clipped_rows', 'batch_rejected_messages', 'batch_resends',
             'loop_errors')
@@ -54,14 +54,12 @@ class ArmSim(Node):
         self.lock, self._pub_lock = threading.Lock(), threading.Lock()
         self.u_hold, self.last_cmd, self.watchdog_fired = np.zeros(6), time.monotonic(), False
         self.paused, self._warned = False, {}
-        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                             reliability=ReliabilityPolicy.RELIABLE)
         self.pub_js = self.create_publisher(JointState, 'arm/joint_states', 10)
         self._js = JointState(name=['shoulder', 'elbow'])
         self._js.header.frame_id = 'arm_base'
         self.pub_clock = self.create_publisher(Clock, 'clock', 10)
         self.pub_ep = self.create_publisher(String, 'arm/episode', 10)
-        self.create_subscription(PointStamped, 'arm/goal', self.on_goal, latched)
+        subscribe_goal(self, self.on_goal)   # latched and `ros2 topic pub` goals alike
         self.create_subscription(Float64MultiArray, 'arm/muscle_activation', self.on_command, 100)
         self.create_service(Trigger, '~/reset', self.srv_reset)
         self.create_service(SetBool, '~/run', self.srv_run)
@@ -165,6 +163,7 @@ class ArmSim(Node):
             self.count['rejected_goals'] += 1
             self.get_logger().error(f"arm/goal rejected: {e}")
             return
+        self.count['goals'] += 1
         self.get_logger().info(f"goal ({msg.point.x:.4f}, {msg.point.y:.4f}) m, q* = "
                                f"({q[0]:.4f}, {q[1]:.4f}) rad (used by the next reset)")
 
@@ -200,6 +199,7 @@ class ArmSim(Node):
             st = {**self.count, 'mode': self.p['mode'], 'running': not self.paused,
                   'sim_time': self.arm.sim_time, 'in_episode': self.arm.in_episode,
                   'episode_t': self.arm.episode_t,
+                  'goal': None if self.arm.goal_xy is None else self.arm.goal_xy.tolist(),
                   'batch_active': self.batch.active()}
         st['realtime'] = {**self.stats.summary(), 'loop_steps': self.loop.steps,
                           'dropped': self.loop.dropped, 'rt_priority': self.loop.priority,

@@ -23,13 +23,13 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.task import Future
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
 from arm_sim_node.dds import use_project_profile
+from arm_sim_node.goal import subscribe_goal
 from arm_sim_node.plant import forward_kinematics, start_state
 from arm_sim_node.realtime import normal_scheduling, set_fifo_priority
 from arm_sim_node.task import TargetSet
@@ -40,8 +40,8 @@ from .dataset import save
 from .params import PARAMS, declare_all, settings_from, targets_from, validate
 from .planner import plan, save_plans
 
-COUNTERS = ('states', 'commands', 'waits', 'idle', 'plans', 'plan_failures', 'rejected_states', 'rejected_goals',
-            'rejected_params', 'batch_answers', 'batch_rejected', 'batch_planned_episodes')
+COUNTERS = ('states', 'commands', 'waits', 'idle', 'plans', 'plan_failures', 'rejected_states',
+            'goals', 'rejected_goals', 'rejected_params', 'batch_answers', 'batch_rejected', 'batch_planned_episodes')
 
 
 class Qops(Node):
@@ -69,13 +69,11 @@ class Qops(Node):
         self.latency_cpu = deque(maxlen=20000)   # the same in this thread's CPU time [s]
         self.latency_pub = deque(maxlen=20000)   # of which in pub_u.publish [s], wall clock
         topics, self.services_cb = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
-        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                             reliability=ReliabilityPolicy.RELIABLE)
         self.pub_u = self.create_publisher(Float64MultiArray, 'arm/muscle_activation', 10)
         self.pub_bu = self.create_publisher(Float64MultiArray, 'arm/batch/muscle_activation', 10)
         self.pub_req = self.create_publisher(Float64MultiArray, 'arm/batch/request', 10)
         sub = lambda t, m, cb, q=10: self.create_subscription(m, t, cb, q, callback_group=topics)  # noqa
-        sub('arm/goal', PointStamped, self.on_goal, latched)
+        subscribe_goal(self, self.on_goal, callback_group=topics)   # latched and plain
         sub('arm/joint_states', JointState, self.on_state, 1)   # newest state only: no lag
         sub('arm/batch/request', Float64MultiArray, self.on_batch_request)
         sub('arm/batch/states', Float64MultiArray, self.on_batch_states, 100)
@@ -141,6 +139,7 @@ class Qops(Node):
             self.count['rejected_goals'] += 1
             self.get_logger().error(f"arm/goal rejected: {e}")
             return
+        self.count['goals'] += 1
         self.get_logger().info(f"goal ({msg.point.x:.4f}, {msg.point.y:.4f}) m")
         if self.latest is not None and self.active:
             self.control(*self.latest)

@@ -26,6 +26,7 @@ from std_srvs.srv import SetBool, Trigger
 from arm_sim_node import batch_protocol as bp
 from arm_sim_node.dds import use_project_profile
 from arm_sim_node.generation import Generation
+from arm_sim_node.goal import subscribe_goal
 from arm_sim_node.task import targets_from_xy
 
 from . import population_file
@@ -34,7 +35,7 @@ from .policy import XCSFPolicy
 from .variants import VariantTable
 from .xcsf import XCSF
 
-COUNTERS = ('commands', 'batch_answers', 'rejected_states', 'rejected_goals', 'rejected_batches',
+COUNTERS = ('commands', 'batch_answers', 'rejected_states', 'goals', 'rejected_goals', 'rejected_batches',
             'rejected_generations', 'rejected_params', 'no_population', 'file_errors')
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
@@ -58,7 +59,7 @@ class XCSFPolicyNode(Node):
         self.pub_progress = self.create_publisher(String, 'xcsf_policy/progress', 10)
         self.pub_ready = self.create_publisher(Int64, 'xcsf_policy/generation_ready', LATCHED)
         sub = lambda t, m, cb, q=10: self.create_subscription(m, t, cb, q, callback_group=topics)  # noqa
-        sub('arm/goal', PointStamped, self.on_goal, LATCHED)
+        subscribe_goal(self, self.on_goal, callback_group=topics)   # latched and plain
         sub('arm/joint_states', JointState, self.on_state)
         sub('arm/batch/states', Float64MultiArray, self.on_batch_states, 100)
         sub('/ceps/generation', Float64MultiArray, self.on_generation, LATCHED)
@@ -120,6 +121,7 @@ class XCSFPolicyNode(Node):
             if not (np.isfinite(msg.point.x) and np.isfinite(msg.point.y)):
                 raise ValueError("goal must be finite")
             self.q_goal = targets_from_xy([[msg.point.x, msg.point.y]]).q[0]
+            self.count['goals'] += 1
         except ValueError as e:
             self.count['rejected_goals'] += 1
             self.get_logger().error(f"arm/goal rejected: {e}")
@@ -248,6 +250,7 @@ class XCSFPolicyNode(Node):
               'population': None if self.model is None else self.model.info(),
               'use_generation': self.p['use_generation'],
               'generation': None if gen is None else gen.iteration,
+              'goal_q': None if self.q_goal is None else self.q_goal.tolist(),
               'step_ms': {'n': int(lat.size),
                           'p50': float(np.percentile(lat, 50)) if lat.size else None,
                           'p99': float(np.percentile(lat, 99)) if lat.size else None}}
