@@ -36,3 +36,31 @@ def test_a_crashed_node_fails_the_launch_and_the_rest_is_stopped(tmp_path):
             victim.wait(5)
             launch.check()
     assert _gone(other.pid)
+
+
+def test_a_respawnable_node_comes_back_with_its_remembered_parameters(tmp_path):
+    with Launcher(tmp_path, respawn_limit=1, respawn_delay_s=0.2) as launch:
+        first = launch.start(NodeSpec('arm_sim_node', 'arm_sim', namespace='/lt4', respawn=True,
+                                      parameters={'mode': 'lockstep'}))
+        launch.remember('/lt4/arm_sim', {'seed': 5})
+        time.sleep(1.5)
+        launch.kill('/lt4/arm_sim')
+        first.wait(5)
+        with pytest.raises(NodeDied):        # respawning off: a death ends the launch
+            launch.check()
+        launch.respawning = True
+        end = time.monotonic() + 5
+        while launch.restarts.get('/lt4/arm_sim', 0) == 0 and time.monotonic() < end:
+            launch.check()
+            time.sleep(0.05)
+        assert launch.restarts == {'/lt4/arm_sim': 1}
+        assert launch.deaths == [{'node': '/lt4/arm_sim', 'code': -signal.SIGKILL}]
+        second = launch.procs['/lt4/arm_sim'][1]
+        assert second.pid != first.pid and second.poll() is None
+        assert 'seed:=5' in ' '.join(second.args) and 'mode:=lockstep' in ' '.join(second.args)
+        time.sleep(1.5)
+        launch.kill('/lt4/arm_sim')
+        second.wait(5)
+        with pytest.raises(NodeDied, match='after 1 restarts'):   # respawn_limit reached
+            launch.check()
+    assert _gone(second.pid)

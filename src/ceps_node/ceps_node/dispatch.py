@@ -6,7 +6,9 @@ worker that fails (dies, or does not answer within `timeout_s` of the send) gets
 unanswered rows put back; the next idle worker takes them. Results are keyed by episode
 id, and an episode's result does not depend on who played it (noise keys come from the
 noise seed and the id), so re-queuing never changes the outcome; a late answer of a
-failed worker for a row still missing is accepted (it is the same value).
+failed worker for a row still missing is accepted (it is the same value). A worker may
+join mid-iteration (`join`: a restarted one, or a new one): it takes orphaned rows. With no
+live worker left the rows wait (`live` is empty); the evaluator decides how long.
 """
 from __future__ import annotations
 
@@ -18,7 +20,8 @@ import numpy as np
 
 
 class AllWorkersFailed(RuntimeError):
-    """No live worker is left while episodes are still unplayed."""
+    """No live worker is left while episodes are still unplayed (raised by the evaluator
+    once that has lasted its no-worker timeout)."""
 
 
 class Dispatcher:
@@ -44,7 +47,9 @@ class Dispatcher:
             self.owner[part] = k
         self.failed: dict[str, str] = {}
         self.held: dict[str, tuple[np.ndarray, float]] = {}  # worker -> (row positions, sent at)
-        self.requeued = 0
+        self.requeued = 0                 # rows put back in the queue (failures)
+        self.requeued_shares = 0          # failures that put rows back
+        self.joined: list[str] = []       # workers that joined mid-iteration
         self.timeouts: dict[str, int] = {}  # worker -> timed-out shares (retried)
         self.lock = threading.Lock()
 
@@ -109,10 +114,23 @@ class Dispatcher:
             self.queued[back] = True
             self.owner[back] = -1
             self.requeued += int(back.size)
-            if not self.live and not self.done.all():
-                raise AllWorkersFailed(f"every worker failed ({self.failed}); "
-                                       f"{int((~self.done).sum())} episodes unplayed")
+            self.requeued_shares += int(back.size > 0)
             return int(back.size)
+
+    def join(self, worker: str) -> bool:
+        """Take a worker in mid-iteration (a failed one restarted, or a new one): it owns no
+        part of the split and takes orphaned rows when idle. False if already live."""
+        with self.lock:
+            if worker in self.live:
+                return False
+            self.failed.pop(worker, None)
+            self.live.append(worker)
+            self.live_index[worker] = max(self.live_index.values(), default=-1) + 1
+            self.joined.append(worker)
+            return True
+
+    def unplayed(self) -> int:
+        return int((~self.done).sum())
 
     def retry(self, worker: str) -> int:
         """A live worker's share timed out: put its unanswered rows back in its own part of

@@ -32,6 +32,7 @@ from qops_node import dataset as demos
 from . import figures, report
 from .driver import DriverError, SystemDriver
 from .experiment_config import Config, load_config
+from .faults import SearchWatch, parse_kill
 from .launcher import Launcher, NodeDied, NodeSpec, workspace_root
 
 
@@ -83,7 +84,7 @@ class Pipeline:
         self.timeout = self.e.stage_timeout_s
         self.timings: dict[str, float] = {}
         self.cached: list[str] = []       # stage outputs recalled from the cache
-        self._status_asked = -np.inf     # monotonic time of the last ~/status call
+        self.faults: dict = {}           # of the CEPS stage (results/<name>/report.json)
         self.test = test_targets()
         self.learning = learning_targets(self.e.learning_seed)
 
@@ -105,15 +106,15 @@ class Pipeline:
     # -- processes
     def start_nodes(self) -> None:
         pf = [str(self.cfg.params_file(self.out))]
-        for k in range(self.e.workers):
+        for k in range(self.e.workers):   # workers and ceps respawn during the CEPS stage
             ns = f'/w{k}'
             self.launch.start(NodeSpec('arm_sim_node', 'arm_sim', namespace=ns, params_files=pf,
-                                       parameters={'mode': 'lockstep'}))
+                                       parameters={'mode': 'lockstep'}, respawn=True))
             self.launch.start(NodeSpec('xcsf_policy_node', 'xcsf_policy', namespace=ns,
-                                       params_files=pf))
+                                       params_files=pf, respawn=True))
         self.launch.start(NodeSpec('qops_node', 'qops', namespace='/w0', params_files=pf,
                                    parameters={'start_active': False}))
-        self.launch.start(NodeSpec('ceps_node', 'ceps', params_files=pf,
+        self.launch.start(NodeSpec('ceps_node', 'ceps', params_files=pf, respawn=True,
                                    parameters={'workers': [f'/w{k}' for k in range(self.e.workers)]}))
 
     def control(self, who: str) -> None:
@@ -223,25 +224,42 @@ class Pipeline:
             with Stage(report.optimizer_name(c.get('optimizer', 'ceps')), self.launch) as st:
                 self.control('xcsf_policy')
                 for k in range(self.e.workers):   # every worker plays sample variants of pop
-                    self.drv.set_parameters(f'/w{k}/xcsf_policy', {
-                        'population_file': str(population), 'use_generation': True})
+                    ps = {'population_file': str(population), 'use_generation': True}
+                    self.drv.set_parameters(f'/w{k}/xcsf_policy', ps)
                     self.drv.trigger(f'/w{k}/xcsf_policy/load', 120.0, st.check)
                     self.drv.set_bool(f'/w{k}/xcsf_policy/active', True)
-                self.drv.set_parameters('/ceps', {'population_file': str(population),
-                                                  'output_dir': str(out)})
+                    self.launch.remember(f'/w{k}/xcsf_policy', {**ps, 'start_active': True})
+                if c.get('configure_workers', True):   # what ceps sets on every sim
+                    for k in range(self.e.workers):
+                        self.launch.remember(f'/w{k}/arm_sim', {
+                            'horizon': int(c.get('H', 1000)),
+                            'noise_std': float(c.get('noise_std', 0.02))})
+                ps = {'population_file': str(population), 'output_dir': str(out)}
+                self.drv.set_parameters('/ceps', ps)
+                self.launch.remember('/ceps', ps)     # a respawned ceps resumes this search
                 progress, sub = self.drv.subscribe_json('/ceps/progress')
                 check = st.follow(progress, lambda pr: 'iteration' in pr and (
                     f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, "
                     f"mean J {pr['mean_J']:.3f}, {pr['episodes_per_s']:.0f} episodes/s"))
                 self.drv.trigger('/ceps/start', 60.0, st.check, idempotent=False)
-                status = {}
+                watch = SearchWatch(self.drv, self.launch, progress, parse_kill(
+                    self.e.kill, self.e.workers, int(c.get('T', 40))))
+                deaths = len(self.launch.deaths)
+                self.launch.respawning = True
                 try:
-                    self.drv.spin_until(lambda: self._ceps_done(status), self.timeout,
-                                        'CEPS to finish', period=1.0, check=check)
+                    self.drv.spin_until(watch.done, self.timeout, 'CEPS to finish',
+                                        period=0.2, check=check)
                 finally:
+                    self.launch.respawning = False
+                    watch.close()
                     self.drv.node.destroy_subscription(sub)
+                status = watch.status
                 if status.get('state') != 'done':
-                    raise DriverError(f"CEPS failed: {status}")
+                    raise DriverError(f"CEPS failed: {status.get('error') or status}")
+                (out / 'faults.json').write_text(json.dumps({
+                    'search': status.get('faults', {}), 'injected': self.e.kill or None,
+                    'deaths': self.launch.deaths[deaths:],
+                    'restarts': len(self.launch.deaths[deaths:])}))
                 (out / 'population_ceps.npz').replace(final)
                 (out / 'summary.json').replace(summary_file)
                 summary = json.loads(summary_file.read_text())
@@ -249,19 +267,12 @@ class Pipeline:
                                       'ceps_total_estimated': summary.get('seconds_estimated',
                                                                           False)})
         summary = json.loads(summary_file.read_text())
+        fl = out / 'faults.json'
+        self.faults = json.loads(fl.read_text()) if fl.exists() else {}
         curve = summary.get('curve', {})
         history = [{'best_J': b, 'mean_J': m} for b, m in zip(curve.get('best_J', []),
                                                               curve.get('mean_J', []))]
         return final, history
-
-    def _ceps_done(self, status: dict, every: float = 1.0) -> bool:
-        """CEPS finished? Asks ~/status (into `status`) at most once per `every` seconds."""
-        now = time.monotonic()
-        if now - self._status_asked >= every:
-            self._status_asked = now
-            status.clear()
-            status.update(self.drv.trigger('/ceps/status', 30.0))
-        return status.get('state') in ('done', 'failed', 'stopped')
 
     def figure_ids(self) -> list[int]:
         """Test targets drawn in Fig. 5: a sub-grid spread over the 11 x 11 joint grid."""
@@ -318,7 +329,9 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
         shutil.rmtree(out / 'cache')
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
-    with Launcher(out / 'logs', echo=True) as launch, SystemDriver('experiment') as drv:
+    with Launcher(out / 'logs', echo=True, respawn_limit=cfg.experiment.respawn_limit,
+                  respawn_delay_s=cfg.experiment.respawn_delay_s) as launch, \
+            SystemDriver('experiment') as drv:
         p = Pipeline(cfg, out, launch, drv)
         p.start_nodes()
         learn_path, learn_ds = p.demonstrations('learning')
@@ -346,7 +359,7 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
             'qops_test': trajectories(test_ds, ids),
             'xcsf_test': [{'xy': xcsf['traj'][i].tolist(), 'target': p.test.xy[i].tolist(),
                            'reached': bool(xcsf['reached'][i])} for i in ids if i in xcsf['traj']]},
-            'ceps_history': history,
+            'ceps_history': history, 'faults': p.faults,
             'noise_averaged': report.noise_averaged(
                 {row: {'J': per_target[row]['J_draws'], 'reached': per_target[row]['reached_draws']}
                  for row in ('xcsf', 'ceps') if row in per_target}, reduced_indices(p.test)),

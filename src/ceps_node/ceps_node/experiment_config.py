@@ -17,6 +17,8 @@ from pathlib import Path
 import yaml
 from arm_sim_node.param_table import check_value
 
+from .faults import KILL_FORMAT, parse_kill
+
 NODE_SECTIONS = ('arm_sim', 'qops', 'xcsf_policy', 'ceps')
 NODE_PACKAGES = {'arm_sim': 'arm_sim_node', 'qops': 'qops_node',
                  'xcsf_policy': 'xcsf_policy_node', 'ceps': 'ceps_node'}
@@ -55,6 +57,14 @@ class ExperimentConfig:
     """Test targets whose trajectories are drawn in Fig. 5."""
     stage_timeout_s: float = 3600.0
     """A stage that takes longer fails [s]."""
+    respawn_limit: int = 3
+    """During the CEPS stage a worker process (/wN/arm_sim, /wN/xcsf_policy) or the ceps
+    node that dies is started again, at most this often each (0: a death ends the run)."""
+    respawn_delay_s: float = 1.0
+    """Wait before a dead node is started again [s]."""
+    kill: str = ''
+    """Fault injection (tests), off when empty: 'NODE@K[+S]' kills NODE (/wN/arm_sim,
+    /wN/xcsf_policy or /ceps) with SIGKILL during search iteration K (ceps_node.faults)."""
 
     def validate(self) -> None:
         if not self.name or '/' in self.name or self.name.startswith('.'):
@@ -71,6 +81,12 @@ class ExperimentConfig:
             raise ValueError(f"experiment.eval_repeats must be in [1, 100], got {self.eval_repeats}")
         if self.stage_timeout_s <= 0:
             raise ValueError("experiment.stage_timeout_s must be > 0")
+        if not 0 <= self.respawn_limit <= 100:
+            raise ValueError(f"experiment.respawn_limit must be in [0, 100], got {self.respawn_limit}")
+        if not 0.0 <= self.respawn_delay_s <= 600.0:
+            raise ValueError(f"experiment.respawn_delay_s must be in [0, 600], got {self.respawn_delay_s}")
+        if not isinstance(self.kill, str):
+            raise ValueError(f"experiment.kill must be text ({KILL_FORMAT}), got {self.kill!r}")
 
 
 @dataclass(frozen=True)
@@ -179,4 +195,5 @@ def load_config(path: str | Path, name: str | None = None,
         exp = {**exp, 'name': name}
     cfg = ExperimentConfig(**exp)
     cfg.validate()
+    parse_kill(cfg.kill, cfg.workers, int(nodes.get('ceps', {}).get('T', 40)))
     return Config(path.resolve(), cfg, nodes, overrides, raw)

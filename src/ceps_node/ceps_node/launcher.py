@@ -3,7 +3,11 @@
 Each node runs as its own process in its own process group (so a Ctrl-C to the launcher
 does not race the nodes' own handlers); `stop_all` sends SIGINT to every group, then
 SIGKILL after a grace period. A node that exits while the launch is up is a failure:
-`check()` raises, and the context manager stops every other process on the way out.
+`check()` raises, and the context manager stops every other process on the way out --
+unless the node is respawnable (NodeSpec.respawn) and respawning is on (`respawning`):
+then `check()` starts it again after `respawn_delay_s`, with the parameters it was last
+given (`remember`), at most `respawn_limit` times per node (then NodeDied). `deaths` and
+`restarts` count what happened.
 """
 from __future__ import annotations
 
@@ -30,6 +34,8 @@ class NodeSpec:
     namespace: str | None = None
     params_files: list[str] = field(default_factory=list)
     parameters: dict = field(default_factory=dict)
+    respawn: bool = False
+    """Start the process again when it dies while the launch's respawning is on."""
 
     def ros_args(self) -> list[str]:
         args = ['--ros-args']
@@ -79,16 +85,26 @@ def executable_path(package: str, executable: str) -> Path:
 class Launcher:
     """Processes of one launch; use as a context manager so every process is stopped."""
 
-    def __init__(self, log_dir: Path | str, echo: bool = False):
+    def __init__(self, log_dir: Path | str, echo: bool = False, respawn_limit: int = 3,
+                 respawn_delay_s: float = 1.0):
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.echo = echo
         self.procs: dict[str, tuple[NodeSpec, subprocess.Popen, object]] = {}
+        self.respawn_limit, self.respawn_delay_s = int(respawn_limit), float(respawn_delay_s)
+        self.respawning = False
+        """Respawn the respawnable nodes that die (off: any death raises NodeDied)."""
+        self.deaths: list[dict] = []          # {'node', 'code'} of every death seen
+        self.restarts: dict[str, int] = {}    # node -> times started again
+        self._dead_since: dict[str, float] = {}
 
     def start(self, spec: NodeSpec) -> subprocess.Popen:
         if spec.label in self.procs:
             raise ValueError(f"node {spec.label} already launched")
-        log = open(self.log_dir / (spec.label.strip('/').replace('/', '.') + '.log'), 'wb')
+        return self._spawn(spec, 'wb')
+
+    def _spawn(self, spec: NodeSpec, mode: str) -> subprocess.Popen:
+        log = open(self.log_path(spec.label), mode)
         cmd = [str(executable_path(spec.package, spec.executable)), *spec.ros_args()]
         # several nodes share the cores: BLAS thread pools of their own only fight each other
         env = {**os.environ, 'OPENBLAS_NUM_THREADS': os.environ.get('OPENBLAS_NUM_THREADS', '1')}
@@ -100,11 +116,46 @@ class Launcher:
         return proc
 
     def check(self) -> None:
-        """Raise NodeDied if any launched process has exited."""
-        for label, (_, proc, _) in self.procs.items():
+        """Raise NodeDied if a launched process has exited; a respawnable one (while
+        respawning is on) is started again instead, after respawn_delay_s, up to
+        respawn_limit times."""
+        for label, (spec, proc, log) in list(self.procs.items()):
             rc = proc.poll()
-            if rc is not None:
-                raise NodeDied(f"node {label} exited with code {rc}; log: {self.log_path(label)}")
+            if rc is None:
+                continue
+            n = self.restarts.get(label, 0)
+            if not (spec.respawn and self.respawning and n < self.respawn_limit):
+                limit = f" after {n} restarts (respawn_limit {self.respawn_limit})" if n else ''
+                raise NodeDied(f"node {label} exited with code {rc}{limit}; "
+                               f"log: {self.log_path(label)}")
+            now = time.monotonic()
+            if label not in self._dead_since:
+                self._dead_since[label] = now
+                self.deaths.append({'node': label, 'code': rc})
+                self._echo(f"{label} exited with code {rc}: restart {n + 1} of "
+                           f"{self.respawn_limit} in {self.respawn_delay_s} s")
+            if now - self._dead_since[label] >= self.respawn_delay_s:
+                del self._dead_since[label]
+                log.close()
+                self.restarts[label] = n + 1
+                self._spawn(spec, 'ab')
+
+    def remember(self, label: str, parameters: dict) -> None:
+        """Parameters a node was given at run time: a respawned process starts with them."""
+        if label in self.procs:
+            self.procs[label][0].parameters.update(parameters)
+
+    def kill(self, label: str, sig: int = signal.SIGKILL) -> None:
+        """Send sig to a node's process group (fault injection)."""
+        self._echo(f"fault injection: signal {sig} to {label}")
+        _signal_group(self.procs[label][1], sig)
+
+    def pid(self, label: str) -> int:
+        return self.procs[label][1].pid
+
+    def _echo(self, text: str) -> None:
+        if self.echo:
+            print(f"[launch] {text}", file=sys.stderr, flush=True)
 
     def log_path(self, label: str) -> Path:
         return self.log_dir / (label.strip('/').replace('/', '.') + '.log')

@@ -4,7 +4,9 @@ Services: ~/start (Trigger: validate, then run in a thread), ~/stop (Trigger),
 ~/status (Trigger, JSON), ~/summary (Trigger, JSON of the finished run). Topics:
 /ceps/generation (out, TRANSIENT_LOCAL), ceps/progress (std_msgs/String JSON); per worker
 see workers.py. Parameters: params.PARAMS. Outputs in output_dir: population_ceps.npz
-(the best policy as an xcsf_policy_node population file), summary.json, checkpoint.npz.
+(the best policy as an xcsf_policy_node population file), summary.json, checkpoint.npz
+and beside it <checkpoint>.faults.json (fault counts of the run so far, over restarts of
+this node: a restarted ceps resumes from the checkpoint and adds to them).
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import signal
 import threading
 from pathlib import Path
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -28,7 +31,16 @@ from .params import PARAMS, checkpoint_path, declare_all, search_config, validat
 from .policies import load_population, save_population
 from .search import (Cancelled, check_checkpoint, run_search, summary, target_set,
                      trial_targets)
-from .workers import DistributedEvaluator
+from .workers import DistributedEvaluator, fault_counts
+
+
+def faults_path(checkpoint: Path) -> Path:
+    return checkpoint.with_name(checkpoint.stem + '.faults.json')
+
+
+def add_faults(a: dict, b: dict) -> dict:
+    """Fault counts a + b (numbers added key by key)."""
+    return {k: a.get(k, 0) + b.get(k, 0) for k in {**a, **b}}
 
 
 class CepsNode(Node):
@@ -51,6 +63,7 @@ class CepsNode(Node):
         self.state = {'state': 'idle', 'error': None, 'progress': None}
         self.result: dict | None = None
         self.evaluator: DistributedEvaluator | None = None
+        self.prior_faults: dict = {}   # fault counts of this run before this node's start
 
     def on_set_parameters(self, params) -> SetParametersResult:
         if self.running:
@@ -79,7 +92,8 @@ class CepsNode(Node):
             return resp
         self.stop_event.clear()
         self.state = {'state': 'running', 'error': None, 'progress': None,
-                      'workers': job['workers']}
+                      'workers': job['workers'], 'checkpoint': str(job['checkpoint']),
+                      'resumed_from': job['resumed_from']}
         self.thread = threading.Thread(target=self.run, args=(job,), daemon=True)
         self.thread.start()
         resp.success = True
@@ -92,10 +106,18 @@ class CepsNode(Node):
         resp.success, resp.message = self.running, json.dumps({'stopping': self.running})
         return resp
 
+    def faults(self) -> dict:
+        """Fault counts of the run: those before a restart of this node plus this process's
+        (worker_failures, worker_rejoins, requeued_shares, requeued_episodes,
+        retried_shares, resumes)."""
+        ev = self.evaluator
+        return add_faults(self.prior_faults, fault_counts(ev.stats) if ev else {})
+
     def srv_status(self, req, resp):
         ev = self.evaluator
         resp.success = True
-        resp.message = json.dumps({**self.state, 'stats': ev.stats if ev else None})
+        resp.message = json.dumps({**self.state, 'stats': ev.stats if ev else None,
+                                   'faults': self.faults()})
         return resp
 
     def srv_summary(self, req, resp):
@@ -114,8 +136,16 @@ class CepsNode(Node):
         except FileNotFoundError as e:
             raise ValueError(f"population file missing: {e}") from e
         ck = checkpoint_path(self.p)
+        prior, resumed = {}, None
         if self.p['resume'] and ck.exists():
             check_checkpoint(ck, cfg, theta0)
+            resumed = _checkpoint_iteration(ck)
+            try:
+                prior = json.loads(faults_path(ck).read_text())
+            except (OSError, ValueError):
+                prior = {}
+            prior = add_faults({k: v for k, v in prior.items() if isinstance(v, int)},
+                               {'resumes': 1})
         q = trial_targets(cfg.M, target_set(self.p['targets']))
         if self.evaluator is None:  # links (and what they heard) persist across runs
             self.evaluator = DistributedEvaluator(self, q, None, 1.0, 1.0,
@@ -123,21 +153,30 @@ class CepsNode(Node):
         self.evaluator.reset(q, worker_list(self.p), self.p['timeout_s'],
                              self.p['ready_timeout_s'],
                              {'horizon': int(cfg.H), 'noise_std': float(cfg.noise_std)}
-                             if self.p['configure_workers'] else None, cfg.common_noise)
+                             if self.p['configure_workers'] else None, cfg.common_noise,
+                             self.p['no_worker_timeout_s'])
         live = self.evaluator.wait_for_workers(5.0)
         if not live:
             named = worker_list(self.p)
             raise ValueError(f"no worker: none of {named} is up" if named else
                              'no worker: no namespace has both an arm_sim and an xcsf_policy node')
+        self.prior_faults = prior
         return {'cfg': cfg, 'model': model, 'theta0': theta0,
                 'workers': [lk.ns for lk in live], 'out': Path(self.p['output_dir']),
-                'checkpoint': ck, 'resume': self.p['resume']}
+                'checkpoint': ck, 'resume': self.p['resume'], 'resumed_from': resumed}
 
     def progress(self, pr: dict) -> None:
         ev = self.evaluator
+        faults = self.faults()
         pr = {**pr, 'workers': ev.stats['workers'] if ev else [],
-              'requeued_episodes': ev.stats['requeued_episodes'] if ev else 0}
+              'requeued_episodes': faults.get('requeued_episodes', 0), 'faults': faults}
         self.state['progress'] = pr
+        ck = self.state.get('checkpoint')
+        if ck:   # beside the checkpoint just written: a restarted node adds to these
+            try:
+                faults_path(Path(ck)).write_text(json.dumps(faults))
+            except OSError as e:
+                self.get_logger().warning(f"fault counts not saved: {e}")
         self.pub_progress.publish(String(data=json.dumps(pr)))
         self.get_logger().info(
             f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, mean J "
@@ -159,7 +198,7 @@ class CepsNode(Node):
             out.mkdir(parents=True, exist_ok=True)
             pop = save_population(job['model'], opt.result_theta, out / 'population_ceps.npz')
             self.result = summary(opt, population_file=pop,
-                                  workers=self.evaluator.stats)
+                                  workers=self.evaluator.stats, faults=self.faults())
             (out / 'summary.json').write_text(json.dumps(self.result, indent=1))
             self.state.update(state='done')
             self.get_logger().info(f"CEPS done: best J {opt.best_J:.3f}; the {cfg.final} "
@@ -170,6 +209,15 @@ class CepsNode(Node):
         except Exception as e:  # the node keeps serving; the checkpoint allows a resume
             self.state.update(state='failed', error=f"{type(e).__name__}: {e}")
             self.get_logger().error(f"run failed: {type(e).__name__}: {e}")
+
+
+def _checkpoint_iteration(path: Path) -> int | None:
+    """The iteration a checkpoint resumes at (None if unreadable)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return int(z['iteration'])
+    except (OSError, ValueError, KeyError):
+        return None
 
 
 def main(args=None) -> None:

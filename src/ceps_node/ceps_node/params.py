@@ -47,6 +47,9 @@ PARAMS: dict[str, Spec] = {
     'timeout_s': Spec(600.0, "a worker's share not answered within this time is re-queued "
                       'to the others [s]', 0.1, 86_400.0),
     'ready_timeout_s': Spec(30.0, 'time for a worker to load a generation [s]', 0.1, 3600.0),
+    'no_worker_timeout_s': Spec(60.0, 'with no live worker left, the run waits this long for '
+                                'one to come back (e.g. restarted by the launcher), then '
+                                'fails with that reason [s]', 0.1, 86_400.0),
     'configure_workers': Spec(True, "set H and noise_std on the workers' arm_sim nodes "
                               'before a run'),
 }

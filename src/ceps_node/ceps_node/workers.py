@@ -7,7 +7,11 @@ namespace <ns>. For each iteration the evaluator
 3. sends each ready worker a share of the request table on <ns>/arm/batch/request
    (rows: episode id e = i M + j, noise seed, q*), one share per worker at a time,
 4. collects <ns>/arm/batch/result and re-queues the unanswered rows of a worker that
-   disappears from the graph or does not answer within timeout_s (dispatch.Dispatcher).
+   disappears from the graph, is restarted (its sim's or policy's endpoint changed) or does
+   not answer within timeout_s (dispatch.Dispatcher);
+5. takes a failed worker back in mid-iteration once its restarted processes have loaded
+   the generation (it plays re-queued rows); with no worker left it waits up to
+   no_worker_timeout_s for one, then raises AllWorkersFailed.
 The sim and the policy play the share between themselves on <ns>/arm/batch/states and
 <ns>/arm/batch/muscle_activation.
 """
@@ -26,7 +30,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, Int64
 from std_srvs.srv import Trigger
 
-from .dispatch import Dispatcher
+from .dispatch import AllWorkersFailed, Dispatcher
 from .search import Cancelled, request_table, sample_means
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -56,7 +60,23 @@ declared failed (a lost message must not end a run with one worker)."""
 def fresh_stats() -> dict:
     """The evaluator's counters at the start of a run."""
     return {'requeued_episodes': 0, 'failed_workers': [], 'rejected_results': 0,
-            'shares_sent': 0, 'retried_shares': 0, 'workers': []}
+            'shares_sent': 0, 'retried_shares': 0, 'workers': [], 'worker_failures': 0,
+            'worker_rejoins': 0, 'requeued_shares': 0}
+
+
+def fault_counts(stats: dict) -> dict:
+    """The fault counters of evaluator stats (for ~/status, progress, summaries)."""
+    return {k: stats.get(k, 0) for k in ('worker_failures', 'worker_rejoins',
+                                         'requeued_shares', 'requeued_episodes',
+                                         'retried_shares')}
+
+
+def restarted(before: tuple | None, now: tuple) -> bool:
+    """Whether a worker's incarnation (WorkerLink.incarnation) has an endpoint it did not
+    have before (a new process); endpoints that only disappear are not a restart."""
+    if before is None:
+        return False
+    return any(set(n) - set(b) for b, n in zip(before, now))
 
 
 class WorkerLink:
@@ -81,13 +101,29 @@ class WorkerLink:
         """Both processes on the graph: the sim listens for requests, the policy is ready."""
         return self.pub.get_subscription_count() > 0 and self.sub_ready.get_publisher_count() > 0
 
+    def incarnation(self) -> tuple:
+        """Endpoint ids of the worker's sim (request reader) and policy (ready writer): a
+        restarted process has new ones, even before the graph forgets the dead one."""
+        sim = [bytes(e.endpoint_gid) for e in self.node.get_subscriptions_info_by_topic(
+            self.request_topic) if e.node_name == 'arm_sim']
+        pol = [bytes(e.endpoint_gid) for e in self.node.get_publishers_info_by_topic(
+            self.ready_topic) if e.node_name == 'xcsf_policy']
+        return tuple(sorted(sim)), tuple(sorted(pol))
+
     def send(self, rows: np.ndarray) -> None:
         self.pub.publish(bp.to_msg(Float64MultiArray, rows))
 
-    def cancel_batch(self) -> None:
-        """Ask the sim to drop a batch still running (fire and forget)."""
+    def cancel_batch(self, wait_s: float = 0.0) -> None:
+        """Ask the sim to drop a batch still running (fire and forget; or wait up to wait_s
+        for the answer: a batch left by an earlier ceps process must be gone before a share
+        is sent)."""
+        if wait_s > 0 and not self.cancel.service_is_ready():
+            self.cancel.wait_for_service(timeout_sec=wait_s)
         if self.cancel.service_is_ready():
-            self.cancel.call_async(Trigger.Request())
+            fut = self.cancel.call_async(Trigger.Request())
+            end = time.monotonic() + wait_s
+            while wait_s > 0 and not fut.done() and time.monotonic() < end:
+                time.sleep(0.01)
 
     def destroy(self) -> None:
         self.node.destroy_publisher(self.pub)
@@ -103,10 +139,14 @@ class DistributedEvaluator:
     results over through a condition variable."""
 
     def __init__(self, node: Node, q_trials: np.ndarray, workers: list[str] | None,
-                 timeout_s: float, ready_timeout_s: float = 30.0, should_stop=None, group=None):
+                 timeout_s: float, ready_timeout_s: float = 30.0, should_stop=None, group=None,
+                 no_worker_timeout_s: float = 60.0):
         self.node, self.q_trials = node, np.asarray(q_trials, dtype=np.float64)
         self.fixed = list(workers) if workers else None
         self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
+        self.no_worker_timeout_s = float(no_worker_timeout_s)
+        self.cleared: set[str] = set()    # workers whose sim was told to drop an old batch
+        self.incarnations: dict[str, tuple] = {}   # worker -> endpoints when it got a share
         self.should_stop = should_stop or (lambda: False)
         self.group = group
         self.sim_params, self.configured = {}, {}
@@ -120,7 +160,7 @@ class DistributedEvaluator:
 
     def reset(self, q_trials: np.ndarray, workers: list[str] | None, timeout_s: float,
               ready_timeout_s: float, sim_params: dict | None = None,
-              common_noise: bool = False) -> None:
+              common_noise: bool = False, no_worker_timeout_s: float = 60.0) -> None:
         """New settings and fresh statistics for the next run (links are kept).
 
         sim_params (e.g. horizon, noise_std) are set on every worker's arm_sim before it
@@ -131,6 +171,7 @@ class DistributedEvaluator:
         self.common_noise = bool(common_noise)
         self.fixed = list(workers) if workers else None
         self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
+        self.no_worker_timeout_s = float(no_worker_timeout_s)
         self.stats = fresh_stats()
 
     # -- callbacks (executor thread)
@@ -210,17 +251,38 @@ class DistributedEvaluator:
         return live
 
     # -- one generation
+    def _usable(self) -> list[WorkerLink]:
+        """Live workers now, configured and freed of a batch left by an earlier ceps
+        process; with none, waits up to no_worker_timeout_s for one (AllWorkersFailed)."""
+        end = time.monotonic() + self.no_worker_timeout_s
+        timeout = 5.0
+        while True:
+            live = [lk for lk in self.wait_for_workers(timeout) if self.configure(lk.ns)]
+            if live:
+                break
+            if self.should_stop():
+                raise Cancelled('stopped while waiting for a worker')
+            if time.monotonic() > end:
+                raise AllWorkersFailed(
+                    f"no live worker (arm_sim + xcsf_policy pair) for no_worker_timeout_s = "
+                    f"{self.no_worker_timeout_s} s (failed: {self.stats['failed_workers']})")
+            timeout = 1.0
+        for lk in live:
+            if lk.ns not in self.cleared:
+                lk.cancel_batch(wait_s=2.0)
+                self.cleared.add(lk.ns)
+        return live
+
     def __call__(self, gen: Generation, noise_seed: int) -> np.ndarray:
-        live = [lk for lk in self.wait_for_workers(5.0) if self.configure(lk.ns)]
-        if not live:
-            raise RuntimeError("no live worker (arm_sim + xcsf_policy pair) to evaluate on")
+        live = self._usable()
         self.stats['workers'] = [lk.ns for lk in live]
         rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
         disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s)
         with self.cv:
             self.disp = disp
-            for lk in live:  # only a ready sent after this generation counts (see settle)
-                lk.ready_iteration = -1
+            for lk in self.links.values():  # only a ready sent after this generation counts
+                lk.ready_iteration = -1     # (see settle); a worker down now may come back
+        self.incarnations = {lk.ns: lk.incarnation() for lk in live}
         self.pub_gen.publish(gen.to_msg(Float64MultiArray))
         t_gen = time.monotonic()
         try:
@@ -231,6 +293,7 @@ class DistributedEvaluator:
             for ns in list(disp.held):  # stopped or failed mid-iteration: free the sims
                 self.links[ns].cancel_batch()
         self.stats['requeued_episodes'] += disp.requeued
+        self.stats['requeued_shares'] += disp.requeued_shares
         res = disp.table()
         self.stats['plant_steps'] = self.stats.get('plant_steps', 0) + int(res[:, 3].sum())
         self.stats['episodes'] = self.stats.get('episodes', 0) + len(res)
@@ -238,14 +301,64 @@ class DistributedEvaluator:
 
     def _fail(self, disp: Dispatcher, ns: str, why: str) -> None:
         n = disp.fail(ns, why)
+        self.links[ns].cancel_batch()            # a surviving sim drops the share
         self.stats['failed_workers'].append({'worker': ns, 'reason': why})
+        self.stats['worker_failures'] += 1
+        self.configured.pop(ns, None)            # a restarted sim has its start-up settings
+        with self.cv:
+            self.links[ns].ready_iteration = -1  # its restart announces the generation again
         self.log.warning(f"worker {ns} failed ({why}): {n} episodes re-queued to "
-                         f"{disp.live}")
+                         f"{disp.live or 'the next worker to come back'}")
+
+    def _rejoin(self, disp: Dispatcher, gen: Generation) -> None:
+        """Take back in the workers (restarted, or new) that are up and have loaded this
+        generation."""
+        for ns, lk in list(self.links.items()):   # links made later join the next iteration
+            if ns in disp.live:
+                continue
+            with self.cv:
+                ready = lk.ready_iteration == gen.iteration
+            if ready and lk.alive() and self.configure(ns) and disp.join(ns):
+                self.incarnations[ns] = lk.incarnation()
+                self.stats['worker_rejoins'] += 1
+                self.log.info(f"worker {ns} back in iteration {gen.iteration}: it takes "
+                              f"re-queued episodes")
+
+    def _check_workers(self, disp: Dispatcher, gen: Generation, ready: set, t_gen: float,
+                       now: float) -> None:
+        """Fail the workers that left the graph, were restarted, are not ready in time or
+        whose share timed out too often; take back the ones that came back."""
+        for ns in list(disp.live):
+            lk = self.links[ns]
+            inc = lk.incarnation()
+            if not lk.alive():
+                self._fail(disp, ns, 'left the ROS graph')
+            elif restarted(self.incarnations.get(ns), inc):
+                self._fail(disp, ns, 'restarted (a process of the worker is new)')
+            elif ns not in ready and now - t_gen > self.ready_timeout_s:
+                self._fail(disp, ns, f'not ready for iteration {gen.iteration} '
+                           f'within {self.ready_timeout_s} s')
+            else:
+                self.incarnations[ns] = inc   # endpoints of a dead process dropped late
+        for ns in disp.overdue():
+            self.links[ns].cancel_batch()
+            if disp.timeouts.get(ns, 0) < SHARE_RETRIES:   # still on the graph: again
+                n = disp.retry(ns)
+                self.stats['retried_shares'] += 1
+                self.log.warning(f"worker {ns}: no result within timeout_s = "
+                                 f"{self.timeout_s}; its batch cancelled and its {n} "
+                                 f"episodes sent again (retry {disp.timeouts[ns]} of "
+                                 f"{SHARE_RETRIES})")
+            else:
+                self._fail(disp, ns, f'no result within timeout_s = {self.timeout_s} '
+                           f'({SHARE_RETRIES} retries)')
+        self._rejoin(disp, gen)
 
     def _drive(self, disp: Dispatcher, gen: Generation, t_gen: float) -> None:
-        """Hand out shares until every episode has a result. Workers that join during the
-        iteration wait for the next one (a Dispatcher's worker set is fixed)."""
-        last_check = 0.0
+        """Hand out shares until every episode has a result; a worker that comes back (or a
+        new one) during the iteration joins it. With no live worker for no_worker_timeout_s:
+        AllWorkersFailed."""
+        last_check, t_empty = 0.0, None
         while not disp.finished:
             if self.should_stop():
                 raise Cancelled(f"stopped during iteration {gen.iteration}")
@@ -257,24 +370,13 @@ class DistributedEvaluator:
             now = time.monotonic()
             if now - last_check > 0.25:
                 last_check = now
-                for ns in list(disp.live):
-                    if not self.links[ns].alive():
-                        self._fail(disp, ns, 'left the ROS graph')
-                    elif ns not in ready and now - t_gen > self.ready_timeout_s:
-                        self._fail(disp, ns, f'not ready for iteration {gen.iteration} '
-                                   f'within {self.ready_timeout_s} s')
-                for ns in disp.overdue():
-                    self.links[ns].cancel_batch()
-                    if disp.timeouts.get(ns, 0) < SHARE_RETRIES:   # still on the graph: again
-                        n = disp.retry(ns)
-                        self.stats['retried_shares'] += 1
-                        self.log.warning(f"worker {ns}: no result within timeout_s = "
-                                         f"{self.timeout_s}; its batch cancelled and its {n} "
-                                         f"episodes sent again (retry {disp.timeouts[ns]} of "
-                                         f"{SHARE_RETRIES})")
-                    else:
-                        self._fail(disp, ns, f'no result within timeout_s = {self.timeout_s} '
-                                   f'({SHARE_RETRIES} retries)')
+                self._check_workers(disp, gen, ready, t_gen, now)
+                t_empty = None if disp.live else (t_empty or now)
+                if t_empty is not None and now - t_empty > self.no_worker_timeout_s:
+                    raise AllWorkersFailed(
+                        f"no worker left for no_worker_timeout_s = {self.no_worker_timeout_s} s "
+                        f"in iteration {gen.iteration} ({disp.unplayed()} episodes unplayed; "
+                        f"failed: {disp.failed})")
             with self.cv:
                 if not disp.finished:
                     self.cv.wait(0.05)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ceps_node.dispatch import AllWorkersFailed, Dispatcher
+from ceps_node.dispatch import Dispatcher
 from ceps_node.optimizers import CEPS, CEPSConfig
 from ceps_node.policies import LinearPolicy
 from ceps_node.search import InProcessEvaluator, request_table, sample_means, trial_targets
@@ -91,12 +91,17 @@ def test_timeout_and_late_answer():
     assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
 
 
-def test_all_workers_failed_and_bad_tables():
+def test_all_workers_failed_wait_for_a_restarted_one_and_bad_tables():
     gen, ev, rows, J = setup()
     d = Dispatcher(rows, ['/w0'], timeout_s=5)
-    d.assign()
-    with pytest.raises(AllWorkersFailed, match='every worker failed'):
-        d.fail('/w0', 'gone')
+    first = d.assign()
+    assert d.fail('/w0', 'gone') == len(rows) and not d.live    # no raise: rows wait
+    assert d.assign() == [] and d.unplayed() == len(rows)
+    assert d.join('/w0') and not d.join('/w0') and '/w0' not in d.failed   # restarted
+    (w, share), = d.assign()
+    assert w == '/w0' and np.array_equal(share, first[0][1])
+    d.on_result('/w0', ev.play(share, gen))
+    assert d.finished and d.requeued_shares == 1 and d.joined == ['/w0']
     with pytest.raises(ValueError, match='unique'):
         Dispatcher(np.vstack([rows, rows[:1]]), ['/w0'], 5)
     d2 = Dispatcher(rows, ['/w0'], 5)

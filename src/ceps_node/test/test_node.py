@@ -185,6 +185,7 @@ def test_worker_killed_mid_iteration_same_result(start_node, client, population,
     assert st['state'] == 'done', st
     assert st['stats']['requeued_episodes'] > 0
     assert [f['worker'] for f in st['stats']['failed_workers']] == ['/w1']
+    assert st['faults']['worker_failures'] == 1 and st['faults']['requeued_episodes'] > 0
     ok, summ = trigger(client, '/ceps/summary')
     ref = expected(population, **kw)
     assert np.allclose(summ['curve']['mean_J'], ref.history_J.mean(1), rtol=0, atol=1e-9)
@@ -217,3 +218,24 @@ def test_stop_and_resume_through_the_node(start_node, client, population, tmp_pa
     assert summ['iterations'] == 3
     assert np.allclose(summ['curve']['mean_J'], ref.history_J.mean(1), rtol=0, atol=1e-9)
     assert summ['best_J'] == pytest.approx(ref.best_J, abs=1e-9)
+
+
+@needs_policy_node
+def test_no_worker_left_stops_the_run_with_the_reason(start_node, client, population, tmp_path):
+    sim, pol = start_worker(start_node, '/w0', population)
+    kw = dict(T=3, N=4, M=3, H=400)
+    start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0'], timeout_s=30.0,
+                                               no_worker_timeout_s=2.0, **kw))
+    ready = []
+    client.create_subscription(Int64, '/w0/xcsf_policy/generation_ready',
+                               lambda m: ready.append(m.data), LATCHED)
+    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request(),
+                                 idempotent=False).success, 30, period=1.0)
+    assert wait_for(lambda: 1 in ready, 60, spin=lambda t: rclpy.spin_once(client, timeout_sec=t))
+    sim.kill()
+    pol.kill()
+    st = wait_done(client, timeout=90)
+    assert st['state'] == 'failed', st
+    assert 'no worker left for no_worker_timeout_s = 2.0 s' in st['error'], st['error']
+    assert st['faults']['worker_failures'] == 1 and st['faults']['requeued_episodes'] > 0
+    assert (tmp_path / 'checkpoint.npz').exists()        # iteration 1 kept for a resume

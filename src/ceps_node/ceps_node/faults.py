@@ -1,0 +1,152 @@
+"""Faults during the CEPS stage of the experiment: injection (tests) and the run's watch.
+
+`experiment.kill: "NODE@K[+S]"` (off by default: '') kills NODE with SIGKILL during search
+iteration K (1-based, as the progress lines "iteration K/T" count), S seconds (default 0)
+after the iteration began for it: for a worker node (/wN/arm_sim, /wN/xcsf_policy) when
+worker /wN announced the iteration's generation (its share is on the way or playing); for
+/ceps when iteration K-1's progress arrived (K = 1: when the search started). The kill
+fires once, also across restarts.
+
+`SearchWatch` follows one CEPS run through the launcher's respawns: it polls ~/status,
+starts a restarted ceps again (it resumes from its checkpoint; the pipeline waits for it)
+and fires the injected kill. The launcher bounds the restarts (respawn_limit).
+"""
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+from .driver import DriverError
+
+KILL_FORMAT = 'NODE@ITERATION[+SECONDS], e.g. /w1/xcsf_policy@2 or /ceps@2+1.5'
+_KILL = re.compile(r'^(/w(\d+)/(arm_sim|xcsf_policy)|/ceps)@(\d+)(?:\+(\d+(?:\.\d*)?))?$')
+
+
+@dataclass(frozen=True)
+class KillPlan:
+    """Kill `node` (a launch label) during search iteration `iteration` (1-based),
+    `delay_s` after that iteration began for it."""
+
+    node: str
+    iteration: int
+    delay_s: float = 0.0
+
+    @property
+    def worker(self) -> str | None:
+        """The worker namespace of a worker node ('/w1'), None for /ceps."""
+        return None if self.node == '/ceps' else '/' + self.node.split('/')[1]
+
+
+def parse_kill(text: str, workers: int, T: int) -> KillPlan | None:
+    """The KillPlan of an experiment.kill setting ('' -> None); ValueError with the reason
+    (format, a node that is not launched, an iteration outside 1..T)."""
+    text = (text or '').strip()
+    if not text:
+        return None
+    m = _KILL.match(text)
+    if not m:
+        raise ValueError(f"experiment.kill {text!r}: expected {KILL_FORMAT}")
+    node, w, _, k, delay = m.groups()
+    if w is not None and int(w) >= workers:
+        raise ValueError(f"experiment.kill {text!r}: no worker /w{w} (experiment.workers = "
+                         f"{workers}: /w0../w{workers - 1})")
+    if not 1 <= int(k) <= T:
+        raise ValueError(f"experiment.kill {text!r}: iteration {k} outside 1..{T} (ceps.T)")
+    return KillPlan(node, int(k), float(delay or 0.0))
+
+
+class KillSwitch:
+    """When to fire a KillPlan, from the search's progress and the target worker's ready
+    announcements (ROS-free: fed by the caller)."""
+
+    def __init__(self, plan: KillPlan, clock: Callable[[], float] = time.monotonic):
+        self.plan, self.clock = plan, clock
+        self.armed_at: float | None = None
+        self.fired = False
+
+    def started(self) -> None:
+        """The search started: iteration 1 began (for /ceps)."""
+        if self.plan.worker is None and self.plan.iteration == 1:
+            self._arm()
+
+    def on_progress(self, iteration: int) -> None:
+        """Progress of finished iteration `iteration` (1-based): iteration + 1 began."""
+        if self.plan.worker is None and iteration == self.plan.iteration - 1:
+            self._arm()
+
+    def on_ready(self, generation: int) -> None:
+        """The target worker loaded generation `generation` (0-based = iteration - 1)."""
+        if self.plan.worker is not None and generation == self.plan.iteration - 1:
+            self._arm()
+
+    def _arm(self) -> None:
+        if self.armed_at is None:
+            self.armed_at = self.clock()
+
+    def due(self) -> bool:
+        """True once (the caller kills then): armed and its delay has passed."""
+        if self.fired or self.armed_at is None or \
+                self.clock() - self.armed_at < self.plan.delay_s:
+            return False
+        self.fired = True
+        return True
+
+
+class SearchWatch:
+    """done() for SystemDriver.spin_until over one CEPS run (module docstring). Needs the
+    experiment's driver and launcher, the /ceps/progress messages list, and the kill plan."""
+
+    def __init__(self, drv, launch, progress: list, plan: KillPlan | None, every: float = 1.0):
+        self.drv, self.launch, self.progress, self.every = drv, launch, progress, every
+        self.status: dict = {}
+        self.switch = KillSwitch(plan) if plan else None
+        self.ceps_starts = launch.restarts.get('/ceps', 0)
+        self.seen, self.asked = 0, -float('inf')
+        self.ready_sub = None
+        if plan and plan.worker:
+            from std_msgs.msg import Int64
+
+            from .workers import LATCHED, ns_join
+            self.ready_sub = drv.node.create_subscription(
+                Int64, ns_join(plan.worker, 'xcsf_policy/generation_ready'),
+                lambda m: self.switch.on_ready(int(m.data)), LATCHED)
+        if self.switch:
+            self.switch.started()
+
+    def done(self) -> bool:
+        """Finished (done, failed or stopped, in self.status)? Restarts a respawned ceps."""
+        for msg in self.progress[self.seen:]:
+            if self.switch and isinstance(msg, dict) and 'iteration' in msg:
+                self.switch.on_progress(int(msg['iteration']))
+        self.seen = len(self.progress)
+        if self.switch and self.switch.due():
+            self.launch.kill(self.switch.plan.node)
+        if '/ceps' not in self.launch.alive():
+            return False                        # dead: the launcher's check respawns it
+        n = self.launch.restarts.get('/ceps', 0)
+        if n != self.ceps_starts:               # a new ceps process: resume the search
+            self.ceps_starts = n
+            print(f"[experiment]   ceps restarted ({n} of {self.launch.respawn_limit}): the "
+                  f"search resumes from its checkpoint", flush=True)
+            self.drv.trigger('/ceps/start', 120.0, self.launch.check, idempotent=False)
+            self.status.clear()
+            return False
+        now = time.monotonic()
+        if now - self.asked >= self.every:
+            self.asked = now
+            try:
+                st = self.drv.trigger('/ceps/status', 30.0, self.launch.check)
+            except DriverError:    # ceps died during the call: the next round resumes it
+                if '/ceps' in self.launch.alive() and \
+                        self.launch.restarts.get('/ceps', 0) == self.ceps_starts:
+                    raise
+                return False
+            self.status.clear()
+            self.status.update(st)
+        return self.status.get('state') in ('done', 'failed', 'stopped')
+
+    def close(self) -> None:
+        if self.ready_sub is not None:
+            self.drv.node.destroy_subscription(self.ready_sub)
