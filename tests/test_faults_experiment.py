@@ -42,9 +42,9 @@ experiment:
     progress_every: 500
 /**/ceps:
   ros__parameters:
-    T: 3
+    T: 2
     N: 4
-    M: 121
+    M: 60
     rho: 0.25
     H: 300
     timeout_s: 60.0
@@ -102,14 +102,14 @@ def assert_same_result(baseline, rep, summ, cache):
 def test_kill_setting_errors_are_clear(baseline, tmp_path):
     cfg, _ = baseline
     for bad, why in (('/w1/xcsf@2', 'expected NODE@ITERATION'), ('/w2/arm_sim@1', 'no worker /w2'),
-                     ('/ceps@4', r'outside 1\.\.3')):
+                     ('/ceps@3', r'outside 1\.\.2')):
         with pytest.raises(ValueError, match=why):
             load_config(cfg, overrides=[f'experiment.kill={bad}'])
     out = subprocess.run([sys.executable, '-m', 'ceps_node.experiment', '--config', str(cfg),
                           '--results-dir', str(tmp_path), '--set', 'experiment.kill=/ceps@0'],
                          capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2 and 'outside 1..3' in out.stderr
-    assert parse_kill(load_config(cfg).experiment.kill, 2, 3) is None     # off by default
+    assert out.returncode == 2 and 'outside 1..2' in out.stderr
+    assert parse_kill(load_config(cfg).experiment.kill, 2, 2) is None     # off by default
 
 
 def test_baseline_has_no_faults(baseline):

@@ -104,6 +104,7 @@ class SearchWatch:
         self.switch = KillSwitch(plan) if plan else None
         self.ceps_starts = launch.restarts.get('/ceps', 0)
         self.seen, self.asked = 0, -float('inf')
+        self.pending_start = False
         self.ready_sub = None
         if plan and plan.worker:
             from std_msgs.msg import Int64
@@ -127,10 +128,19 @@ class SearchWatch:
             return False                        # dead: the launcher's check respawns it
         n = self.launch.restarts.get('/ceps', 0)
         if n != self.ceps_starts:               # a new ceps process: resume the search
-            self.ceps_starts = n
+            self.ceps_starts, self.pending_start = n, True
             print(f"[experiment]   ceps restarted ({n} of {self.launch.respawn_limit}): the "
                   f"search resumes from its checkpoint", flush=True)
-            self.drv.trigger('/ceps/start', 120.0, self.launch.check, idempotent=False)
+        if self.pending_start:
+            # the dead process's services linger on the graph: start only once the new
+            # process answers (idle), or the one start request could go to the dead one
+            try:
+                st = self.drv.trigger('/ceps/status', 10.0, self.launch.check)
+            except DriverError:
+                return False
+            if st.get('state') == 'idle':
+                self.drv.trigger('/ceps/start', 120.0, self.launch.check, idempotent=False)
+                self.pending_start = False
             self.status.clear()
             return False
         now = time.monotonic()
