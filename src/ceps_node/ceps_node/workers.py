@@ -292,8 +292,6 @@ class DistributedEvaluator:
                 self.disp = None
             for ns in list(disp.held):  # stopped or failed mid-iteration: free the sims
                 self.links[ns].cancel_batch()
-        self.stats['requeued_episodes'] += disp.requeued
-        self.stats['requeued_shares'] += disp.requeued_shares
         res = disp.table()
         self.stats['plant_steps'] = self.stats.get('plant_steps', 0) + int(res[:, 3].sum())
         self.stats['episodes'] = self.stats.get('episodes', 0) + len(res)
@@ -304,6 +302,8 @@ class DistributedEvaluator:
         self.links[ns].cancel_batch()            # a surviving sim drops the share
         self.stats['failed_workers'].append({'worker': ns, 'reason': why})
         self.stats['worker_failures'] += 1
+        self.stats['requeued_episodes'] += n     # counted now: also when the run then fails
+        self.stats['requeued_shares'] += int(n > 0)
         self.configured.pop(ns, None)            # a restarted sim has its start-up settings
         with self.cv:
             self.links[ns].ready_iteration = -1  # its restart announces the generation again
