@@ -12,6 +12,9 @@ experiment:
     run_ceps: true
     figure_targets: 16       # test targets drawn in Fig. 5 (a 4 x 4 sub-grid)
     stage_timeout_s: 3600.0
+    respawn_limit: 3         # a worker process or ceps that dies during CEPS restarts (<= 3 times)
+    respawn_delay_s: 1.0
+    kill: ''                 # fault injection, off ('/w1/xcsf_policy@2': SIGKILL at iteration 2)
 /**/arm_sim:
   ros__parameters:
     mode: lockstep           # the pipeline runs everything as fast as the loop goes

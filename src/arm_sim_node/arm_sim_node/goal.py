@@ -14,6 +14,7 @@ on both deliveries, different for any other publish) with its header stamp and p
 """
 from __future__ import annotations
 
+import struct
 import threading
 from collections import OrderedDict
 from typing import Callable
@@ -30,11 +31,12 @@ GOAL_VOLATILE = QoSProfile(depth=10, durability=DurabilityPolicy.VOLATILE,
 
 def goal_key(msg, info: dict | None) -> tuple:
     """Identity of one published goal sample: (source timestamp [ns], publication sequence
-    number, header stamp, frame, point); the first two are None without message info."""
+    number, header stamp, frame, point as bytes: a NaN goal equals itself); the first two
+    are None without message info."""
     info = info or {}
     h, p = msg.header, msg.point
     return (info.get('source_timestamp'), info.get('publication_sequence_number'),
-            h.stamp.sec, h.stamp.nanosec, h.frame_id, p.x, p.y, p.z)
+            h.stamp.sec, h.stamp.nanosec, h.frame_id, struct.pack('<3d', p.x, p.y, p.z))
 
 
 class GoalDeduplicator:

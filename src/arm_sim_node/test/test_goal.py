@@ -21,3 +21,5 @@ def test_a_sample_passes_once_and_another_publish_of_the_same_goal_passes_again(
     for k in range(5):                                    # bounded memory
         d.first(goal_key(_goal(1.0 + k), first))
     assert len(d.seen) == 4 and d.first(goal_key(_goal(0.1), first))
+    nan = goal_key(_goal(float('nan')), again)          # a bad goal is rejected once, too
+    assert d.first(nan) and not d.first(goal_key(_goal(float('nan')), again))
