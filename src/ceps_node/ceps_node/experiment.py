@@ -32,7 +32,7 @@ from qops_node import dataset as demos
 from . import figures, report
 from .driver import DriverError, SystemDriver
 from .experiment_config import Config, load_config
-from .faults import SearchWatch, parse_kill
+from .faults import SearchWatch, parse_kill, remember_search
 from .launcher import Launcher, NodeDied, NodeSpec, workspace_root
 
 
@@ -224,19 +224,13 @@ class Pipeline:
             with Stage(report.optimizer_name(c.get('optimizer', 'ceps')), self.launch) as st:
                 self.control('xcsf_policy')
                 for k in range(self.e.workers):   # every worker plays sample variants of pop
-                    ps = {'population_file': str(population), 'use_generation': True}
-                    self.drv.set_parameters(f'/w{k}/xcsf_policy', ps)
+                    self.drv.set_parameters(f'/w{k}/xcsf_policy', {
+                        'population_file': str(population), 'use_generation': True})
                     self.drv.trigger(f'/w{k}/xcsf_policy/load', 120.0, st.check)
                     self.drv.set_bool(f'/w{k}/xcsf_policy/active', True)
-                    self.launch.remember(f'/w{k}/xcsf_policy', {**ps, 'start_active': True})
-                if c.get('configure_workers', True):   # what ceps sets on every sim
-                    for k in range(self.e.workers):
-                        self.launch.remember(f'/w{k}/arm_sim', {
-                            'horizon': int(c.get('H', 1000)),
-                            'noise_std': float(c.get('noise_std', 0.02))})
-                ps = {'population_file': str(population), 'output_dir': str(out)}
-                self.drv.set_parameters('/ceps', ps)
-                self.launch.remember('/ceps', ps)     # a respawned ceps resumes this search
+                self.drv.set_parameters('/ceps', {'population_file': str(population),
+                                                  'output_dir': str(out)})
+                remember_search(self.launch, self.e.workers, population, out, c)
                 progress, sub = self.drv.subscribe_json('/ceps/progress')
                 check = st.follow(progress, lambda pr: 'iteration' in pr and (
                     f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, "
@@ -244,7 +238,6 @@ class Pipeline:
                 self.drv.trigger('/ceps/start', 60.0, st.check, idempotent=False)
                 watch = SearchWatch(self.drv, self.launch, progress, parse_kill(
                     self.e.kill, self.e.workers, int(c.get('T', 40))))
-                deaths = len(self.launch.deaths)
                 self.launch.respawning = True
                 try:
                     self.drv.spin_until(watch.done, self.timeout, 'CEPS to finish',
@@ -253,13 +246,9 @@ class Pipeline:
                     self.launch.respawning = False
                     watch.close()
                     self.drv.node.destroy_subscription(sub)
-                status = watch.status
-                if status.get('state') != 'done':
-                    raise DriverError(f"CEPS failed: {status.get('error') or status}")
-                (out / 'faults.json').write_text(json.dumps({
-                    'search': status.get('faults', {}), 'injected': self.e.kill or None,
-                    'deaths': self.launch.deaths[deaths:],
-                    'restarts': len(self.launch.deaths[deaths:])}))
+                if watch.status.get('state') != 'done':
+                    raise DriverError(f"CEPS failed: {watch.status.get('error') or watch.status}")
+                watch.write(out / 'faults.json', self.e.kill)
                 (out / 'population_ceps.npz').replace(final)
                 (out / 'summary.json').replace(summary_file)
                 summary = json.loads(summary_file.read_text())

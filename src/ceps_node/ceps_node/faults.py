@@ -8,11 +8,13 @@ worker /wN announced the iteration's generation (its share is on the way or play
 fires once, also across restarts.
 
 `SearchWatch` follows one CEPS run through the launcher's respawns: it polls ~/status,
-starts a restarted ceps again (it resumes from its checkpoint; the pipeline waits for it)
-and fires the injected kill. The launcher bounds the restarts (respawn_limit).
+starts a restarted ceps again (it resumes from its checkpoint; the pipeline waits for it),
+fires the injected kill and writes the run's fault record. The launcher bounds the restarts
+(respawn_limit); `remember_search` gives respawned nodes the run-time parameters.
 """
 from __future__ import annotations
 
+import json
 import re
 import time
 from dataclasses import dataclass
@@ -106,6 +108,7 @@ class SearchWatch:
         self.seen, self.asked = 0, -float('inf')
         self.pending_start = False
         self.ready_sub = None
+        self.deaths_before = len(launch.deaths)
         if plan and plan.worker:
             from std_msgs.msg import Int64
 
@@ -157,6 +160,27 @@ class SearchWatch:
             self.status.update(st)
         return self.status.get('state') in ('done', 'failed', 'stopped')
 
+    def write(self, path, kill: str) -> None:
+        """The run's fault record (report.json `faults`): the ceps node's counts ('search'),
+        the process deaths during it (each restarted), the injected kill."""
+        deaths = self.launch.deaths[self.deaths_before:]
+        path.write_text(json.dumps({'search': self.status.get('faults', {}),
+                                    'injected': kill or None, 'deaths': deaths,
+                                    'restarts': len(deaths)}))
+
     def close(self) -> None:
         if self.ready_sub is not None:
             self.drv.node.destroy_subscription(self.ready_sub)
+
+
+def remember_search(launch, workers: int, population, out, ceps: dict) -> None:
+    """What the pipeline set on the nodes for the search, for their respawn: the workers'
+    policies (population, generations, active), their sims (H and noise, as ceps sets them
+    with configure_workers) and ceps (population, output_dir: a respawned ceps resumes)."""
+    for k in range(workers):
+        launch.remember(f'/w{k}/xcsf_policy', {'population_file': str(population),
+                                               'use_generation': True, 'start_active': True})
+        if ceps.get('configure_workers', True):
+            launch.remember(f'/w{k}/arm_sim', {'horizon': int(ceps.get('H', 1000)),
+                                              'noise_std': float(ceps.get('noise_std', 0.02))})
+    launch.remember('/ceps', {'population_file': str(population), 'output_dir': str(out)})
