@@ -13,6 +13,9 @@ experiment:
     figure_targets: 16       # test targets drawn in Fig. 5 (a 4 x 4 sub-grid)
     stage_timeout_s: 3600.0
     seeds: 3                 # Table 1 over 3 XCSF training seeds (pools 0-7, 8-15, 16-23): over_seeds
+    respawn_limit: 3         # a worker process or ceps that dies during CEPS restarts (<= 3 times)
+    respawn_delay_s: 1.0
+    kill: ''                 # fault injection, off ('/w1/xcsf_policy@2': SIGKILL at iteration 2)
 /**/arm_sim:
   ros__parameters:
     mode: lockstep           # the pipeline runs everything as fast as the loop goes

@@ -33,6 +33,7 @@ from qops_node import dataset as demos
 from . import figures, report
 from .driver import DriverError, SystemDriver
 from .experiment_config import Config, load_config, node_parameters
+from .faults import SearchWatch, parse_kill, remember_search
 from .launcher import Launcher, NodeDied, NodeSpec, workspace_root
 from .provenance import commit, machine
 
@@ -85,7 +86,7 @@ class Pipeline:
         self.timeout = self.e.stage_timeout_s
         self.timings: dict[str, float] = {}
         self.cached: list[str] = []       # stage outputs recalled from the cache
-        self._status_asked = -np.inf     # monotonic time of the last ~/status call
+        self.faults: dict = {}           # of the CEPS stage (results/<name>/report.json)
         self.test = test_targets()
         self.learning = learning_targets(self.e.learning_seed)
 
@@ -108,15 +109,15 @@ class Pipeline:
     def start_nodes(self) -> None:
         self.refuse_if_taken()
         pf = [str(self.cfg.params_file(self.out))]
-        for k in range(self.e.workers):
+        for k in range(self.e.workers):   # workers and ceps respawn during the CEPS stage
             ns = f'/w{k}'
             self.launch.start(NodeSpec('arm_sim_node', 'arm_sim', namespace=ns, params_files=pf,
-                                       parameters={'mode': 'lockstep'}))
+                                       parameters={'mode': 'lockstep'}, respawn=True))
             self.launch.start(NodeSpec('xcsf_policy_node', 'xcsf_policy', namespace=ns,
-                                       params_files=pf))
+                                       params_files=pf, respawn=True))
         self.launch.start(NodeSpec('qops_node', 'qops', namespace='/w0', params_files=pf,
                                    parameters={'start_active': False}))
-        self.launch.start(NodeSpec('ceps_node', 'ceps', params_files=pf,
+        self.launch.start(NodeSpec('ceps_node', 'ceps', params_files=pf, respawn=True,
                                    parameters={'workers': [f'/w{k}' for k in range(self.e.workers)]}))
 
     def refuse_if_taken(self, listen_s: float = 4.0) -> None:
@@ -258,19 +259,25 @@ class Pipeline:
                     self.drv.set_bool(f'/w{k}/xcsf_policy/active', True)
                 self.drv.set_parameters('/ceps', {'population_file': str(population),
                                                   'output_dir': str(out)})
+                remember_search(self.launch, self.e.workers, population, out, c)
                 progress, sub = self.drv.subscribe_json('/ceps/progress')
                 check = st.follow(progress, lambda pr: 'iteration' in pr and (
                     f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, "
                     f"mean J {pr['mean_J']:.3f}, {pr['episodes_per_s']:.0f} episodes/s"))
                 self.drv.trigger('/ceps/start', 60.0, st.check, idempotent=False)
-                status = {}
+                watch = SearchWatch(self.drv, self.launch, progress, parse_kill(
+                    self.e.kill, self.e.workers, int(c.get('T', 40))))
+                self.launch.respawning = True
                 try:
-                    self.drv.spin_until(lambda: self._ceps_done(status), self.timeout,
-                                        'CEPS to finish', period=1.0, check=check)
+                    self.drv.spin_until(watch.done, self.timeout, 'CEPS to finish',
+                                        period=0.2, check=check)
                 finally:
+                    self.launch.respawning = False
+                    watch.close()
                     self.drv.node.destroy_subscription(sub)
-                if status.get('state') != 'done':
-                    raise DriverError(f"CEPS failed: {status}")
+                if watch.status.get('state') != 'done':
+                    raise DriverError(f"CEPS failed: {watch.status.get('error') or watch.status}")
+                watch.write(out / 'faults.json', self.e.kill)
                 (out / 'population_ceps.npz').replace(final)
                 (out / 'summary.json').replace(summary_file)
                 summary = json.loads(summary_file.read_text())
@@ -278,19 +285,12 @@ class Pipeline:
                                       'ceps_total_estimated': summary.get('seconds_estimated',
                                                                           False)})
         summary = json.loads(summary_file.read_text())
+        fl = out / 'faults.json'
+        self.faults = json.loads(fl.read_text()) if fl.exists() else {}
         curve = summary.get('curve', {})
         history = [{'best_J': b, 'mean_J': m} for b, m in zip(curve.get('best_J', []),
                                                               curve.get('mean_J', []))]
         return final, history
-
-    def _ceps_done(self, status: dict, every: float = 1.0) -> bool:
-        """CEPS finished? Asks ~/status (into `status`) at most once per `every` seconds."""
-        now = time.monotonic()
-        if now - self._status_asked >= every:
-            self._status_asked = now
-            status.clear()
-            status.update(self.drv.trigger('/ceps/status', 30.0))
-        return status.get('state') in ('done', 'failed', 'stopped')
 
     def learn_and_tune(self, demo_path: Path, seed: int | None, tune: bool) -> tuple[dict, list]:
         """The training-dependent stages for one XCSF training seed: train, evaluate and (if
@@ -388,7 +388,9 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
     seeds = training_seeds(cfg)
-    with Launcher(out / 'logs', echo=True) as launch, SystemDriver('experiment') as drv:
+    with Launcher(out / 'logs', echo=True, respawn_limit=cfg.experiment.respawn_limit,
+                  respawn_delay_s=cfg.experiment.respawn_delay_s) as launch, \
+            SystemDriver('experiment') as drv:
         p = Pipeline(cfg, out, launch, drv)
         p.start_nodes()
         learn_path, learn_ds = p.demonstrations('learning')
@@ -397,14 +399,14 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
         per_target, history = p.learn_and_tune(learn_path, None, cfg.experiment.run_ceps)
         per_target['qops'] = qops
         runs = [seed_run(seeds[0], per_target, p.test)]
-        main_timings = dict(p.timings)             # the report's timings are the first run's
+        main_timings, main_faults = dict(p.timings), p.faults   # the report's are the first run's
         n_ceps = cfg.experiment.ceps_seeds or len(seeds)
         for i, seed in enumerate(seeds[1:], start=1):
             path_i = p.demonstrations('learning', cfg.experiment.demo_seed + i)[0] \
                 if cfg.experiment.seeds_demos else learn_path
             res, _ = p.learn_and_tune(path_i, seed, cfg.experiment.run_ceps and i < n_ceps)
             runs.append(seed_run(seed, {**res, 'qops': qops}, p.test))
-        p.timings = main_timings
+        p.timings, p.faults = main_timings, main_faults
     ids = p.figure_ids()
     extra = {'over_seeds': report.over_seeds(runs)} if len(runs) > 1 else {}
     rep = report.build_report(
@@ -422,7 +424,7 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
             'qops_test': trajectories(test_ds, ids),
             **{f'{row}_test': policy_trajectories(per_target[row], p.test.xy, ids)
                for row in ('xcsf', 'ceps') if row in per_target}},
-            'ceps_history': history, **extra,
+            'ceps_history': history, 'faults': p.faults, **extra,
             'provenance': {'machine': machine(), 'commit': commit()},
             'noise_averaged': runs[0]['noise_averaged'],
             'timings_extra_s': {**p.timings, **wall_timings(time.monotonic() - t_start, p.cached)}})

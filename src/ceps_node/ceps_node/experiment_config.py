@@ -17,6 +17,8 @@ from pathlib import Path
 import yaml
 from arm_sim_node.param_table import check_value
 
+from .faults import KILL_FORMAT, parse_kill
+
 NODE_SECTIONS = ('arm_sim', 'qops', 'xcsf_policy', 'ceps')
 NODE_PACKAGES = {'arm_sim': 'arm_sim_node', 'qops': 'qops_node',
                  'xcsf_policy': 'xcsf_policy_node', 'ceps': 'ceps_node'}
@@ -71,6 +73,14 @@ class ExperimentConfig:
         if isinstance(self.seeds, list):
             return [int(s) for s in self.seeds]
         return [train_seed + i * pool for i in range(int(self.seeds))]
+    respawn_limit: int = 3
+    """During the CEPS stage a worker process (/wN/arm_sim, /wN/xcsf_policy) or the ceps
+    node that dies is started again, at most this often each (0: a death ends the run)."""
+    respawn_delay_s: float = 1.0
+    """Wait before a dead node is started again [s]."""
+    kill: str = ''
+    """Fault injection (tests), off when empty: 'NODE@K[+S]' kills NODE (/wN/arm_sim,
+    /wN/xcsf_policy or /ceps) with SIGKILL during search iteration K (ceps_node.faults)."""
 
     def validate(self) -> None:
         if not self.name or '/' in self.name or self.name.startswith('.'):
@@ -101,6 +111,12 @@ class ExperimentConfig:
                              f"got {self.ceps_seeds!r}")
         if not isinstance(self.seeds_demos, bool):
             raise ValueError(f"experiment.seeds_demos must be true or false, got {self.seeds_demos!r}")
+        if not 0 <= self.respawn_limit <= 100:
+            raise ValueError(f"experiment.respawn_limit must be in [0, 100], got {self.respawn_limit}")
+        if not 0.0 <= self.respawn_delay_s <= 600.0:
+            raise ValueError(f"experiment.respawn_delay_s must be in [0, 600], got {self.respawn_delay_s}")
+        if not isinstance(self.kill, str):
+            raise ValueError(f"experiment.kill must be text ({KILL_FORMAT}), got {self.kill!r}")
 
 
 @dataclass(frozen=True)
@@ -219,4 +235,5 @@ def load_config(path: str | Path, name: str | None = None,
         exp = {**exp, 'name': name}
     cfg = ExperimentConfig(**exp)
     cfg.validate()
+    parse_kill(cfg.kill, cfg.workers, int(nodes.get('ceps', {}).get('T', 40)))
     return Config(path.resolve(), cfg, nodes, overrides, raw)
