@@ -73,6 +73,19 @@ class NodeProcess:
             self.proc.wait(5)
 
 
+def tiny_population(path) -> str:
+    """A small trained XCSF population (40 classifiers) on a smooth synthetic mapping."""
+    import numpy as np
+    from xcsf_policy_node import population_file
+    from xcsf_policy_node.config import XCSFConfig
+    from xcsf_policy_node.xcsf import XCSF
+    rng = np.random.default_rng(0)
+    Z = rng.uniform(-1, 1, (2000, 6))
+    Y = np.clip(0.5 + 0.3 * np.tanh(Z - Z[:, [2, 3, 0, 1, 4, 5]]), 0, 1)
+    model = XCSF(6, 6, XCSFConfig(max_size=40)).fit(Z, Y, iterations=3000, rng=1)
+    return str(population_file.save(model, path))
+
+
 def wait_for(predicate, timeout: float = 10.0, period: float = 0.02, spin=None) -> bool:
     """Poll predicate() (spinning `spin(period)` if given) until true or timeout."""
     end = time.monotonic() + timeout

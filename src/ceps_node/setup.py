@@ -20,6 +20,7 @@ setup(
     entry_points={
         'console_scripts': [
             'ceps = ceps_node.node:main',
+            'search = ceps_node.search_client:main',
         ],
     },
 )

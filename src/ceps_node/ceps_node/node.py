@@ -2,13 +2,15 @@
 
 Services: ~/start (Trigger: validate, then run in a thread), ~/stop (Trigger),
 ~/status (Trigger, JSON), ~/summary (Trigger, JSON of the finished run). Topics:
-/ceps/generation (out, TRANSIENT_LOCAL), ceps/progress (std_msgs/String JSON); per worker
+/ceps/generation and /ceps/population (out, TRANSIENT_LOCAL), ceps/progress (std_msgs/String JSON); per worker
 see workers.py. Parameters: params.PARAMS. Outputs in output_dir: population_ceps.npz
 (the best policy as an xcsf_policy_node population file), summary.json, checkpoint.npz.
 """
 from __future__ import annotations
 
+import array
 import faulthandler
+import hashlib
 import json
 import signal
 import threading
@@ -19,7 +21,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from std_msgs.msg import String
+from std_msgs.msg import String, UInt8MultiArray
 from std_srvs.srv import Trigger
 
 from arm_sim_node.dds import use_project_profile
@@ -28,7 +30,7 @@ from .params import PARAMS, checkpoint_path, declare_all, search_config, validat
 from .policies import load_population, save_population
 from .search import (Cancelled, check_checkpoint, run_search, summary, target_set,
                      trial_targets)
-from .workers import DistributedEvaluator
+from .workers import LATCHED, POPULATION_TOPIC, DistributedEvaluator
 
 
 class CepsNode(Node):
@@ -40,6 +42,8 @@ class CepsNode(Node):
             self.p[name] = PARAMS[name].default
         self.group = ReentrantCallbackGroup()
         self.pub_progress = self.create_publisher(String, 'ceps/progress', 10)
+        self.pub_population = self.create_publisher(UInt8MultiArray, POPULATION_TOPIC, LATCHED)
+        self.published_digest: str | None = None
         for srv, cb in (('start', self.srv_start), ('stop', self.srv_stop),
                         ('status', self.srv_status), ('summary', self.srv_summary)):
             self.create_service(Trigger, f'~/{srv}', cb, callback_group=self.group)
@@ -113,6 +117,8 @@ class CepsNode(Node):
             model, theta0 = load_population(self.p['population_file'])
         except FileNotFoundError as e:
             raise ValueError(f"population file missing: {e}") from e
+        if self.p['publish_population']:
+            self.publish_population(Path(self.p['population_file']))
         ck = checkpoint_path(self.p)
         if self.p['resume'] and ck.exists():
             check_checkpoint(ck, cfg, theta0)
@@ -132,6 +138,17 @@ class CepsNode(Node):
         return {'cfg': cfg, 'model': model, 'theta0': theta0,
                 'workers': [lk.ns for lk in live], 'out': Path(self.p['output_dir']),
                 'checkpoint': ck, 'resume': self.p['resume']}
+
+    def publish_population(self, path: Path) -> None:
+        """The population file's bytes on /ceps/population (latched), unless these very
+        bytes are the last ones published: workers on other hosts load it from there."""
+        data = path.read_bytes()
+        digest = hashlib.sha256(data).hexdigest()
+        if digest != self.published_digest:
+            self.pub_population.publish(UInt8MultiArray(data=array.array('B', data)))
+            self.published_digest = digest
+            self.get_logger().info(f"population {path} published on {POPULATION_TOPIC} "
+                                   f"({len(data)} bytes, sha256 {digest[:12]})")
 
     def progress(self, pr: dict) -> None:
         ev = self.evaluator

@@ -38,6 +38,9 @@ PARAMS: dict[str, Spec] = {
                     choices=('test', 'learning')),
     'population_file': Spec('', 'XCSF population file to start from (the workers load the '
                             'same one)'),
+    'publish_population': Spec(True, 'publish the bytes of population_file on /ceps/population '
+                               '(TRANSIENT_LOCAL) when a run starts, for workers that load it '
+                               'from there (xcsf_policy population_topic)'),
     'output_dir': Spec('results/ceps', 'directory of the final population, summary and '
                        'checkpoint'),
     'checkpoint': Spec('', "checkpoint file ('' = <output_dir>/checkpoint.npz)"),

@@ -33,6 +33,9 @@ LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 GENERATION_TOPIC = '/ceps/generation'
+POPULATION_TOPIC = '/ceps/population'
+"""The population file's bytes (std_msgs/UInt8MultiArray, TRANSIENT_LOCAL), for workers
+that cannot read the ceps node's files (xcsf_policy population_topic)."""
 
 
 def ns_join(ns: str, name: str) -> str:

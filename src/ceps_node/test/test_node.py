@@ -19,24 +19,12 @@ from ceps_node.policies import XCSFVariantPolicy, load_population
 from ceps_node.search import (InProcessEvaluator, run_search, save_checkpoint, target_set,
                               trial_targets)
 from ceps_node.workers import LATCHED
-from tests.support import call_service, wait_for
+from tests.support import call_service, tiny_population, wait_for
 
 SMALL = dict(T=2, N=4, M=3, H=150)
 needs_policy_node = pytest.mark.skipif(
     importlib.util.find_spec('xcsf_policy_node.node') is None,
     reason='the xcsf_policy node (issue 4) has not landed yet')
-
-
-def tiny_population(path) -> str:
-    """A small trained XCSF population (40 classifiers) on a smooth synthetic mapping."""
-    from xcsf_policy_node import population_file
-    from xcsf_policy_node.config import XCSFConfig
-    from xcsf_policy_node.xcsf import XCSF
-    rng = np.random.default_rng(0)
-    Z = rng.uniform(-1, 1, (2000, 6))
-    Y = np.clip(0.5 + 0.3 * np.tanh(Z - Z[:, [2, 3, 0, 1, 4, 5]]), 0, 1)
-    model = XCSF(6, 6, XCSFConfig(max_size=40)).fit(Z, Y, iterations=3000, rng=1)
-    return str(population_file.save(model, path))
 
 
 @pytest.fixture(scope='module')

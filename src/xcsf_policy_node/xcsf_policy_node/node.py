@@ -6,6 +6,7 @@ lists parameters, topics and services."""
 from __future__ import annotations
 
 import array
+import hashlib
 import json
 import threading
 import time
@@ -20,7 +21,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, Int64, String
+from std_msgs.msg import Float64MultiArray, Int64, String, UInt8MultiArray
 from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
@@ -51,6 +52,7 @@ class XCSFPolicyNode(Node):
         self.policy: XCSFPolicy | None = None
         self.variants = VariantTable()
         self.q_goal, self.training, self.train_thread = None, None, None
+        self.population_digest: str | None = None  # of the last population from the topic
         self.latency = deque(maxlen=20000)
         topics, services = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
         self.pub_u = self.create_publisher(Float64MultiArray, 'arm/muscle_activation', 10)
@@ -62,6 +64,8 @@ class XCSFPolicyNode(Node):
         sub('arm/joint_states', JointState, self.on_state)
         sub('arm/batch/states', Float64MultiArray, self.on_batch_states, 100)
         sub('/ceps/generation', Float64MultiArray, self.on_generation, LATCHED)
+        if self.p['population_topic']:   # a worker on a host without the ceps node's files
+            sub(self.p['population_topic'], UInt8MultiArray, self.on_population, LATCHED)
         for name, typ, cb in (('~/active', SetBool, self.srv_active),
                               ('~/train', Trigger, self.srv_train),
                               ('~/save', Trigger, self.srv_save),
@@ -113,6 +117,21 @@ class XCSFPolicyNode(Node):
             self.count['file_errors'] += 1
             self.get_logger().error(f"cannot load population: {e}")
             return {'error': str(e)}
+
+    def on_population(self, msg: UInt8MultiArray) -> None:
+        """A population file's bytes on population_topic: installed like a loaded file."""
+        topic = self.p['population_topic']
+        data = msg.data.tobytes() if hasattr(msg.data, 'tobytes') else bytes(msg.data)
+        digest = hashlib.sha256(data).hexdigest()
+        if digest == self.population_digest:   # the same file sent again: nothing to do
+            return
+        try:
+            model = population_file.from_bytes(data, topic, 6, 6)
+            self._install(model, f"{topic} ({len(data)} bytes, sha256 {digest[:12]})")
+            self.population_digest = digest
+        except ValueError as e:
+            self.count['file_errors'] += 1
+            self.get_logger().error(f"{topic}: population rejected: {e}")
 
     # ------------------------------------------------------------ single arm
     def on_goal(self, msg: PointStamped) -> None:

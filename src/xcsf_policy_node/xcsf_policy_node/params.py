@@ -11,6 +11,10 @@ _P = paper()
 PARAMS: dict[str, Spec] = {
     'population_file': Spec('', "population .npz loaded at start-up if set; ~/load reads and "
                             "~/save writes it"),
+    'population_topic': Spec('', "topic of population files (std_msgs/UInt8MultiArray, "
+                             "TRANSIENT_LOCAL; '/ceps/population': the one the ceps node "
+                             "searches, for workers without its files); read at start-up, "
+                             "'' = none"),
     'dataset_file': Spec('', 'QOPS demonstrations (.npz, qops_node.dataset) that ~/train learns'),
     'start_active': Spec(True, 'drive the arm from start-up (else wait for ~/active true)'),
     'use_generation': Spec(False, 'batch episode e uses CEPS variant e // M of /ceps/generation'),

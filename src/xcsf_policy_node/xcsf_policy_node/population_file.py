@@ -60,10 +60,23 @@ def load(path: str | os.PathLike, n_in: int | None = None, n_out: int | None = N
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no population file {path}")
+    return _parse(path, path, n_in, n_out)
+
+
+def from_bytes(data: bytes, origin: str = 'population bytes', n_in: int | None = None,
+               n_out: int | None = None) -> XCSF:
+    """A population from the bytes of a population file (e.g. received on a topic); the
+    same checks as load(), errors named after origin."""
+    return _parse(io.BytesIO(bytes(data)), origin, n_in, n_out)
+
+
+def _parse(src, path, n_in: int | None, n_out: int | None) -> XCSF:
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with np.load(src, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
+        raise ValueError(f"{path}: not a readable .npz population file ({e})") from e
+    except (AttributeError, TypeError) as e:   # np.load of a .npy returns a bare array
         raise ValueError(f"{path}: not a readable .npz population file ({e})") from e
     if 'format' not in data or str(data['format']) != FORMAT:
         raise ValueError(f"{path}: not an XCSF population file (format key missing or foreign)")
