@@ -13,8 +13,12 @@ played through the processes, and the paper protocol time is extrapolated from t
 (x 101/(N+1) x 40; a small N overstates it, the per-step messaging then being shared by
 fewer states) unless CEPS_BENCH_FULL=1 runs it whole.
 Scaling and linearity use H = CEPS_BENCH_H (default 300) to stay short.
-CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma); the
+CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma,hosts); the
 sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the population.
+'hosts' plays one iteration (N = CEPS_BENCH_HOSTS_N, default 8, M = 121, H = CEPS_BENCH_H)
+on one worker pair in one network-namespace host, then on two pairs in two hosts (each
+host pinned to its own core, the ceps node in a third; tests/netns.py); it needs root and
+`ip netns`, and says why where they are missing.
 """
 from __future__ import annotations
 
@@ -33,6 +37,8 @@ TARGETS = {
     'ceps_iteration_linearity': 'per-iteration time ~ N M (ratio ~2 when N or M doubles)',
     'ceps_vs_sep_cma': 'CEPS and sep-CMA-ES at equal episode budget (in-process)',
     'ceps_sigma_sweep': 'J of one generation of samples at several sigma, beside the J of mu',
+    'ceps_two_hosts_throughput_ratio': '>= 1.8: episodes/s with worker pairs on 2 network-'
+                                       'namespace hosts (a core each, UDPv4) over 1 host',
 }
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -104,28 +110,9 @@ class Cluster:
             self.ceps = self._start('ceps_node', 'ceps', '--ros-args', '-p',
                                     f'population_file:={self.population}')
         out = self.work / f"run{self.n_logs}"
-        self.driver.set_parameters('/ceps', {**params, 'workers': names, 'output_dir': str(out),
-                                             'resume': False})
-        end = time.monotonic() + 120
-        while True:  # the workers need a moment to load their population
-            try:
-                self.driver.trigger('/ceps/start', idempotent=False)
-                break
-            except Exception:
-                if time.monotonic() > end:
-                    raise
-                time.sleep(1.0)
-        st = {}
-        while st.get('state') not in ('done', 'failed', 'stopped'):
-            time.sleep(0.5)
-            st = self.driver.trigger('/ceps/status')
-        if st['state'] != 'done':
-            raise RuntimeError(f"CEPS run {st['state']}: {st.get('error')}")
-        if st['stats']['workers'] != names:
-            raise RuntimeError(f"the run used workers {st['stats']['workers']}, not {names}")
-        s = self.driver.trigger('/ceps/summary')
-        s['iteration_total_s'] = float(sum(s['iteration_s']))  # without start-up, checkpoint
-        return s
+        from ceps_node.search_client import run_search
+        return run_search(self.driver, {**params, 'output_dir': str(out), 'resume': False},
+                          names)
 
     def close(self):
         for ps in self.procs.values():
@@ -236,7 +223,7 @@ def run() -> dict:
     h_short = int(os.environ.get('CEPS_BENCH_H', '300'))
     full = os.environ.get('CEPS_BENCH_FULL') == '1'
     parts = os.environ.get('CEPS_BENCH_PARTS',
-                           'probe,scaling,linearity,compare,sigma').split(',')
+                           'probe,scaling,linearity,compare,sigma,hosts').split(',')
     res: dict = {'ceps_bench_population': pop_note}
     cl = Cluster(population, work)
     try:
@@ -254,6 +241,9 @@ def run() -> dict:
         sq = float(os.environ.get('CEPS_BENCH_COMPARE_SIGMA_SQ', '0.01'))
         key = 'ceps_vs_sep_cma' if sq == 0.01 else f'ceps_vs_sep_cma_sigma_sq_{sq:g}'
         res[key] = compare_optimizers(work, ct, cn, sigma_sq=sq)
+    if 'hosts' in parts:
+        res['ceps_two_hosts_throughput_ratio'] = two_hosts(
+            population, work, h_short, int(os.environ.get('CEPS_BENCH_HOSTS_N', '8')))
     if 'sigma' in parts:
         res['ceps_sigma_sweep'] = sigma_sweep(
             population, [0.01, 1e-3, 1e-4, 1e-5, 1e-6],
@@ -320,3 +310,38 @@ def _linearity(cl: Cluster, res: dict, h: int) -> None:
         'ratio_M_doubled': lin['N=2,M=120']['seconds'] / b, 'H': h,
         'note': 'M=60 plays every other test target, M=120 every target but one: the '
                 'episodes differ in length and cost, see us_per_step'}
+
+
+def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
+    """Throughput (episodes/s and plant steps/s of one iteration, N = n, M = 121, H = h)
+    with one worker pair on one namespace-host, and with two pairs on two, each host pinned
+    to its own core; the ratio 2 hosts over 1 (best of 2 runs each: the machine is shared)."""
+    from tests import netns
+    why = netns.unavailable()
+    if why:
+        return f'not run: {why}'
+    cores = sorted(os.sched_getaffinity(0))
+    pin = [str(cores[0]), str(cores[1 % len(cores)])]
+    ceps_core = ','.join(str(c) for c in cores[2:]) or None  # a core of its own, if any left
+    logs = work / 'hosts'
+    logs.mkdir(exist_ok=True)
+    with netns.NetnsLab(['c', 'h1', 'h2']) as lab:
+        cl = netns.HostCluster(lab, population, logs, ceps_cores=ceps_core)
+        cl.add_worker('h1', '/w0', pin[0])
+        cl.add_worker('h2', '/w1', pin[1])
+        cl.wait_for(['/w0', '/w1'], timeout=120)
+        cl.search(dict(T=1, N=2, M=4, H=20, eval_mean=False), ['/w0', '/w1'])  # JIT, population
+        it = dict(T=1, N=n, M=121, H=h, eval_mean=False)
+        runs = {}
+        for k, names in (('1', ['/w0']), ('2', ['/w0', '/w1'])):
+            best = min((cl.search(it, names) for _ in range(2)),
+                       key=lambda s: s['iteration_total_s'])
+            t = best['iteration_total_s']
+            runs[k] = {'hosts': names, 'cores': pin[:len(names)], 'seconds': t,
+                       'episodes_per_s': best['episodes'] / t,
+                       'plant_steps_per_s': best['workers']['plant_steps'] / t}
+    return {'ratio': runs['1']['seconds'] / runs['2']['seconds'], 'per_host_count': runs,
+            'iteration': f'N={n}, M=121, H={h}, eval_mean false', 'ceps_core': ceps_core,
+            'dds': 'Fast DDS UDPv4 only (XCSF_ARM_DDS_PROFILE=udp), SUBNET discovery + '
+                   'ROS_STATIC_PEERS, a veth cable per host to a bridge',
+            'cores': len(cores)}

@@ -101,3 +101,53 @@ def test_workers_on_two_hosts_give_the_one_host_result(lab, start_node, tmp_path
         assert rx > need and tx > 0, (h, rx, tx, need)
     logs_text = '\n'.join(p.read_text(errors='replace') for p in logs.glob('*xcsf_policy.log'))
     assert logs_text.count('population from /ceps/population') == 2
+
+
+def test_a_worker_without_the_file_gets_the_population_from_the_ceps_node(start_node, tmp_path):
+    """population_topic: the policy installs the file the ceps node publishes when a run
+    starts (here refused for want of a sim: the population still goes out); bytes that are
+    no population file are rejected and counted, and the node keeps the last good one."""
+    from std_msgs.msg import UInt8MultiArray
+    from ceps_node.workers import LATCHED, POPULATION_TOPIC
+    from tests.support import wait_for
+    population = tiny_population(tmp_path / 'pop.npz')
+    pol = start_node('xcsf_policy_node', 'xcsf_policy', '--ros-args', '-r', '__ns:=/w9',
+                     '-p', 'use_generation:=true', '-p', f'population_topic:={POPULATION_TOPIC}')
+    start_node('ceps_node', 'ceps', '--ros-args', '-p', f'population_file:={population}',
+               '-p', 'workers:=[/w9]')
+    drv = SystemDriver('population_topic_client')
+    try:
+        assert drv.trigger('/w9/xcsf_policy/info', 60)['population'] is None
+        with pytest.raises(Exception, match='no worker'):
+            drv.trigger('/ceps/start', 60, idempotent=False)
+        info = {}
+
+        def installed():
+            info.update(drv.trigger('/w9/xcsf_policy/info'))
+            return info['population'] is not None
+        assert drv.spin_until(installed, 30.0, 'the population on /w9', period=0.5)
+        from xcsf_policy_node import population_file
+        model = population_file.load(population)
+        assert info['population']['size'] == model.pop.size
+        pub = drv.node.create_publisher(UInt8MultiArray, POPULATION_TOPIC, LATCHED)
+        drv.spin_until(lambda: pub.get_subscription_count() > 0, 20.0, 'the policy')
+        import array
+        pub.publish(UInt8MultiArray(data=array.array('B', b'not a population file')))
+        assert drv.spin_until(lambda: drv.trigger('/w9/xcsf_policy/info')['file_errors'] == 1,
+                              20.0, 'the rejection', period=0.5)
+        assert drv.trigger('/w9/xcsf_policy/info')['population']['size'] == model.pop.size
+        assert pol.alive() and 'population rejected' in pol.output()
+    finally:
+        drv.close()
+
+
+def test_remote_workers_setting_is_checked():
+    from ceps_node.experiment_config import load_config
+    from tests.support import ROOT
+    cfg = load_config(ROOT / 'ros_ws' / 'config' / 'default.yaml',
+                      overrides=['experiment.remote_workers=[/w5, w6]'])
+    assert list(cfg.experiment.remote_workers) == ['/w5', 'w6']
+    for bad in ('[/w0]', '[""]', '5'):
+        with pytest.raises(ValueError, match='remote_workers'):
+            load_config(ROOT / 'ros_ws' / 'config' / 'default.yaml',
+                        overrides=[f'experiment.remote_workers={bad}'])

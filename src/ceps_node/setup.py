@@ -9,7 +9,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/launch', ['launch/experiment.launch.py']),
+        ('share/' + package_name + '/launch', ['launch/experiment.launch.py',
+                                               'launch/worker.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

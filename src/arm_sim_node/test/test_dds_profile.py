@@ -51,3 +51,20 @@ def test_rclpy_starts_with_the_profile(tmp_path):
     assert out.returncode == 0, out.stderr
     assert f'ok {dds.PROFILE}' in out.stdout
     assert 'XMLPARSER' not in out.stderr and 'Error' not in out.stderr, out.stderr
+
+
+def test_udp_profile_has_no_shared_memory_and_is_selected_on_request():
+    root = ET.parse(dds.UDP_PROFILE).getroot()
+    part = root.find('.//p:participant', NS)
+    assert part.get('is_default_profile') == 'true'
+    assert part.findtext('.//p:useBuiltinTransports', namespaces=NS) == 'false'
+    kinds = {t.findtext('p:transport_id', namespaces=NS): t.findtext('p:type', namespaces=NS)
+             for t in root.iterfind('.//p:transport_descriptor', NS)}
+    used = [t.text for t in part.iterfind('.//p:userTransports/p:transport_id', NS)]
+    assert [kinds[u] for u in used] == ['UDPv4']
+    env = {'XCSF_ARM_DDS_PROFILE': 'udp'}
+    assert dds.use_project_profile(env) == str(dds.UDP_PROFILE)
+    env = {'XCSF_ARM_DDS_PROFILE': 'udp', 'FASTRTPS_DEFAULT_PROFILES_FILE': str(dds.PROFILE)}
+    assert dds.use_project_profile(env) == str(dds.UDP_PROFILE)     # a child asks for UDP
+    env = {'XCSF_ARM_DDS_PROFILE': 'udp', 'FASTDDS_BUILTIN_TRANSPORTS': 'SHM'}
+    assert dds.use_project_profile(env) is None                      # the user's own choice

@@ -113,8 +113,9 @@ class Pipeline:
                                        params_files=pf))
         self.launch.start(NodeSpec('qops_node', 'qops', namespace='/w0', params_files=pf,
                                    parameters={'start_active': False}))
-        self.launch.start(NodeSpec('ceps_node', 'ceps', params_files=pf,
-                                   parameters={'workers': [f'/w{k}' for k in range(self.e.workers)]}))
+        remote = ['/' + w.strip('/') for w in self.e.remote_workers]   # other hosts' workers
+        self.launch.start(NodeSpec('ceps_node', 'ceps', params_files=pf, parameters={
+            'workers': [f'/w{k}' for k in range(self.e.workers)] + remote}))
 
     def control(self, who: str) -> None:
         """Make `who` ('qops' or 'xcsf_policy') the only active controller of /w0."""

@@ -35,6 +35,10 @@ class ExperimentConfig:
     """Output directory results/<name>/."""
     workers: int = 2
     """Evaluation workers (arm_sim + xcsf_policy pairs, namespaces /w0 ...) for CEPS."""
+    remote_workers: tuple = ()
+    """Namespaces of workers started on other hosts (ceps_node worker.launch.py, population
+    from /ceps/population): the CEPS stage uses them beside /w0 ... (one that is not up
+    joins when it comes up; see the ceps_node README, Workers on another machine)."""
     learning_seed: int = 0
     """Seed of the 100 learning targets."""
     demo_seed: int = 0
@@ -61,6 +65,14 @@ class ExperimentConfig:
             raise ValueError(f"experiment.name must be a plain directory name, got {self.name!r}")
         if not 1 <= self.workers <= 16:
             raise ValueError(f"experiment.workers must be in [1, 16], got {self.workers}")
+        rw = self.remote_workers
+        if not (isinstance(rw, (list, tuple)) and all(isinstance(w, str) and w.strip('/')
+                                                     and ' ' not in w for w in rw)):
+            raise ValueError(f"experiment.remote_workers must be a list of namespaces, got {rw!r}")
+        local = {f'/w{k}' for k in range(self.workers)}
+        if local & {'/' + w.strip('/') for w in rw}:
+            raise ValueError(f"experiment.remote_workers {list(rw)} repeat a local worker "
+                             f"namespace ({sorted(local)})")
         if not 0 <= self.figure_targets <= 121:
             raise ValueError(f"experiment.figure_targets must be in [0, 121], got {self.figure_targets}")
         if self.demo_noise_std is not None and not 0.0 <= float(self.demo_noise_std) <= 1.0:
