@@ -240,9 +240,11 @@ class HostCluster:
         return seen
 
     def search(self, params: dict, workers: list[str], timeout: float = 600.0) -> dict:
-        """One search on the named workers; its summary (search_client.run_search)."""
+        """One search on the named workers; its summary (search_client.run_search). Unless
+        params say otherwise, outputs go to a fresh directory under log_dir, no resume."""
         self.runs += 1
         out = self.log_dir / f'summary-{self.runs}.json'
+        params = {'output_dir': str(self.log_dir / f'run-{self.runs}'), 'resume': False, **params}
         sets = [a for k, v in params.items()
                 for a in ('--set', f'{k}={json.dumps(v) if isinstance(v, (list, bool)) else v}')]
         p = self.lab.popen(self.host, [self.exe('ceps_node', 'search'), *sets, '--workers',

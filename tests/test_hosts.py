@@ -99,6 +99,10 @@ def test_workers_on_two_hosts_give_the_one_host_result(lab, start_node, tmp_path
         rx = after[h]['rx_bytes'] - before[h]['rx_bytes']
         tx = after[h]['tx_bytes'] - before[h]['tx_bytes']
         assert rx > need and tx > 0, (h, rx, tx, need)
+    # named workers are the run's workers, also when an earlier run had more (and the
+    # population, unchanged, is not sent again)
+    one = cl.search(dict(T=1, N=2, M=2, H=20, eval_mean=False), ['/w0'])
+    assert one['workers_used'] == ['/w0']
     logs_text = '\n'.join(p.read_text(errors='replace') for p in logs.glob('*xcsf_policy.log'))
     assert logs_text.count('population from /ceps/population') == 2
 

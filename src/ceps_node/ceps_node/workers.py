@@ -187,12 +187,14 @@ class DistributedEvaluator:
         return list(self.fixed) if self.fixed is not None else discover_workers(self.node)
 
     def refresh(self) -> list[WorkerLink]:
-        """Links of the live workers now (creating links to new ones)."""
-        for ns in self.worker_names():
+        """Links of the live workers now (creating links to new ones): only the named ones
+        when workers are named (a link of an earlier run's worker stays, unused)."""
+        names = self.worker_names()
+        for ns in names:
             if ns not in self.links:
                 self.links[ns] = WorkerLink(self.node, ns, self._on_result, self._on_ready,
                                             self.group)
-        return [lk for lk in self.links.values() if lk.alive()]
+        return [self.links[ns] for ns in names if self.links[ns].alive()]
 
     def wait_for_workers(self, timeout: float, settle: float = 0.5) -> list[WorkerLink]:
         """Live worker links, waiting up to `timeout` for one (for all, when the workers are
