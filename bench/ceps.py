@@ -340,7 +340,8 @@ def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
             runs[k] = {'hosts': names, 'cores': pin[:len(names)], 'seconds': t,
                        'episodes_per_s': best['episodes'] / t,
                        'plant_steps_per_s': best['workers']['plant_steps'] / t}
-    return {'ratio': runs['1']['seconds'] / runs['2']['seconds'], 'per_host_count': runs,
+    return {'ratio': runs['1']['seconds'] / runs['2']['seconds'], 'runs': runs,
+            'episodes_per_s_per_host': {k: r['episodes_per_s'] / int(k) for k, r in runs.items()},
             'iteration': f'N={n}, M=121, H={h}, eval_mean false', 'ceps_core': ceps_core,
             'dds': 'Fast DDS UDPv4 only (XCSF_ARM_DDS_PROFILE=udp), SUBNET discovery + '
                    'ROS_STATIC_PEERS, a veth cable per host to a bridge',
