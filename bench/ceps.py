@@ -15,7 +15,7 @@ fewer states) unless CEPS_BENCH_FULL=1 runs it whole.
 Scaling and linearity use H = CEPS_BENCH_H (default 300) to stay short.
 CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma,hosts); the
 sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the population.
-'hosts' plays one iteration (N = CEPS_BENCH_HOSTS_N, default 8, M = 121, H = CEPS_BENCH_H)
+'hosts' plays one iteration (N = CEPS_BENCH_HOSTS_N, default 32, M = 121, H = CEPS_BENCH_H)
 on one worker pair in one network-namespace host, then on two pairs in two hosts (each
 host pinned to its own core, the ceps node in a third; tests/netns.py); it needs root and
 `ip netns`, and says why where they are missing.
@@ -243,7 +243,7 @@ def run() -> dict:
         res[key] = compare_optimizers(work, ct, cn, sigma_sq=sq)
     if 'hosts' in parts:
         res['ceps_two_hosts_throughput_ratio'] = two_hosts(
-            population, work, h_short, int(os.environ.get('CEPS_BENCH_HOSTS_N', '8')))
+            population, work, h_short, int(os.environ.get('CEPS_BENCH_HOSTS_N', '32')))
     if 'sigma' in parts:
         res['ceps_sigma_sweep'] = sigma_sweep(
             population, [0.01, 1e-3, 1e-4, 1e-5, 1e-6],
@@ -325,6 +325,7 @@ def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
     ceps_core = ','.join(str(c) for c in cores[2:]) or None  # a core of its own, if any left
     logs = work / 'hosts'
     logs.mkdir(exist_ok=True)
+    load = [os.getloadavg()[0]]
     with netns.NetnsLab(['c', 'h1', 'h2']) as lab:
         cl = netns.HostCluster(lab, population, logs, ceps_cores=ceps_core)
         cl.add_worker('h1', '/w0', pin[0])
@@ -333,16 +334,28 @@ def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
         cl.search(dict(T=1, N=2, M=4, H=20, eval_mean=False), ['/w0', '/w1'])  # JIT, population
         it = dict(T=1, N=n, M=121, H=h, eval_mean=False)
         runs = {}
+        hosts = ['h1', 'h2']
+
+        def timed(names):
+            cpu0 = [lab.cpu_seconds(h) for h in hosts]
+            s = cl.search(it, names)
+            s['worker_cpu_s'] = [lab.cpu_seconds(h) - c for h, c in zip(hosts, cpu0)]
+            return s
         for k, names in (('1', ['/w0']), ('2', ['/w0', '/w1'])):
-            best = min((cl.search(it, names) for _ in range(2)),
-                       key=lambda s: s['iteration_total_s'])
+            best = min((timed(names) for _ in range(2)), key=lambda s: s['iteration_total_s'])
             t = best['iteration_total_s']
             runs[k] = {'hosts': names, 'cores': pin[:len(names)], 'seconds': t,
                        'episodes_per_s': best['episodes'] / t,
-                       'plant_steps_per_s': best['workers']['plant_steps'] / t}
+                       'plant_steps_per_s': best['workers']['plant_steps'] / t,
+                       'worker_cpu_s': best['worker_cpu_s'][:len(names)]}
     return {'ratio': runs['1']['seconds'] / runs['2']['seconds'], 'runs': runs,
             'episodes_per_s_per_host': {k: r['episodes_per_s'] / int(k) for k, r in runs.items()},
             'iteration': f'N={n}, M=121, H={h}, eval_mean false', 'ceps_core': ceps_core,
             'dds': 'Fast DDS UDPv4 only (XCSF_ARM_DDS_PROFILE=udp), SUBNET discovery + '
                    'ROS_STATIC_PEERS, a veth cable per host to a bridge',
-            'cores': len(cores)}
+            'cores': len(cores),
+            'load_average_1min': {'before': load[0], 'after': os.getloadavg()[0],
+                                  'note': 'above ~0.5 per core other work shares the pinned '
+                                          'cores: the ratio is then indicative only (compare '
+                                          'worker_cpu_s, CPU time of each host\'s pair, with '
+                                          'seconds)'}}

@@ -6,9 +6,10 @@ them: host k gets a veth pair, `eth0` in its namespace with the address 10.<a>.<
 address and no route, so no traffic leaves them), the other end on a bridge in the bridge
 namespace; `lo` is up in each, and the multicast range is routed to eth0 (for Fast DDS's
 SUBNET discovery). `popen(host, cmd, cores=...)` runs a command in a host namespace, pinned
-with `taskset -c`, in its own process group. `close()` stops every process it started
-(SIGINT, then SIGKILL to the group) and deletes every namespace (their links go with them);
-use the lab as a context manager or from a fixture finaliser.
+with `taskset -c` (and as many numba / OpenMP threads as cores), in its own process group.
+`close()` stops every process it started (SIGINT, then SIGKILL to the group) and deletes
+every namespace (their links go with them); use the lab as a context manager or from a
+fixture finaliser.
 
 Which DDS settings make the processes talk across the namespaces: `dds_env()` (UDPv4 only,
 SUBNET discovery, the hosts' addresses as ROS_STATIC_PEERS).
@@ -62,6 +63,15 @@ def unavailable() -> str | None:
     return None
 
 
+def _cpu_list(cores: str) -> list[int]:
+    """'0,2-3' -> [0, 2, 3] (taskset -c syntax)."""
+    out: list[int] = []
+    for part in cores.split(','):
+        a, _, b = part.partition('-')
+        out += list(range(int(a), int(b or a) + 1))
+    return out
+
+
 def _ip(*args: str) -> None:
     r = subprocess.run(['ip', *args], capture_output=True, text=True)
     if r.returncode != 0:
@@ -82,6 +92,7 @@ class NetnsLab:
         self.bridge_ns = f'{self.prefix}br'
         self.made: list[str] = []
         self.procs: list[tuple[subprocess.Popen, object]] = []
+        self.host_of: dict[int, str] = {}
 
     def up(self) -> 'NetnsLab':
         try:
@@ -121,12 +132,29 @@ class NetnsLab:
               env: dict | None = None) -> subprocess.Popen:
         """Start cmd in host's namespace (pinned to `cores`, e.g. '0' or '0,1'), own group."""
         pre = ['ip', 'netns', 'exec', self.ns[host]] + (['taskset', '-c', cores] if cores else [])
+        env = self.dds_env() if env is None else dict(env)
+        if cores:   # as many numba / OpenMP threads as the host has cores (numba counts the
+            n = str(len(_cpu_list(cores)))   # machine's, not the affinity's)
+            env.update(NUMBA_NUM_THREADS=n, OMP_NUM_THREADS=n)
         f = open(log, 'wb')
         p = subprocess.Popen(pre + [str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, start_new_session=True,
-                             env=self.dds_env() if env is None else env)
+                             stdin=subprocess.DEVNULL, start_new_session=True, env=env)
         self.procs.append((p, f))
+        self.host_of[p.pid] = host
         return p
+
+    def cpu_seconds(self, host: str) -> float:
+        """CPU time (user + system, all threads) used so far by the live processes started
+        in host: beside wall time it tells a starved core from a slow program."""
+        tick, total = os.sysconf('SC_CLK_TCK'), 0.0
+        for p, _ in self.procs:
+            if self.host_of.get(p.pid) == host and p.poll() is None:
+                try:
+                    fields = Path(f'/proc/{p.pid}/stat').read_text().rsplit(')', 1)[1].split()
+                    total += (int(fields[11]) + int(fields[12])) / tick
+                except (OSError, IndexError, ValueError):
+                    pass
+        return total
 
     def stop(self, p: subprocess.Popen, grace_s: float = 10.0) -> None:
         """SIGINT to p's group, SIGKILL after grace_s."""

@@ -5,7 +5,8 @@ namespace <ns>. For each iteration the evaluator
 1. publishes the Generation on /ceps/generation (TRANSIENT_LOCAL, depth 1),
 2. waits for <ns>/xcsf_policy/generation_ready (std_msgs/Int64) == iteration per worker,
 3. sends each ready worker a share of the request table on <ns>/arm/batch/request
-   (rows: episode id e = i M + j, noise seed, q*), one share per worker at a time,
+   (rows: episode id e = i M + j, noise seed, q*), one share per worker at a time, the
+   initial split by trial j (each worker gets every variant of its targets),
 4. collects <ns>/arm/batch/result and re-queues the unanswered rows of a worker that
    disappears from the graph or does not answer within timeout_s (dispatch.Dispatcher).
 The sim and the policy play the share between themselves on <ns>/arm/batch/states and
@@ -221,6 +222,11 @@ class DistributedEvaluator:
             raise RuntimeError("no live worker (arm_sim + xcsf_policy pair) to evaluate on")
         self.stats['workers'] = [lk.ns for lk in live]
         rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
+        # shares by target (trial j = e mod M, every variant of it in one share): a policy's
+        # cost per step grows with the targets in its batch (per-target sliced matching:
+        # 8 variants x 15 targets cost half of 1 variant x 121), so 2 workers with half the
+        # targets each do less than 2 with every target; results are keyed by episode id
+        rows = rows[np.argsort(rows[:, 0].astype(np.int64) % gen.M, kind='stable')]
         disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s)
         with self.cv:
             self.disp = disp
