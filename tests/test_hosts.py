@@ -155,3 +155,17 @@ def test_remote_workers_setting_is_checked():
         with pytest.raises(ValueError, match='remote_workers'):
             load_config(ROOT / 'ros_ws' / 'config' / 'default.yaml',
                         overrides=[f'experiment.remote_workers={bad}'])
+
+
+def test_a_bad_population_topic_is_refused_and_the_node_runs():
+    import rclpy
+    from rclpy.parameter import Parameter
+    from xcsf_policy_node.node import XCSFPolicyNode
+    rclpy.init()
+    try:
+        node = XCSFPolicyNode(parameter_overrides=[Parameter('population_topic',
+                                                             value='not a topic!')])
+        assert node.count['rejected_params'] == 1 and node.model is None
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()

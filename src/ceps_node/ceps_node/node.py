@@ -2,8 +2,8 @@
 
 Services: ~/start (Trigger: validate, then run in a thread), ~/stop (Trigger),
 ~/status (Trigger, JSON), ~/summary (Trigger, JSON of the finished run). Topics:
-/ceps/generation and /ceps/population (out, TRANSIENT_LOCAL), ceps/progress (std_msgs/String JSON); per worker
-see workers.py. Parameters: params.PARAMS. Outputs in output_dir: population_ceps.npz
+/ceps/generation and /ceps/population (out, TRANSIENT_LOCAL), ceps/progress
+(std_msgs/String JSON); per worker see workers.py. Parameters: params.PARAMS. Outputs in output_dir: population_ceps.npz
 (the best policy as an xcsf_policy_node population file), summary.json, checkpoint.npz.
 """
 from __future__ import annotations

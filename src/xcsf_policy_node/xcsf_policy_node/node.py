@@ -65,7 +65,12 @@ class XCSFPolicyNode(Node):
         sub('arm/batch/states', Float64MultiArray, self.on_batch_states, 100)
         sub('/ceps/generation', Float64MultiArray, self.on_generation, LATCHED)
         if self.p['population_topic']:   # a worker on a host without the ceps node's files
-            sub(self.p['population_topic'], UInt8MultiArray, self.on_population, LATCHED)
+            try:
+                sub(self.p['population_topic'], UInt8MultiArray, self.on_population, LATCHED)
+            except Exception as e:   # rclpy's InvalidTopicNameException and kin
+                self.count['rejected_params'] += 1
+                self.get_logger().error(f"parameter population_topic "
+                                        f"{self.p['population_topic']!r} not used: {e}")
         for name, typ, cb in (('~/active', SetBool, self.srv_active),
                               ('~/train', Trigger, self.srv_train),
                               ('~/save', Trigger, self.srv_save),
