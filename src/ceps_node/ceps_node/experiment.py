@@ -117,8 +117,9 @@ class Pipeline:
                                        params_files=pf, respawn=True))
         self.launch.start(NodeSpec('qops_node', 'qops', namespace='/w0', params_files=pf,
                                    parameters={'start_active': False}))
-        self.launch.start(NodeSpec('ceps_node', 'ceps', params_files=pf, respawn=True,
-                                   parameters={'workers': [f'/w{k}' for k in range(self.e.workers)]}))
+        remote = ['/' + w.strip('/') for w in self.e.remote_workers]   # other hosts' workers
+        self.launch.start(NodeSpec('ceps_node', 'ceps', params_files=pf, respawn=True, parameters={
+            'workers': [f'/w{k}' for k in range(self.e.workers)] + remote}))
 
     def refuse_if_taken(self, listen_s: float = 4.0) -> None:
         """DriverError if nodes with the names this pipeline starts already run in this ROS

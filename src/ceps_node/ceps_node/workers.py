@@ -5,7 +5,8 @@ namespace <ns>. For each iteration the evaluator
 1. publishes the Generation on /ceps/generation (TRANSIENT_LOCAL, depth 1),
 2. waits for <ns>/xcsf_policy/generation_ready (std_msgs/Int64) == iteration per worker,
 3. sends each ready worker a share of the request table on <ns>/arm/batch/request
-   (rows: episode id e = i M + j, noise seed, q*), one share per worker at a time,
+   (rows: episode id e = i M + j, noise seed, q*), one share per worker at a time, the
+   initial split by trial j (each worker gets every variant of its targets),
 4. collects <ns>/arm/batch/result and re-queues the unanswered rows of a worker that
    disappears from the graph, is restarted (its sim's or policy's endpoint changed) or does
    not answer within timeout_s (dispatch.Dispatcher);
@@ -37,6 +38,9 @@ LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 GENERATION_TOPIC = '/ceps/generation'
+POPULATION_TOPIC = '/ceps/population'
+"""The population file's bytes (std_msgs/UInt8MultiArray, TRANSIENT_LOCAL), for workers
+that cannot read the ceps node's files (xcsf_policy population_topic)."""
 
 
 def ns_join(ns: str, name: str) -> str:
@@ -225,12 +229,14 @@ class DistributedEvaluator:
         return list(self.fixed) if self.fixed is not None else discover_workers(self.node)
 
     def refresh(self) -> list[WorkerLink]:
-        """Links of the live workers now (creating links to new ones)."""
-        for ns in self.worker_names():
+        """Links of the live workers now (creating links to new ones): only the named ones
+        when workers are named (a link of an earlier run's worker stays, unused)."""
+        names = self.worker_names()
+        for ns in names:
             if ns not in self.links:
                 self.links[ns] = WorkerLink(self.node, ns, self._on_result, self._on_ready,
                                             self.group)
-        return [lk for lk in self.links.values() if lk.alive()]
+        return [self.links[ns] for ns in names if self.links[ns].alive()]
 
     def wait_for_workers(self, timeout: float, settle: float = 0.5) -> list[WorkerLink]:
         """Live worker links, waiting up to `timeout` for one (for all, when the workers are
@@ -277,6 +283,11 @@ class DistributedEvaluator:
         live = self._usable()
         self.stats['workers'] = [lk.ns for lk in live]
         rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
+        # shares by target (trial j = e mod M, every variant of it in one share): a policy's
+        # cost per step grows with the targets in its batch (per-target sliced matching:
+        # 8 variants x 15 targets cost half of 1 variant x 121), so 2 workers with half the
+        # targets each do less than 2 with every target; results are keyed by episode id
+        rows = rows[np.argsort(rows[:, 0].astype(np.int64) % gen.M, kind='stable')]
         disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s)
         with self.cv:
             self.disp = disp
