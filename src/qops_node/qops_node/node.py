@@ -25,7 +25,7 @@ from rclpy.task import Future
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
@@ -36,12 +36,14 @@ from arm_sim_node.task import TargetSet
 
 from .bag import write_bag
 from .controller import ArmController, BatchController, Recorder
+from . import labels
 from .dataset import save
 from .params import PARAMS, declare_all, settings_from, targets_from, validate
 from .planner import plan, save_plans
 
 COUNTERS = ('states', 'commands', 'waits', 'idle', 'plans', 'plan_failures', 'rejected_states', 'rejected_goals',
-            'rejected_params', 'batch_answers', 'batch_rejected', 'batch_planned_episodes')
+            'rejected_params', 'batch_answers', 'batch_rejected', 'batch_planned_episodes',
+            'label_requests', 'label_rejected', 'labelled_states', 'refused_states')
 
 
 class Qops(Node):
@@ -58,6 +60,7 @@ class Qops(Node):
         # planning threads at normal priority even when the executor thread is SCHED_FIFO
         self.arm_pool = ThreadPoolExecutor(1, initializer=normal_scheduling)
         self.batch_pool = ThreadPoolExecutor(1, initializer=normal_scheduling)
+        self.label_pool = ThreadPoolExecutor(1, initializer=normal_scheduling)
         self.priority_error = None   # why the OS refused rt_priority, if it did
         self._rt_thread = None   # the thread rt_priority applies to (main()'s executor thread)
         self.planning, self.latest, self.recorder = False, None, None
@@ -74,12 +77,15 @@ class Qops(Node):
         self.pub_u = self.create_publisher(Float64MultiArray, 'arm/muscle_activation', 10)
         self.pub_bu = self.create_publisher(Float64MultiArray, 'arm/batch/muscle_activation', 10)
         self.pub_req = self.create_publisher(Float64MultiArray, 'arm/batch/request', 10)
+        self.pub_label = self.create_publisher(Float64MultiArray, '~/label/result', 10)
+        self.pub_label_status = self.create_publisher(String, '~/label/status', 10)
         sub = lambda t, m, cb, q=10: self.create_subscription(m, t, cb, q, callback_group=topics)  # noqa
         sub('arm/goal', PointStamped, self.on_goal, latched)
         sub('arm/joint_states', JointState, self.on_state, 1)   # newest state only: no lag
         sub('arm/batch/request', Float64MultiArray, self.on_batch_request)
         sub('arm/batch/states', Float64MultiArray, self.on_batch_states, 100)
         sub('arm/batch/result', Float64MultiArray, self.on_batch_result)
+        sub('~/label/request', Float64MultiArray, self.on_label_request)
         for name, typ, cb in (('~/active', SetBool, self.srv_active),
                               ('~/plan_targets', Trigger, self.srv_plan_targets),
                               ('~/record_demonstrations', Trigger, self.srv_record),
@@ -326,6 +332,36 @@ class Qops(Node):
                 if rec.done:
                     rec.event.set()
 
+    # ------------------------------------------------------------ labels (DAgger)
+    def on_label_request(self, msg: Float64MultiArray) -> None:
+        """A table of states to label (labels.REQUEST_FIELDS): answered from the label
+        thread on ~/label/result and ~/label/status; a malformed table only on the status."""
+        try:
+            tab = labels.request_table([(d.label, d.size, d.stride) for d in msg.layout.dim],
+                                       msg.data)
+        except ValueError as e:
+            self.count['label_rejected'] += 1
+            self.get_logger().error(f"~/label/request rejected: {e}")
+            self.pub_label_status.publish(String(data=json.dumps({'error': str(e)})))
+            return
+        self.count['label_requests'] += 1
+        self.label_pool.submit(self._label, tab.copy())
+
+    def _label(self, tab: np.ndarray) -> None:
+        try:
+            res, status = labels.answer(tab, self.settings)
+        except Exception as e:  # a failed labelling must not kill the worker
+            self.get_logger().error(f"labelling failed: {e!r}")
+            self.pub_label_status.publish(String(data=json.dumps(
+                {'error': repr(e), 'first': int(tab[0, 0]), 'last': int(tab[-1, 0])})))
+            return
+        self.count['labelled_states'] += status['labelled']
+        self.count['refused_states'] += len(status['refused'])
+        self.pub_label.publish(bp.to_msg(Float64MultiArray, res))   # NaN u: refused rows
+        self.pub_label_status.publish(String(data=json.dumps(status)))
+        self.get_logger().info(f"labelled {status['labelled']}/{status['rows']} states in "
+                               f"{status['label_s']:.1f} s ({len(status['refused'])} refused)")
+
     # ------------------------------------------------------------ services
     def srv_active(self, req, resp):
         self.active = bool(req.data)
@@ -448,6 +484,7 @@ class Qops(Node):
     def destroy_node(self):
         self.arm_pool.shutdown(wait=False, cancel_futures=True)
         self.batch_pool.shutdown(wait=False, cancel_futures=True)
+        self.label_pool.shutdown(wait=False, cancel_futures=True)
         return super().destroy_node()
 
 
