@@ -71,7 +71,7 @@ class Client(Node):
         self.create_subscription(Int64, 'xcsf_policy/generation_ready',
                                  lambda m: self.ready.append(m.data), LATCHED)
         self.srv = {n: self.create_client(Trigger, f'xcsf_policy/{n}')
-                    for n in ('train', 'save', 'load', 'info')}
+                    for n in ('train', 'learn', 'save', 'load', 'info')}
         self.srv['active'] = self.create_client(SetBool, 'xcsf_policy/active')
 
     def call(self, name, req=None, timeout=20.0, idempotent=True):
@@ -214,6 +214,40 @@ def test_inprocess_services_train_save_load(ros, files):
     assert cl.call('load').success
     info = cl.info()
     assert info['population']['iterations'] == 3000 and info['population']['micro'] <= 150
+
+
+def test_inprocess_learn_continues_the_population_on_the_aggregate(ros, files):
+    """~/learn: the installed population learns more on demonstrations + labelled states,
+    as continued() does in process (same seed, same population); bad input refused."""
+    from qops_node.labels import load_labels, save_labels
+    from xcsf_policy_node.continued import continued
+    rng = np.random.default_rng(0)
+    S = np.column_stack([np.full((30, 2), [1.2, 1.4]), rng.uniform(0.2, 1.5, (30, 2)),
+                         rng.normal(0, 2, (30, 2))])
+    lab = save_labels(files['dir'] / 'labels.npz', S, rng.uniform(0, 1, (30, 6)))
+    node = ros.policy_node(dataset_file=files['dataset'], labels_file=str(lab),
+                           learn_iterations=2000, learn_seed=5, progress_every=1000)
+    cl = ros.add(Client(ros.ctx))
+    r = cl.call('learn', idempotent=False)
+    assert not r.success and 'no population' in r.message
+    assert not node.set_parameters([Parameter('learn_iterations', value=0)])[0].successful
+    node.set_parameters([Parameter('population_file', value=files['population'])])
+    assert cl.call('load').success
+    r = cl.call('learn', idempotent=False)
+    assert r.success, r.message
+    info = json.loads(r.message)
+    assert (info['samples'], info['iterations'], info['from_iteration']) == \
+        (files['ds'].n_steps + 30, 2000, 2000)
+    assert wait_for(lambda: any(p.get('done') for p in cl.progress), 60), cl.progress
+    assert cl.info()['population']['iterations'] == 4000
+    X = normalise_states(np.concatenate([files['ds'].states, S]))
+    Y = np.concatenate([files['ds'].actions, load_labels(lab)[1]])
+    ref = continued(files['model'], X, Y, 2000, 5)
+    np.testing.assert_array_equal(node.model.get_theta(), ref.get_theta())
+    assert files['model'].pop.time == 2000                      # the original is untouched
+    node.set_parameters([Parameter('labels_file', value=str(files['dir'] / 'missing.npz'))])
+    r = cl.call('learn', idempotent=False)
+    assert not r.success and 'missing.npz' in r.message
 
 
 def test_inprocess_train_merges_runs(ros, files):

@@ -64,6 +64,7 @@ class XCSFPolicyNode(Node):
         sub('/ceps/generation', Float64MultiArray, self.on_generation, LATCHED)
         for name, typ, cb in (('~/active', SetBool, self.srv_active),
                               ('~/train', Trigger, self.srv_train),
+                              ('~/learn', Trigger, self.srv_learn),
                               ('~/save', Trigger, self.srv_save),
                               ('~/load', Trigger, self.srv_load),
                               ('~/info', Trigger, self.srv_info)):
@@ -217,6 +218,12 @@ class XCSFPolicyNode(Node):
     def srv_train(self, req, resp):
         from .training import start_training
         info = start_training(self)
+        resp.success, resp.message = 'error' not in info, json.dumps(info)
+        return resp
+
+    def srv_learn(self, req, resp):
+        from .training import start_learning
+        info = start_learning(self)
         resp.success, resp.message = 'error' not in info, json.dumps(info)
         return resp
 

@@ -39,6 +39,12 @@ PARAMS: dict[str, Spec] = {
                           'paper); several: the best on support_targets', 0.0, 10.0),
     'support_targets': Spec(300, 'workspace validation targets, uniform over the joint box, on '
                             'which ~/train compares support_radii', 2, 10000),
+    'labels_file': Spec('', "states labelled by QOPS (.npz, qops_node.labels schema qops_labels) "
+                        "that ~/learn learns with dataset_file's demonstrations ('' = none)"),
+    'learn_iterations': Spec(50000, 'further learning iterations of ~/learn on the aggregate '
+                             '(the installed population continues)', 1, 10 ** 8),
+    'learn_seed': Spec(0, 'random seed of ~/learn (same seed and data, same population)',
+                       0, 2 ** 31 - 1),
     'progress_every': Spec(5000, 'iterations between progress reports of ~/train', 1, 10 ** 7),
 }
 

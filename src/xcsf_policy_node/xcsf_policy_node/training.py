@@ -10,6 +10,7 @@ import time
 
 from std_msgs.msg import String
 
+from .continued import continued
 from .merged_runs import fit_models, merge
 from .params import train_config
 from .policy import normalise_states
@@ -129,6 +130,70 @@ def _run(node, X, Y, cfg, seeds, every, path, select, support) -> None:
                         **chosen, **model.info()})
     except Exception as e:  # a failed training must not kill the node
         node.get_logger().error(f"training failed: {e!r}")
+        _publish(node, {'error': repr(e)})
+    finally:
+        node.training = None
+
+
+def start_learning(node) -> dict:
+    """~/learn: the installed population keeps learning (continued) on dataset_file's
+    demonstrations plus labels_file's labelled states (qops_node.labels, '' = none) for
+    learn_iterations, seed learn_seed; done / error on xcsf_policy/progress, then the new
+    population is installed. Returns the service's JSON dict."""
+    with node.lock:
+        if node.training is not None:
+            return {'error': 'training is already running'}
+        if node.model is None:
+            return {'error': 'no population to continue: ~/load or ~/train first'}
+        node.training = {'iteration': 0}
+    try:
+        from qops_node.dataset import load
+        from qops_node.labels import load_labels
+        import numpy as np
+        S, A = [], []
+        if node.p['dataset_file']:
+            ds = load(node.p['dataset_file'])
+            S.append(ds.states)
+            A.append(ds.actions)
+        if node.p['labels_file']:
+            ls, la = load_labels(node.p['labels_file'])
+            S.append(ls)
+            A.append(la)
+        if not S:
+            raise ValueError("dataset_file and labels_file are both empty: nothing to learn")
+        X, Y = normalise_states(np.concatenate(S)), np.concatenate(A)
+    except (OSError, ValueError) as e:
+        node.training = None
+        node.count['file_errors'] += 1
+        node.get_logger().error(f"~/learn: {e}")
+        return {'error': str(e)}
+    iters, seed = int(node.p['learn_iterations']), int(node.p['learn_seed'])
+    model = node.model
+    node.training = {'iteration': 0, 'iterations': iters, 'learning': True}
+    node.train_thread = threading.Thread(target=_learn, daemon=True,
+                                         args=(node, model, X, Y, iters, seed))
+    node.train_thread.start()
+    return {'started': True, 'samples': len(X), 'iterations': iters, 'seed': seed,
+            'from_iteration': model.pop.time}
+
+
+def _learn(node, model, X, Y, iters, seed) -> None:
+    t0 = time.perf_counter()
+    every = int(node.p['progress_every'])
+
+    def report(p: Progress) -> None:
+        _progress(node, {'iteration': p.iteration, 'iterations': model.pop.time + iters,
+                         'size': p.size, 'micro': p.micro, 'mean_error': p.mean_error,
+                         'learning': True}, t0,
+                  f"learn {p.iteration - model.pop.time}/{iters}: {p.size} classifiers, "
+                  f"error {p.mean_error:.5f}")
+    try:
+        new = continued(model, X, Y, iters, seed, callback=report, report_every=every)
+        node._install(new, f"learning on {len(X)} samples")
+        _publish(node, {'done': True, 'learning': True, 'samples': len(X),
+                        'train_s': round(time.perf_counter() - t0, 3), **new.info()})
+    except Exception as e:  # a failed learning must not kill the node
+        node.get_logger().error(f"learning failed: {e!r}")
         _publish(node, {'error': repr(e)})
     finally:
         node.training = None
