@@ -326,7 +326,11 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
         pop = p.train_xcsf(learn_path)
         xcsf = p.evaluate('xcsf', pop)
         per_target = {'qops': {'J': test_ds.J, 'reached': test_ds.reached}, 'xcsf': xcsf}
-        history = []
+        history, extra = [], {}
+        if cfg.experiment.dagger_rounds:   # the correction stage (DAgger) and its baseline
+            from .correction import correction_rows
+            rows, extra = correction_rows(p, pop, learn_path)
+            per_target.update(rows)
         if cfg.experiment.run_ceps:
             final, history = p.run_ceps(pop)
             per_target['ceps'] = p.evaluate('ceps', final)
@@ -349,7 +353,9 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
             'ceps_history': history,
             'noise_averaged': report.noise_averaged(
                 {row: {'J': per_target[row]['J_draws'], 'reached': per_target[row]['reached_draws']}
-                 for row in ('xcsf', 'ceps') if row in per_target}, reduced_indices(p.test)),
+                 for row in ('xcsf', 'ceps', *report.OPTIONAL_ROWS) if row in per_target},
+                reduced_indices(p.test)),
+            **extra,
             'timings_extra_s': {**p.timings, **wall_timings(time.monotonic() - t_start, p.cached)}})
     path = report.write_report(rep, out)
     figures.draw_all(rep, out)

@@ -55,6 +55,15 @@ class ExperimentConfig:
     """Test targets whose trajectories are drawn in Fig. 5."""
     stage_timeout_s: float = 3600.0
     """A stage that takes longer fails [s]."""
+    # correction stage (DAgger): meanings and ranges in correction_params.DAGGER_PARAMS
+    dagger_rounds: int = 0
+    dagger_targets: int = 60
+    dagger_states: int = 360
+    dagger_budget: int = 100000
+    dagger_iterations: int = 50000
+    dagger_val_targets: int = 100
+    dagger_seed: int = 0
+    wide_demos: bool = True
 
     def validate(self) -> None:
         if not self.name or '/' in self.name or self.name.startswith('.'):
@@ -71,6 +80,8 @@ class ExperimentConfig:
             raise ValueError(f"experiment.eval_repeats must be in [1, 100], got {self.eval_repeats}")
         if self.stage_timeout_s <= 0:
             raise ValueError("experiment.stage_timeout_s must be > 0")
+        from .correction_params import check_dagger
+        check_dagger(self.__dict__)
 
 
 @dataclass(frozen=True)

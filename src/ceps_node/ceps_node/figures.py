@@ -20,7 +20,8 @@ from arm_sim_node.plant import DEFAULT, forward_kinematics  # noqa: E402
 
 from . import report as report_mod  # noqa: E402
 
-TITLES = {'qops': 'QOPS', 'xcsf': 'XCSF policy'}  # 'ceps': named after the optimiser that ran
+TITLES = {'qops': 'QOPS', 'xcsf': 'XCSF policy', 'dagger': 'XCSF + DAgger',
+          'wide_demos': 'XCSF, wide demos'}  # 'ceps': named after the optimiser that ran
 
 
 def _workspace_outline(ax, params=DEFAULT) -> None:
@@ -83,7 +84,8 @@ def fig5_trajectories(report: dict, path: Path) -> Path:
 def fig6_performance(report: dict, path: Path) -> Path:
     test = np.asarray(report['targets']['test_xy'])
     learn = np.asarray(report['targets']['learning_xy'])
-    rows = [r for r in ('qops', 'xcsf', 'ceps') if report['per_target'].get(r)]
+    rows = [r for r in ('qops', 'xcsf', 'ceps', *report_mod.OPTIONAL_ROWS)
+            if report['per_target'].get(r)]
     values = {r: np.asarray(report['per_target'][r], float) for r in rows}
     lo = min(0.0, *(np.percentile(v, 5) for v in values.values())) if values else 0.0
     hi = max(v.max() for v in values.values()) if values else 1.0

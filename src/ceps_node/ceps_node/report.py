@@ -24,7 +24,10 @@ PAPER_TIMINGS = {'qops_plan_per_trajectory': '~600 s (~10 min)', 'xcsf_per_traje
                  'xcsf_train': 'not reported',
                  'ceps_total': '~11 days (484,000 trajectories x ~2 s)'}
 ROWS = ('qops', 'xcsf', 'ceps')
-ROW_NAMES = {'qops': 'QOPS', 'xcsf': 'XCSF', 'ceps': '+CEPS'}
+OPTIONAL_ROWS = ('dagger', 'wide_demos')
+"""Rows beyond the paper's, in the report only when their stage ran (correction.py)."""
+ROW_NAMES = {'qops': 'QOPS', 'xcsf': 'XCSF', 'ceps': '+CEPS', 'dagger': 'XCSF + DAgger',
+             'wide_demos': 'XCSF, wide demos'}
 TIMING_KEYS = ('qops_plan_per_trajectory', 'xcsf_train', 'xcsf_per_trajectory', 'ceps_total')
 
 
@@ -65,7 +68,8 @@ def build_report(config: dict, targets: dict, per_target: dict, timings: dict,
     timings: seconds under TIMING_KEYS; reduced: indices of the reduced set."""
     red = [int(i) for i in reduced]
     table1, pt, ptr = {}, {}, {}
-    for row in ROWS:
+    rows = ROWS + tuple(r for r in OPTIONAL_ROWS if per_target.get(r))
+    for row in rows:
         res = per_target.get(row)
         if not res:
             table1[row], pt[row], ptr[row] = {}, [], []
@@ -75,7 +79,7 @@ def build_report(config: dict, targets: dict, per_target: dict, timings: dict,
         pt[row] = [float(j) for j in J]
         ptr[row] = [bool(r) for r in reached]
     if table1['qops']:
-        for row in ROWS:
+        for row in rows:
             for s in ('full', 'reduced'):
                 if table1[row]:
                     table1[row][s]['pct_qops'] = 100.0 * table1[row][s]['mean'] / table1['qops'][s]['mean']
@@ -174,11 +178,15 @@ def table1_markdown(report: dict) -> str:
     lines = ['| | full set | %QOPS | reached | reduced set | %QOPS | reached | paper full | '
              'paper %QOPS | paper reduced | paper %QOPS |',
              '|---|---|---|---|---|---|---|---|---|---|---|']
-    for row in ROWS:
+    for row in ROWS + tuple(r for r in OPTIONAL_ROWS if t.get(r)):
         f, r = _fmt(t[row].get('full') if t[row] else None), _fmt(t[row].get('reduced') if t[row] else None)
-        pf, pr = PAPER_TABLE1[row]['full'], PAPER_TABLE1[row]['reduced']
+        if row in PAPER_TABLE1:
+            pf, pr = PAPER_TABLE1[row]['full'], PAPER_TABLE1[row]['reduced']
+            paper = f"{pf[0]:.2f} ± {pf[1]} | {pf[2]}% | {pr[0]:.2f} ± {pr[1]} | {pr[2]}%"
+        else:
+            paper = "not in the paper | | |"
         lines.append(f"| {names[row]} | {f[0]} | {f[1]} | {f[2]} | {r[0]} | {r[1]} | {r[2]} | "
-                     f"{pf[0]:.2f} ± {pf[1]} | {pf[2]}% | {pr[0]:.2f} ± {pr[1]} | {pr[2]}% |")
+                     f"{paper} |")
     n_full = len(report['targets']['test_xy'])
     n_red = len(report['targets']['reduced'])
     lines += ['', f"Full set: {n_full} test targets; reduced set: {n_red} targets within 0.2 m of "

@@ -43,6 +43,8 @@ class Labels:
     ok: np.ndarray
     reasons: list = field(default_factory=list)
     plans: int = 0
+    plan_set: Plans | None = None
+    """The plans of the ok rows, in row order (trajectory_labels)."""
 
     def as_dict(self) -> dict:
         return {'actions': self.actions.tolist(), 'ok': self.ok.tolist(),
@@ -82,6 +84,7 @@ def plan_labels(states, settings: PlannerSettings = PlannerSettings(), durations
     good = np.array([r == '' for r in reasons])
     A = np.full((B, 6), np.nan)
     ok = np.zeros(B, dtype=bool)
+    p = None
     if good.any():
         rows = np.flatnonzero(good)
         durs = settings.replan_durations if durations is None else durations
@@ -93,7 +96,23 @@ def plan_labels(states, settings: PlannerSettings = PlannerSettings(), durations
             if not p.reached[j]:
                 reasons[b] = f'unreachable target from this state: {p.reasons[j]}'
                 A[b] = np.nan
-    return Labels(A, ok, reasons, int(good.sum()))
+        p = p.take(np.flatnonzero(p.reached))
+    return Labels(A, ok, reasons, int(good.sum()), p)
+
+
+def trajectory_labels(lab: Labels, states: np.ndarray, stride: int = 1
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Every `stride`-th step of each ok row's plan until it reaches (deterministic plant) as
+    labelled pairs: policy states (m, 6) = (q* of the row, X_k) and actions clip(U_k)
+    (m, 6). A plan from a visited state is a small demonstration from there."""
+    p = lab.plan_set
+    if p is None or len(p) == 0:
+        return np.zeros((0, 6)), np.zeros((0, 6))
+    S = np.asarray(states, dtype=np.float64).reshape(-1, 6)[lab.ok]
+    n = np.where(p.reach_step >= 0, p.reach_step + 1, p.N)
+    k = np.arange(p.U.shape[1])
+    b, h = np.nonzero((k[None, :] < n[:, None]) & (k[None, :] % int(stride) == 0))
+    return (np.column_stack([S[b, 0:2], p.X[b, h]]), np.clip(p.U[b, h], 0.0, 1.0))
 
 
 def feedback_labels(states: np.ndarray, t: np.ndarray, plans: Plans,
@@ -143,6 +162,22 @@ def answer(table: np.ndarray, settings: PlannerSettings = PlannerSettings(),
     return res, {'rows': len(table), 'labelled': int(lab.ok.sum()), 'refused': refused,
                  'plans': lab.plans, 'label_s': round(time.perf_counter() - t0, 3),
                  'first': int(table[0, 0]), 'last': int(table[-1, 0])}
+
+
+def subsample(recorded: dict[int, np.ndarray], ids: np.ndarray, n: int,
+              rng: np.random.Generator) -> np.ndarray:
+    """n state rows (STATE_FIELDS: episode, t, state) of recorded episodes {id: rows (T, 8)}:
+    spread evenly over the episodes ids (the first n mod E get one more), uniform over
+    each episode's steps (an episode shorter than its share gives all its rows)."""
+    E = len(ids)
+    per = np.full(E, n // E) + (np.arange(E) < n % E)
+    rows = []
+    for e, k in zip(ids, per):
+        r = recorded.get(int(e))
+        if r is None or not k:
+            continue
+        rows.append(r[np.sort(rng.choice(len(r), size=min(int(k), len(r)), replace=False))])
+    return np.concatenate(rows) if rows else np.zeros((0, len(STATE_FIELDS)))
 
 
 LABELS_SCHEMA, LABELS_VERSION = 'qops_labels', 1

@@ -85,7 +85,9 @@ class XCSFPolicyNode(Node):
         return values
 
     def on_set_parameters(self, params) -> SetParametersResult:
-        new = {**self.p, **{p.name: p.value for p in params if p.name in PARAMS}}
+        # rclpy hands array parameters over as array.array: the table checks lists
+        new = {**self.p, **{p.name: list(p.value) if isinstance(p.value, array.array) else p.value
+                            for p in params if p.name in PARAMS}}
         errors = validate(new, only=[p.name for p in params])
         if errors:
             self.count['rejected_params'] += 1
