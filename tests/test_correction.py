@@ -37,6 +37,7 @@ experiment:
     horizon: 300
     durations: [90, 150]
     replan_durations: [40, 120]
+    label_trajectory_stride: 10   # every 10th step of each label's plan joins the aggregate
 /**/xcsf_policy:
   ros__parameters:
     start_active: false
@@ -83,7 +84,7 @@ def test_one_correction_round_through_the_processes(tmp_path):
         assert rep['noise_averaged'][row]['draws'] == 2
     r0, r1 = rep['dagger_rounds']
     assert (r0['round'], r0['states'], r1['round']) == (0, 0, 1)
-    assert 0 < r1['states'] <= 10 and r1['labelled_total'] == r1['states']
+    assert 0 < r1['states'] <= 10 and r1['labelled_total'] > r1['states']    # + plan steps
     assert r1['plans'] == r1['states'] + r1['refused'] == 10      # a plan per state asked
     assert all(np.isfinite(r['val_J']) and r['seconds'] > 0 for r in (r0, r1))
     (d,) = (out / 'cache').glob('dagger-*')

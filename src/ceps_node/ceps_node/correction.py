@@ -43,12 +43,23 @@ PROGRESS_TOPIC = '/experiment/dagger'
 
 
 def label_states(drv, ns: str, table: np.ndarray, timeout: float, check=None
-                 ) -> tuple[np.ndarray, dict]:
+                 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Label the rows (B, 8) (labels.REQUEST_FIELDS, unique episode ids) by the qops node of
-    namespace ns: (result table (B, 9) in request order, status of ~/label/status)."""
+    namespace ns: (result table (B, 9) in request order, trajectory rows (m, 14) of
+    ~/label/trajectories (qops label_trajectory_stride > 0; else none), status of
+    ~/label/status)."""
     ns = ns.rstrip('/')
     got: dict[int, np.ndarray] = {}
     status: list[dict] = []
+    traj: list[np.ndarray] = []
+    kt = len(qlabels.TRAJECTORY_FIELDS)
+
+    def on_traj(msg):
+        data = np.asarray(msg.data, dtype=np.float64)
+        if data.size % kt == 0 and data.size:
+            t = data.reshape(-1, kt)
+            if first <= t[0, 0] <= last:
+                traj.append(t.copy())
     first, last = int(table[0, 0]), int(table[-1, 0])
 
     def on_result(msg):
@@ -68,16 +79,19 @@ def label_states(drv, ns: str, table: np.ndarray, timeout: float, check=None
     subs = [drv.node.create_subscription(Float64MultiArray, f"{ns}/qops/label/result",
                                          on_result, RELIABLE),
             drv.node.create_subscription(String, f"{ns}/qops/label/status", on_status,
-                                         RELIABLE)]
+                                         RELIABLE),
+            drv.node.create_subscription(Float64MultiArray, f"{ns}/qops/label/trajectories",
+                                         on_traj, RELIABLE)]
     try:
         drv.spin_until(lambda: pub.get_subscription_count() > 0 and all(
-            s.get_publisher_count() > 0 for s in subs), 30.0, f"{ns}/qops/label/request",
+            s.get_publisher_count() > 0 for s in subs[:2]), 30.0, f"{ns}/qops/label/request",
             check=check)
         drv.executor.spin_once(timeout_sec=0.2)
         pub.publish(bp.to_msg(Float64MultiArray, table))
         ids = table[:, 0].astype(np.int64)
-        drv.spin_until(lambda: bool(status) and ('error' in status[-1] or all(
-            int(i) in got for i in ids)), timeout, f"labels from {ns}/qops", period=0.2,
+        drv.spin_until(lambda: bool(status) and ('error' in status[-1] or (all(
+            int(i) in got for i in ids) and sum(map(len, traj)) >= status[-1].get(
+                'trajectory_rows', 0))), timeout, f"labels from {ns}/qops", period=0.2,
             check=check)
     finally:
         drv.node.destroy_publisher(pub)
@@ -85,7 +99,8 @@ def label_states(drv, ns: str, table: np.ndarray, timeout: float, check=None
             drv.node.destroy_subscription(s)
     if 'error' in status[-1]:
         raise DriverError(f"labelling refused: {status[-1]['error']}")
-    return np.stack([got[int(i)] for i in ids]), status[-1]
+    return (np.stack([got[int(i)] for i in ids]),
+            np.concatenate(traj) if traj else np.zeros((0, kt)), status[-1])
 
 
 class Correction:
@@ -168,9 +183,12 @@ class Correction:
         if len(states):
             table = np.column_stack([np.arange(len(states)) + 1_000_000 * r, states[:, 1],
                                      states[:, 2:8]])
-            res, status = label_states(drv, '/w0', table, self.p.timeout, st.check)
+            res, traj, status = label_states(drv, '/w0', table, self.p.timeout, st.check)
             ok = res[:, 2] > 0.5
-            S, A = np.concatenate([S, states[ok, 2:8]]), np.concatenate([A, res[ok, 3:9]])
+            if len(traj):   # the plans' steps from the states (their step 0: the labels)
+                S, A = np.concatenate([S, traj[:, 2:8]]), np.concatenate([A, traj[:, 8:14]])
+            else:
+                S, A = np.concatenate([S, states[ok, 2:8]]), np.concatenate([A, res[ok, 3:9]])
             plans, refused = int(status['plans']), len(status['refused'])
         t_label = time.monotonic() - t0 - t_play
         labels_file = d / f'labels_{r}.npz'

@@ -31,6 +31,10 @@ REQUEST_FIELDS = STATE_FIELDS
 the caller's ids, echoed in the result."""
 RESULT_FIELDS = ('episode', 't', 'ok', 'u1', 'u2', 'u3', 'u4', 'u5', 'u6')
 """Rows of ~/label/result: ok 1 (labelled) or 0 (refused: u NaN, reason on ~/label/status)."""
+TRAJECTORY_FIELDS = ('episode', 'k', 'q_target1', 'q_target2', 'q1', 'q2', 'qdot1', 'qdot2',
+                     'u1', 'u2', 'u3', 'u4', 'u5', 'u6')
+"""Rows of ~/label/trajectories: step k of the plan from the state of request row `episode`
+(its state and action: trajectory_labels)."""
 
 
 @dataclass
@@ -100,6 +104,13 @@ def plan_labels(states, settings: PlannerSettings = PlannerSettings(), durations
     return Labels(A, ok, reasons, int(good.sum()), p)
 
 
+def trajectory_index(p: Plans, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """(plan b, step h) of every stride-th step of each plan until it reaches (or its end)."""
+    n = np.where(p.reach_step >= 0, p.reach_step + 1, p.N)
+    k = np.arange(p.U.shape[1])
+    return np.nonzero((k[None, :] < n[:, None]) & (k[None, :] % int(stride) == 0))
+
+
 def trajectory_labels(lab: Labels, states: np.ndarray, stride: int = 1
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Every `stride`-th step of each ok row's plan until it reaches (deterministic plant) as
@@ -109,9 +120,7 @@ def trajectory_labels(lab: Labels, states: np.ndarray, stride: int = 1
     if p is None or len(p) == 0:
         return np.zeros((0, 6)), np.zeros((0, 6))
     S = np.asarray(states, dtype=np.float64).reshape(-1, 6)[lab.ok]
-    n = np.where(p.reach_step >= 0, p.reach_step + 1, p.N)
-    k = np.arange(p.U.shape[1])
-    b, h = np.nonzero((k[None, :] < n[:, None]) & (k[None, :] % int(stride) == 0))
+    b, h = trajectory_index(p, stride)
     return (np.column_stack([S[b, 0:2], p.X[b, h]]), np.clip(p.U[b, h], 0.0, 1.0))
 
 
@@ -149,18 +158,26 @@ def request_table(dims: list[tuple[str, int, int]], data) -> np.ndarray:
 
 
 def answer(table: np.ndarray, settings: PlannerSettings = PlannerSettings(),
-           durations=None, params: ArmParams = DEFAULT, task: TaskParams = TASK
-           ) -> tuple[np.ndarray, dict]:
-    """Label the rows of a request table (B, 8): the result table (B, 9) (RESULT_FIELDS) and
-    the status (JSON-able: rows, labelled, refused [{episode, t, reason}], plans, label_s,
-    first / last episode id)."""
+           durations=None, params: ArmParams = DEFAULT, task: TaskParams = TASK,
+           stride: int = 0) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Label the rows of a request table (B, 8): the result table (B, 9) (RESULT_FIELDS),
+    with stride > 0 the trajectory table (m, 14) (TRAJECTORY_FIELDS: every stride-th step
+    of each plan, trajectory_labels; else (0, 14)) and the status (JSON-able: rows,
+    labelled, refused [{episode, t, reason}], plans, trajectory_rows, label_s, first /
+    last episode id)."""
     t0 = time.perf_counter()
     lab = plan_labels(table[:, 2:8], settings, durations, params, task)
     res = np.column_stack([table[:, :2], lab.ok.astype(float), lab.actions])
+    traj = np.zeros((0, len(TRAJECTORY_FIELDS)))
+    if stride > 0 and lab.plan_set is not None:
+        b, h = trajectory_index(lab.plan_set, stride)
+        S, A = trajectory_labels(lab, table[:, 2:8], stride)
+        traj = np.column_stack([table[lab.ok, 0][b], h, S, A])
     refused = [{'episode': int(table[i, 0]), 't': int(table[i, 1]), 'reason': lab.reasons[i]}
                for i in np.flatnonzero(~lab.ok)]
-    return res, {'rows': len(table), 'labelled': int(lab.ok.sum()), 'refused': refused,
-                 'plans': lab.plans, 'label_s': round(time.perf_counter() - t0, 3),
+    return res, traj, {'rows': len(table), 'labelled': int(lab.ok.sum()), 'refused': refused,
+                 'plans': lab.plans, 'trajectory_rows': len(traj),
+                 'label_s': round(time.perf_counter() - t0, 3),
                  'first': int(table[0, 0]), 'last': int(table[-1, 0])}
 
 

@@ -79,6 +79,7 @@ class Qops(Node):
         self.pub_req = self.create_publisher(Float64MultiArray, 'arm/batch/request', 10)
         self.pub_label = self.create_publisher(Float64MultiArray, '~/label/result', 10)
         self.pub_label_status = self.create_publisher(String, '~/label/status', 10)
+        self.pub_label_traj = self.create_publisher(Float64MultiArray, '~/label/trajectories', 10)
         sub = lambda t, m, cb, q=10: self.create_subscription(m, t, cb, q, callback_group=topics)  # noqa
         sub('arm/goal', PointStamped, self.on_goal, latched)
         sub('arm/joint_states', JointState, self.on_state, 1)   # newest state only: no lag
@@ -351,7 +352,8 @@ class Qops(Node):
 
     def _label(self, tab: np.ndarray) -> None:
         try:
-            res, status = labels.answer(tab, self.settings)
+            res, traj, status = labels.answer(tab, self.settings,
+                                              stride=int(self.p['label_trajectory_stride']))
         except Exception as e:  # a failed labelling must not kill the worker
             self.get_logger().error(f"labelling failed: {e!r}")
             self.pub_label_status.publish(String(data=json.dumps(
@@ -359,6 +361,8 @@ class Qops(Node):
             return
         self.count['labelled_states'] += status['labelled']
         self.count['refused_states'] += len(status['refused'])
+        if len(traj):
+            self.pub_label_traj.publish(bp.to_msg(Float64MultiArray, traj))
         self.pub_label.publish(bp.to_msg(Float64MultiArray, res))   # NaN u: refused rows
         self.pub_label_status.publish(String(data=json.dumps(status)))
         self.get_logger().info(f"labelled {status['labelled']}/{status['rows']} states in "

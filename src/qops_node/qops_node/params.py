@@ -52,6 +52,9 @@ PARAMS: dict[str, Spec] = {
                            'id)); set arm_sim noise_std higher (e.g. 0.2) for exploratory demos',
                            1, 1000),
     'record_timeout_s': Spec(600.0, 'give up a recording after this long [s]', 1.0, 86400.0),
+    'label_trajectory_stride': Spec(0, '~/label/request: also publish every k-th step of each '
+                                    'plan from a labelled state on ~/label/trajectories (0: only '
+                                    'the first action, on ~/label/result)', 0, 1000),
     'rt_priority': Spec(10, 'SCHED_FIFO priority of the executor thread, which runs the '
                         'controller, while active (1-99, below arm_sim\'s 19-20; 0 = normal '
                         'scheduling; falls back to normal if not permitted). Planning threads '

@@ -36,6 +36,18 @@ def test_labels_are_the_first_action_of_the_planners_plan():
     assert np.all((lab.actions >= 0) & (lab.actions <= 1))
 
 
+def test_trajectory_labels_are_the_plans_steps_from_each_state():
+    s = settings_from(FAST)
+    lab = labels.plan_labels(np.vstack([GOOD, BAD[:1]]), s)
+    S, A = labels.trajectory_labels(lab, np.vstack([GOOD, BAD[:1]]), stride=4)
+    p = lab.plan_set
+    n = p.reach_step + 1
+    assert len(S) == sum(len(range(0, k, 4)) for k in n) and len(p) == 2
+    np.testing.assert_allclose(S[0], GOOD[0])               # step 0: the state itself ...
+    np.testing.assert_array_equal(A[0], lab.actions[0])     # ... and its label
+    assert np.all(S[:, :2][:len(range(0, n[0], 4))] == GOOD[0, :2])   # q* of its row
+
+
 def test_bad_states_are_refused_with_a_reason():
     s = settings_from(FAST)
     lab = labels.plan_labels(np.vstack([GOOD[:1], BAD]), s)
@@ -70,9 +82,11 @@ def ros():
 
 
 def test_node_labels_a_batch_like_the_planner_and_refuses_bad_rows(ros):
-    q = ros.qops(start_active=False, **FAST)
+    q = ros.qops(start_active=False, label_trajectory_stride=5, **FAST)
     cl = ros.client()
-    results, status = [], []
+    results, status, traj = [], [], []
+    cl.create_subscription(Float64MultiArray, 'qops/label/trajectories',
+                           lambda m: traj.append(np.asarray(m.data).reshape(-1, 14)), 10)
     cl.create_subscription(Float64MultiArray, 'qops/label/result',
                            lambda m: results.append(np.asarray(m.data).reshape(-1, 9)), 10)
     cl.create_subscription(String, 'qops/label/status',
@@ -88,7 +102,7 @@ def test_node_labels_a_batch_like_the_planner_and_refuses_bad_rows(ros):
     states = np.vstack([GOOD, BAD])
     table = np.column_stack([np.arange(5) + 10, np.arange(5), states])
     pub.publish(bp.to_msg(Float64MultiArray, table))
-    assert ros.until(lambda: results and len(status) == 2, 60.0), status
+    assert ros.until(lambda: results and traj and len(status) == 2, 60.0), status
     res, st = results[-1], status[-1]
     np.testing.assert_array_equal(res[:, :2], table[:, :2])               # ids echoed
     assert res[:, 2].tolist() == [1, 1, 0, 0, 0]
@@ -98,5 +112,9 @@ def test_node_labels_a_batch_like_the_planner_and_refuses_bad_rows(ros):
     assert (st['rows'], st['labelled'], st['plans'], st['first'], st['last']) == (5, 2, 2, 10, 14)
     assert [r['episode'] for r in st['refused']] == [12, 13, 14]
     assert [r['reason'] for r in st['refused']] == ref.reasons[2:]
+    S, A = labels.trajectory_labels(ref, states, 5)
+    np.testing.assert_array_equal(traj[-1][:, 2:8], S)
+    np.testing.assert_array_equal(traj[-1][:, 8:], A)
+    assert set(traj[-1][:, 0]) == {10, 11} and st['trajectory_rows'] == len(S)
     assert q.count['labelled_states'] == 2 and q.count['refused_states'] == 3
     assert q.count['label_rejected'] == 1
