@@ -301,6 +301,14 @@ def trajectories(ds: demos.Dataset, ids) -> list[dict]:
     return out
 
 
+def _relative(path: Path) -> str:
+    """path relative to the workspace root when it is under it (no machine path in reports)."""
+    try:
+        return str(Path(path).resolve().relative_to(workspace_root()))
+    except ValueError:
+        return str(path)
+
+
 def wall_timings(wall: float, cached: list[str]) -> dict:
     """experiment_wall [s] of this run; with cached stages, which ones (the stage times
     of the report are those of the runs that computed them)."""
@@ -336,7 +344,7 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
             per_target['ceps'] = p.evaluate('ceps', final)
     ids = p.figure_ids()
     rep = report.build_report(
-        config={'file': str(cfg.path), 'overrides': list(cfg.overrides),
+        config={'file': _relative(cfg.path), 'overrides': list(cfg.overrides),
                 'experiment': cfg.experiment.__dict__, 'nodes': cfg.nodes},
         targets={'test_xy': p.test.xy, 'learning_xy': p.learning.xy},
         per_target=per_target,
