@@ -90,7 +90,7 @@ def test_one_correction_round_through_the_processes(tmp_path):
     (d,) = (out / 'cache').glob('dagger-*')
     S, A = load_labels(d / 'labels_1.npz')
     assert len(S) == r1['labelled_total'] and np.all((A >= 0) & (A <= 1))
-    (wide,) = (out / 'cache').glob('demos_wide-*.npz')
+    (wide,) = (out / "cache").glob("demos_wide*.npz")
     assert load_demos(wide).n_episodes == 100 + r1['plans']
     assert 'correction round 1: ' in run.stdout and 'XCSF + DAgger' in (out / 'table1.md').read_text()
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)

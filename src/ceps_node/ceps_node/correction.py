@@ -17,8 +17,8 @@ Every round is cached (cache/dagger-<key>/round_r.npz) by the settings it depend
 except the number of rounds: more rounds continue from the last cached one.
 
 The baseline `wide_demos`: QOPS demonstrations (~/record_demonstrations, target_set custom)
-of the 100 learning targets plus as many targets uniform over the joint box as the
-correction made QOPS plans, trained by ~/train for the base training's iterations plus
+of the 100 learning targets plus as many targets uniform over the joint box (elbow up,
+q2 > 0.01: qops's custom targets are Cartesian) as the correction made QOPS plans, trained by ~/train for the base training's iterations plus
 R x dagger_iterations (the same learning as the corrected population).
 """
 from __future__ import annotations
@@ -226,14 +226,15 @@ class Correction:
         e, cfg, p = self.e, self.p.cfg, self.p
         x = cfg.node('xcsf_policy')
         iters = int(x.get('train_iterations', 100000)) + e.dagger_rounds * e.dagger_iterations
-        key = cfg.key('demos_wide', cfg.node('qops'), cfg.node('arm_sim').get('noise_std', 0.02),
+        key = cfg.key('demos_wide_elbow_up', cfg.node('qops'), cfg.node('arm_sim').get('noise_std', 0.02),
                       e.learning_seed, e.demo_seed, e.dagger_seed, n_plans, iters)
         path = p.cache / f'{key}.npz'
         if not p.recall(path):
             lt = learning_targets(e.learning_seed)
             from arm_sim_node.plant import forward_kinematics
-            xy = np.concatenate([lt.xy, forward_kinematics(
-                workspace_targets(n_plans, 40_000 + e.dagger_seed))]) if n_plans else lt.xy
+            q = workspace_targets(4 * n_plans + 8, 40_000 + e.dagger_seed)
+            q = q[q[:, 1] > 0.01][:n_plans]   # qops's custom targets: elbow-positive IK
+            xy = np.concatenate([lt.xy, forward_kinematics(q)]) if n_plans else lt.xy
             with Stage(f'QOPS demonstrations (wide: {len(xy)} targets)', p.launch) as st:
                 p.control('qops')
                 p.drv.set_parameters('/w0/qops', {
