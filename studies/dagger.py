@@ -1,22 +1,26 @@
 """In-process study of DAgger for the XCSF policy (issue 19): which labels, continue or
 retrain, and the honest baseline of as many plain demonstrations at the same QOPS plans.
 
-    python studies/dagger.py [--seeds 0 1 2 3] [--rounds 4] [--targets 60] [--per-episode 6]
-                             [--iterations 50000] [--variants plan fb wide retrain]
-                             [--out results/dagger_study]
+    python studies/dagger.py [--seeds 0 1] [--rounds 3] [--targets 40] [--states 120]
+                             [--stride 2] [--iterations 40000]
+                             [--variants traj plan fb retrain wide] [--out DIR]
+    python studies/dagger.py --merge DIR... --out results/dagger_study   # one table
+    python studies/dagger.py --cost 30 60 120 240 --out DIR             # labelling cost
 
 No ROS: the cores the nodes wrap (qops_node.planner / labels, xcsf_policy_node.xcsf,
 arm_sim_node.episodes). Per training seed:
 - base: XCSF (the paper's settings, 100k iterations) on the 100 learning demonstrations;
 - dagger (labels 'plan' or 'fb'): R rounds; in round r the current policy plays one episode
   toward each of `targets` targets uniform over the joint box (seeded, never the test grid),
-  `per-episode` of each episode's visited states (uniform over its steps) are labelled by
-  QOPS (plan: first action of a plan from the state, qops_node.labels.plan_labels; fb: the
-  feedback law of the target's plan from the start posture at the state's step), join the
+  `states` visited states (spread over the episodes, uniform over their steps) are labelled
+  by QOPS (plan: first action of a plan from the state, qops_node.labels.plan_labels; traj:
+  every `stride`-th step of those plans; fb: the feedback law of the target's plan from the
+  start posture at the state's step), join the
   aggregate (demonstrations + every label so far), and the same population learns
   `iterations` more iterations on the aggregate;
-- retrain: a new population (100k + R x iterations) on the final aggregate of 'plan';
-- wide: XCSF on demonstrations of 100 + P targets (P: the plans 'plan' used beyond the
+- retrain: a new population (100k + R x iterations) on the final aggregate of the first
+  variant;
+- wide: XCSF on demonstrations of 100 + P targets (P: the plans the first variant used beyond the
   demonstrations; the first 100 the learning targets, the rest uniform over the joint box),
   the same iterations in all as 'plan'.
 Every policy is scored on the 121 test targets (one noise draw, eval seed 7) and per round

@@ -27,5 +27,7 @@ qops:
     record_seed: 0        # noise seed of the recorded batch (episode ids 0..n-1)
     record_repeats: 1     # executions per target (episode id r * targets + i)
     record_timeout_s: 600.0
+    # ~/label/request (DAgger labels)
+    label_trajectory_stride: 0   # > 0: also every k-th step of each label's plan on ~/label/trajectories
     # scheduling
     rt_priority: 10       # SCHED_FIFO priority of the executor thread (the controller) while active; 0 = normal

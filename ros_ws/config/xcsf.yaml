@@ -20,4 +20,7 @@
     select_noise_std: 0.02
     support_radii: [0.0]         # the policy acts everywhere (the paper); several radii: the best on
     support_targets: 300         #   workspace validation targets (support.py, normalised input units)
+    labels_file: ''              # QOPS-labelled states (qops_labels .npz) ~/learn adds to dataset_file
+    learn_iterations: 50000      # ~/learn: further iterations of the installed population
+    learn_seed: 0
     progress_every: 5000
