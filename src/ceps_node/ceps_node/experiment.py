@@ -293,16 +293,17 @@ class Pipeline:
                                                               curve.get('mean_J', []))]
         return final, history
 
-    def learn_and_tune(self, demo_path: Path, seed: int | None, tune: bool) -> tuple[dict, list]:
+    def learn_and_tune(self, demo_path: Path, seed: int | None,
+                       tune: bool) -> tuple[dict, list, Path]:
         """The training-dependent stages for one XCSF training seed: train, evaluate and (if
         tune) search and evaluate the tuned policy. Returns (per_target rows 'xcsf' and
-        'ceps' as evaluate() gives them, the search's history)."""
+        'ceps' as evaluate() gives them, the search's history, the XCSF population file)."""
         pop = self.train_xcsf(demo_path, seed)
         per_target, history = {'xcsf': self.evaluate('xcsf', pop)}, []
         if tune:
             final, history = self.run_ceps(pop)
             per_target['ceps'] = self.evaluate('ceps', final)
-        return per_target, history
+        return per_target, history, pop
 
     def figure_ids(self) -> list[int]:
         """Test targets drawn in Fig. 5: a sub-grid spread over the 11 x 11 joint grid."""
@@ -333,7 +334,7 @@ def seed_run(seed: int, per_target: dict, test) -> dict:
     return {'seed': int(seed), 'table1': report.table1_of(per_target, red),
             'noise_averaged': report.noise_averaged(
                 {row: {'J': per_target[row]['J_draws'], 'reached': per_target[row]['reached_draws']}
-                 for row in ('xcsf', 'ceps') if row in per_target}, red)}
+                 for row in ('xcsf', 'ceps', *report.OPTIONAL_ROWS) if row in per_target}, red)}
 
 
 def training_line(p: dict) -> str | None:
@@ -397,15 +398,20 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
         learn_path, learn_ds = p.demonstrations('learning')
         _, test_ds = p.demonstrations('test')
         qops = {'J': test_ds.J, 'reached': test_ds.reached}
-        per_target, history = p.learn_and_tune(learn_path, None, cfg.experiment.run_ceps)
+        per_target, history, pop = p.learn_and_tune(learn_path, None, cfg.experiment.run_ceps)
         per_target['qops'] = qops
+        dagger_extra = {}
+        if cfg.experiment.dagger_rounds:   # the correction stage (DAgger) and its baseline
+            from .correction import correction_rows
+            rows, dagger_extra = correction_rows(p, pop, learn_path)
+            per_target.update(rows)
         runs = [seed_run(seeds[0], per_target, p.test)]
         main_timings, main_faults = dict(p.timings), p.faults   # the report's are the first run's
         n_ceps = cfg.experiment.ceps_seeds or len(seeds)
         for i, seed in enumerate(seeds[1:], start=1):
             path_i = p.demonstrations('learning', cfg.experiment.demo_seed + i)[0] \
                 if cfg.experiment.seeds_demos else learn_path
-            res, _ = p.learn_and_tune(path_i, seed, cfg.experiment.run_ceps and i < n_ceps)
+            res, _, _ = p.learn_and_tune(path_i, seed, cfg.experiment.run_ceps and i < n_ceps)
             runs.append(seed_run(seed, {**res, 'qops': qops}, p.test))
         p.timings, p.faults = main_timings, main_faults
     ids = p.figure_ids()
@@ -427,7 +433,7 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
                for row in ('xcsf', 'ceps') if row in per_target}},
             'ceps_history': history, 'faults': p.faults, **extra,
             'provenance': {'machine': machine(), 'commit': commit()},
-            'noise_averaged': runs[0]['noise_averaged'],
+            'noise_averaged': runs[0]['noise_averaged'], **dagger_extra,
             'timings_extra_s': {**p.timings, **wall_timings(time.monotonic() - t_start, p.cached)}})
     path = report.write_report(rep, out)
     figures.draw_all(rep, out)

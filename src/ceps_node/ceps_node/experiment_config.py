@@ -85,6 +85,15 @@ class ExperimentConfig:
     kill: str = ''
     """Fault injection (tests), off when empty: 'NODE@K[+S]' kills NODE (/wN/arm_sim,
     /wN/xcsf_policy or /ceps) with SIGKILL during search iteration K (ceps_node.faults)."""
+    # correction stage (DAgger): meanings and ranges in correction_params.DAGGER_PARAMS
+    dagger_rounds: int = 0
+    dagger_targets: int = 60
+    dagger_states: int = 360
+    dagger_budget: int = 100000
+    dagger_iterations: int = 50000
+    dagger_val_targets: int = 100
+    dagger_seed: int = 0
+    wide_demos: bool = True
 
     def validate(self) -> None:
         if not self.name or '/' in self.name or self.name.startswith('.'):
@@ -129,6 +138,8 @@ class ExperimentConfig:
             raise ValueError(f"experiment.respawn_delay_s must be in [0, 600], got {self.respawn_delay_s}")
         if not isinstance(self.kill, str):
             raise ValueError(f"experiment.kill must be text ({KILL_FORMAT}), got {self.kill!r}")
+        from .correction_params import check_dagger
+        check_dagger(self.__dict__)
 
 
 @dataclass(frozen=True)

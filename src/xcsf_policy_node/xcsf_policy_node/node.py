@@ -74,6 +74,7 @@ class XCSFPolicyNode(Node):
                                         f"{self.p['population_topic']!r} not used: {e}")
         for name, typ, cb in (('~/active', SetBool, self.srv_active),
                               ('~/train', Trigger, self.srv_train),
+                              ('~/learn', Trigger, self.srv_learn),
                               ('~/save', Trigger, self.srv_save),
                               ('~/load', Trigger, self.srv_load),
                               ('~/info', Trigger, self.srv_info)):
@@ -94,7 +95,9 @@ class XCSFPolicyNode(Node):
         return values
 
     def on_set_parameters(self, params) -> SetParametersResult:
-        new = {**self.p, **{p.name: p.value for p in params if p.name in PARAMS}}
+        # rclpy hands array parameters over as array.array: the table checks lists
+        new = {**self.p, **{p.name: list(p.value) if isinstance(p.value, array.array) else p.value
+                            for p in params if p.name in PARAMS}}
         errors = validate(new, only=[p.name for p in params])
         if errors:
             self.count['rejected_params'] += 1
@@ -243,6 +246,12 @@ class XCSFPolicyNode(Node):
     def srv_train(self, req, resp):
         from .training import start_training
         info = start_training(self)
+        resp.success, resp.message = 'error' not in info, json.dumps(info)
+        return resp
+
+    def srv_learn(self, req, resp):
+        from .training import start_learning
+        info = start_learning(self)
         resp.success, resp.message = 'error' not in info, json.dumps(info)
         return resp
 
