@@ -25,10 +25,7 @@ is truncated, not an npz, of another schema or version, or inconsistent.
 """
 from __future__ import annotations
 
-import json
-import os
 import time
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +33,8 @@ import numpy as np
 
 from arm_sim_node.noise import episode_keys
 from arm_sim_node.task import TASK, TargetSet, TaskParams
+
+from .npz_file import read_npz, write_npz
 
 SCHEMA = 'qops_demonstrations'
 SCHEMA_VERSION = 1
@@ -109,40 +108,17 @@ def save(path: str | Path, ds: Dataset) -> Path:
     arrays = {k: getattr(ds, k) for k in (*STEP_KEYS, *EPISODE_KEYS)}
     meta = dict(ds.metadata)
     meta.setdefault('created_utc', time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()))
-    tmp = path.with_name(path.name + '.tmp')
-    with open(tmp, 'wb') as f:
-        np.savez_compressed(f, schema=np.array(SCHEMA), schema_version=np.array(SCHEMA_VERSION),
-                            metadata=np.array(json.dumps(meta, sort_keys=True)), **arrays)
-    os.replace(tmp, path)
-    return path
+    return write_npz(path, SCHEMA, SCHEMA_VERSION, meta, **arrays)
 
 
 def load(path: str | Path) -> Dataset:
     """Read and validate a schema-v1 dataset; ValueError (with the reason) otherwise."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if not isinstance(z, np.lib.npyio.NpzFile):
-                raise ValueError(f"{path}: not an .npz archive")
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise
-    except ValueError as e:
-        raise ValueError(f"{path}: not a readable demonstrations file ({e})") from e
-    except (zipfile.BadZipFile, EOFError, OSError, KeyError) as e:
-        raise ValueError(f"{path}: truncated or corrupted archive ({type(e).__name__}: {e})") from e
-    if 'schema' not in data or str(data['schema']) != SCHEMA:
-        raise ValueError(f"{path}: foreign file (schema {data.get('schema')!r}, expected {SCHEMA!r})")
-    ver = data.get('schema_version')
-    if ver is None or int(ver) != SCHEMA_VERSION:
-        raise ValueError(f"{path}: schema version {ver}, this reader supports {SCHEMA_VERSION}")
-    missing = [k for k in (*STEP_KEYS, *EPISODE_KEYS, 'metadata') if k not in data]
+    data = read_npz(path, SCHEMA, SCHEMA_VERSION, 'demonstrations')
+    missing = [k for k in (*STEP_KEYS, *EPISODE_KEYS) if k not in data]
     if missing:
         raise ValueError(f"{path}: missing arrays {missing}")
-    try:
-        meta = json.loads(str(data['metadata']))
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: metadata is not JSON ({e})") from e
+    meta = data['metadata']
     ds = Dataset(**{k: data[k] for k in (*STEP_KEYS, *EPISODE_KEYS)}, metadata=meta)
     try:
         _validate(ds)

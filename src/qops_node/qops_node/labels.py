@@ -23,6 +23,7 @@ from arm_sim_node.plant import DEFAULT, ArmParams, forward_kinematics
 from arm_sim_node.task import TASK, TaskParams
 
 from .execute import feedback_command
+from .npz_file import read_npz, write_npz
 from .planner import Plans, PlannerSettings, plan
 
 
@@ -203,35 +204,17 @@ LABELS_SCHEMA, LABELS_VERSION = 'qops_labels', 1
 def save_labels(path, states: np.ndarray, actions: np.ndarray, meta: dict | None = None):
     """Write labelled states as .npz (schema 'qops_labels' v1, no pickle): states (n, 6)
     policy states, actions (n, 6) in [0, 1], metadata (JSON). Atomic (temporary + rename)."""
-    import json
-    import os
-    from pathlib import Path
     S, A = np.asarray(states, np.float64), np.asarray(actions, np.float64)
     if S.ndim != 2 or S.shape[1] != 6 or A.shape != S.shape:
         raise ValueError(f"labels need states and actions (n, 6), got {S.shape}, {A.shape}")
     if not (np.all(np.isfinite(S)) and np.all(np.isfinite(A))) or np.any((A < 0) | (A > 1)):
         raise ValueError("labels must be finite with actions in [0, 1]")
-    path = Path(path)
-    tmp = path.with_name(path.name + '.tmp')
-    with open(tmp, 'wb') as f:
-        np.savez_compressed(f, schema=np.array(LABELS_SCHEMA),
-                            schema_version=np.array(LABELS_VERSION),
-                            metadata=np.array(json.dumps(meta or {})), states=S, actions=A)
-    os.replace(tmp, path)
-    return path
+    return write_npz(path, LABELS_SCHEMA, LABELS_VERSION, meta or {}, states=S, actions=A)
 
 
 def load_labels(path) -> tuple[np.ndarray, np.ndarray]:
     """(states (n, 6), actions (n, 6)) of a save_labels file; ValueError if it is not one."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise
-    except Exception as e:  # zipfile/EOF/format errors: one clear message
-        raise ValueError(f"{path}: not a readable labels file ({type(e).__name__}: {e})") from e
-    if str(d.get('schema')) != LABELS_SCHEMA or int(d.get('schema_version', -1)) != LABELS_VERSION:
-        raise ValueError(f"{path}: not a {LABELS_SCHEMA} v{LABELS_VERSION} file")
+    d = read_npz(path, LABELS_SCHEMA, LABELS_VERSION, 'labels')
     S, A = d.get('states'), d.get('actions')
     if S is None or A is None or S.ndim != 2 or S.shape[1] != 6 or A.shape != S.shape \
             or not (np.all(np.isfinite(S)) and np.all(np.isfinite(A))):

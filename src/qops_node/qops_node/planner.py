@@ -211,33 +211,17 @@ PLANS_SCHEMA, PLANS_VERSION = 'qops_plans', 1
 def save_plans(path, plans: Plans, settings: PlannerSettings, meta: dict | None = None):
     """Write plans as .npz (schema 'qops_plans' v1, no pickle): targets_xy, x0, N, U, X, K,
     J, reach_step, reached, reasons (str array), metadata (JSON: settings + meta)."""
-    import json
-    import os
-    from pathlib import Path
-    path = Path(path)
-    tmp = path.with_name(path.name + '.tmp')
-    with open(tmp, 'wb') as f:
-        np.savez_compressed(
-            f, schema=np.array(PLANS_SCHEMA), schema_version=np.array(PLANS_VERSION),
-            metadata=np.array(json.dumps({'planner': settings.as_dict(), **(meta or {})})),
-            targets_xy=plans.targets_xy, x0=plans.x0, N=plans.N, U=plans.U, X=plans.X,
-            K=plans.K, J=plans.J, reach_step=plans.reach_step, reached=plans.reached,
-            reasons=np.array(plans.reasons, dtype=str))
-    os.replace(tmp, path)
-    return path
+    from .npz_file import write_npz
+    return write_npz(path, PLANS_SCHEMA, PLANS_VERSION, {'planner': settings.as_dict(), **(meta or {})},
+                     targets_xy=plans.targets_xy, x0=plans.x0, N=plans.N, U=plans.U, X=plans.X,
+                     K=plans.K, J=plans.J, reach_step=plans.reach_step, reached=plans.reached,
+                     reasons=np.array(plans.reasons, dtype=str))
 
 
 def load_plans(path) -> Plans:
     """Read a file of save_plans; ValueError if it is not one."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise
-    except Exception as e:  # zipfile/EOF/format errors: one clear message
-        raise ValueError(f"{path}: not a readable plans file ({type(e).__name__}: {e})") from e
-    if str(d.get('schema')) != PLANS_SCHEMA or int(d.get('schema_version', -1)) != PLANS_VERSION:
-        raise ValueError(f"{path}: not a {PLANS_SCHEMA} v{PLANS_VERSION} file")
+    from .npz_file import read_npz
+    d = read_npz(path, PLANS_SCHEMA, PLANS_VERSION, 'plans')
     return Plans(targets_xy=d['targets_xy'], x0=d['x0'], N=d['N'], U=d['U'], X=d['X'], K=d['K'],
                  J=d['J'], reach_step=d['reach_step'], reached=d['reached'],
                  reasons=[str(r) for r in d['reasons']])
