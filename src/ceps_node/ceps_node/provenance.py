@@ -33,15 +33,16 @@ def machine() -> dict:
 
 def commit(repo: Path | None = None) -> dict:
     """{'sha', 'dirty'} of the git checkout holding this package (None where git is missing
-    or this is no checkout); 'dirty' is True when tracked files differ from the commit."""
+    or this is no checkout); 'dirty' is True when tracked files other than results/ (which a
+    run writes) differ from the commit."""
     where = str(repo or Path(__file__).resolve().parent)
     try:
         sha = subprocess.run(['git', '-C', where, 'rev-parse', 'HEAD'], capture_output=True,
                              text=True, timeout=10)
         if sha.returncode != 0:
             return {'sha': None, 'dirty': None}
-        dirty = subprocess.run(['git', '-C', where, 'status', '--porcelain', '--untracked-files=no'],
-                               capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(['git', '-C', where, 'status', '--porcelain', '--untracked-files=no',
+                                '--', ':/', ':!/results'], capture_output=True, text=True, timeout=10)
         return {'sha': sha.stdout.strip(), 'dirty': bool(dirty.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
         return {'sha': None, 'dirty': None}
