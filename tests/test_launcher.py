@@ -64,3 +64,31 @@ def test_a_respawnable_node_comes_back_with_its_remembered_parameters(tmp_path):
         with pytest.raises(NodeDied, match='after 1 restarts'):   # respawn_limit reached
             launch.check()
     assert _gone(second.pid)
+
+
+@pytest.mark.skipif(not __import__('shutil').which('setpriv'), reason='needs util-linux setpriv')
+def test_nodes_end_with_a_killed_launcher(tmp_path):
+    """SIGKILL of the launching process (no clean-up runs) still ends its nodes."""
+    import subprocess
+    import sys
+    code = ("import sys, time\nfrom pathlib import Path\n"
+            "from ceps_node.launcher import Launcher, NodeSpec\n"
+            "l = Launcher(Path(sys.argv[1]))\n"
+            "print(l.start(NodeSpec('arm_sim_node', 'arm_sim', namespace='/lt9')).pid, flush=True)\n"
+            "time.sleep(600)\n")
+    parent = subprocess.Popen([sys.executable, '-c', code, str(tmp_path)], stdout=subprocess.PIPE,
+                              text=True)
+    pid = int(parent.stdout.readline())
+    try:
+        time.sleep(2.0)
+        assert not _gone(pid)
+        parent.kill()
+        parent.wait(10)
+        deadline = time.monotonic() + 15
+        while not _gone(pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _gone(pid), 'the node outlived its killed launcher'
+    finally:
+        parent.kill()
+        if not _gone(pid):
+            os.killpg(pid, signal.SIGKILL)

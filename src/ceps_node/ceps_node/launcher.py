@@ -12,6 +12,7 @@ given (`remember`), at most `respawn_limit` times per node (then NodeDied). `dea
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -105,7 +106,7 @@ class Launcher:
 
     def _spawn(self, spec: NodeSpec, mode: str) -> subprocess.Popen:
         log = open(self.log_path(spec.label), mode)
-        cmd = [str(executable_path(spec.package, spec.executable)), *spec.ros_args()]
+        cmd = [*_ORPHAN_GUARD, str(executable_path(spec.package, spec.executable)), *spec.ros_args()]
         # several nodes share the cores: BLAS thread pools of their own only fight each other
         env = {**os.environ, 'OPENBLAS_NUM_THREADS': os.environ.get('OPENBLAS_NUM_THREADS', '1')}
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -190,6 +191,12 @@ class Launcher:
 
     def __exit__(self, *exc) -> None:
         self.stop_all()
+
+
+_ORPHAN_GUARD = ['setpriv', '--pdeathsig', 'INT', '--'] if shutil.which('setpriv') else []
+"""A node gets SIGINT when the launcher's process dies, even by SIGKILL (util-linux setpriv
+sets PR_SET_PDEATHSIG, then execs the node): no node outlives a killed experiment. Without
+setpriv a killed launcher leaves its nodes running (a normal exit stops them)."""
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
