@@ -44,7 +44,10 @@ from .planner import plan, save_plans
 COUNTERS = ('states', 'commands', 'waits', 'idle', 'plans', 'plan_failures', 'rejected_states',
             'goals', 'rejected_goals', 'rejected_params', 'batch_answers', 'batch_rejected',
             'batch_planned_episodes', 'label_requests', 'label_rejected', 'labelled_states',
-            'refused_states')
+            'refused_states', 'request_resends')
+REQUEST_RESEND_S = 5.0
+"""Seconds without any batch states before ~/record_demonstrations sends its request again
+(then twice as long, ...)."""
 
 
 class Qops(Node):
@@ -455,11 +458,21 @@ class Qops(Node):
             if time.monotonic() > end:
                 raise TimeoutError("no simulator subscribes to arm/batch/request")
             time.sleep(0.05)
-        req = np.column_stack([ids, np.full(len(ids), self.p['record_seed']), ts.q])
-        self.pub_req.publish(bp.to_msg(Float64MultiArray, req))
+        req = bp.to_msg(Float64MultiArray,
+                        np.column_stack([ids, np.full(len(ids), self.p['record_seed']), ts.q]))
+        self.pub_req.publish(req)
+        resend, wait = time.monotonic() + REQUEST_RESEND_S, REQUEST_RESEND_S
         while not rec.event.wait(2.0):
             if time.monotonic() > end:
                 raise TimeoutError(f"recording timed out: {rec.n_done}/{len(ts)} episodes done")
+            if rec.steps_seen == 0 and time.monotonic() > resend:
+                # a request published just after matching can be lost (volatile): send it
+                # again; a simulator that has it refuses the copy (a batch is running)
+                self.pub_req.publish(req)
+                self.count['request_resends'] += 1
+                wait *= 2
+                resend = time.monotonic() + wait
+                self.get_logger().warning("no batch states yet: arm/batch/request sent again")
             self.get_logger().info(f"recording: step {rec.steps_seen}, {rec.n_done}/{len(ts)} "
                                    "episodes done")
         ds = rec.dataset()
