@@ -17,19 +17,26 @@ import numpy as np
 
 from .noise import gaussian_vector
 
-VERSION = 1
-HEADER_FIELDS = ('version', 'iteration', 'M', 'N', 'D', 'sigma_size')
+VERSION = 2
+HEADER_FIELDS = ('version', 'iteration', 'M', 'N', 'D', 'sigma_size', 'gradient',
+                 'w_dist', 'noise_std')
 
 
 @dataclass
 class Generation:
-    """mu (D,), sigma (D,) or scalar (1,), seeds (N,) int (-1: the mean), M trials per sample."""
+    """mu (D,), sigma (D,) or scalar (1,), seeds (N,) int (-1: the mean), M trials per sample;
+    gradient: the policy nodes also return the surrogate's gradient of every episode
+    (xcsf_policy_node.policy_gradient, on xcsf_policy/gradient), the surrogate's distance
+    weight w_dist [J per m per step] and the activation noise std the sims apply."""
 
     iteration: int
     M: int
     seeds: np.ndarray
     mu: np.ndarray
     sigma: np.ndarray
+    gradient: bool = False
+    w_dist: float = 0.0
+    noise_std: float = 0.0
 
     def __post_init__(self):
         self.seeds = np.asarray(self.seeds, dtype=np.int64).ravel()
@@ -73,7 +80,8 @@ class Generation:
 
     # -- wire format
     def to_fields(self) -> tuple[list[tuple[str, int, int]], array.array]:
-        head = np.array([VERSION, self.iteration, self.M, self.N, self.D, self.sigma.size], float)
+        head = np.array([VERSION, self.iteration, self.M, self.N, self.D, self.sigma.size,
+                         float(self.gradient), self.w_dist, self.noise_std], float)
         parts = [('header', head), ('seeds', self.seeds.astype(float)), ('mu', self.mu),
                  ('sigma', self.sigma)]
         dims = [(name, a.size, a.size) for name, a in parts]
@@ -92,12 +100,13 @@ class Generation:
         head = buf[:sizes[0]]
         if int(head[0]) != VERSION:
             raise ValueError(f"generation version {int(head[0])}, expected {VERSION}")
-        _, it, M, N, D, ss = (int(v) for v in head)
+        _, it, M, N, D, ss, grad = (int(v) for v in head[:-2])
         if (N, D, ss) != tuple(sizes[1:]):
             raise ValueError("generation header disagrees with its layout")
         o = np.cumsum([0] + sizes)
         return cls(it, M, buf[o[1]:o[2]].astype(np.int64), buf[o[2]:o[3]].copy(),
-                   buf[o[3]:o[4]].copy())
+                   buf[o[3]:o[4]].copy(), bool(grad), float(head[-2]),
+                   float(head[-1]))
 
     def to_msg(self, msg_type):
         from std_msgs.msg import MultiArrayDimension

@@ -57,7 +57,8 @@ import numpy as np
 from arm_sim_node.generation import Generation
 from arm_sim_node.noise import gaussian_vector
 
-OPTIMIZERS = ('ceps', 'sep_cma')
+OPTIMIZERS = ('ceps', 'sep_cma', 'gradient')
+CRITERIA = ('protect', 'sum')
 FINALS = ('best', 'mean')
 SEED_LIMIT = 2 ** 53
 """Sample and noise seeds are drawn in [0, SEED_LIMIT): exact as float64 on the wire."""
@@ -68,7 +69,8 @@ class CEPSConfig:
     """Settings of a policy search; the defaults are the paper's preset (section 3.3)."""
 
     optimizer: str = 'ceps'
-    """'ceps' (Algorithm 1) or 'sep_cma' (separable CMA-ES of the `cma` library)."""
+    """'ceps' (Algorithm 1), 'sep_cma' (separable CMA-ES of the `cma` library) or 'gradient'
+    (Adam on the surrogate's gradient through the closed loop: gradient_search.py)."""
     T: int = 40
     """Number of iterations (the paper: 40)."""
     N: int = 100
@@ -100,6 +102,14 @@ class CEPSConfig:
     """Policy the search returns: 'best' (the best evaluated policy so far, the paper's) or
     'mean' (the final sampling distribution's mean; see the module docstring)."""
 
+    lr: float = 1e-3
+    """gradient: Adam's step size at iteration 0 (cosine decay to lr / 10 at T)."""
+    w_dist: float = 1.0
+    """gradient: weight of the surrogate's distance cost [J per m per step]."""
+    criterion: str = 'protect'
+    """gradient: 'protect' (no update direction against a target reached this iteration) or
+    'sum' (the plain summed gradient)."""
+
     def __post_init__(self):
         self.validate()
 
@@ -124,6 +134,11 @@ class CEPSConfig:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         if self.elite_spread not in ('std', 'var'):
             raise ValueError(f"elite_spread must be 'std' or 'var', got {self.elite_spread!r}")
+        if not (np.isfinite(self.lr) and self.lr > 0) or not (np.isfinite(self.w_dist)
+                                                              and self.w_dist >= 0):
+            raise ValueError(f"lr must be > 0 and w_dist >= 0, got {self.lr}, {self.w_dist}")
+        if self.criterion not in CRITERIA:
+            raise ValueError(f"criterion must be one of {CRITERIA}, got {self.criterion!r}")
         if self.final not in FINALS:
             raise ValueError(f"final must be one of {FINALS}, got {self.final!r}")
 
@@ -133,7 +148,10 @@ class CEPSConfig:
 
     @property
     def variants(self) -> int:
-        """Policies evaluated per iteration: N samples (+ the mean if eval_mean)."""
+        """Policies evaluated per iteration: N samples (+ the mean if eval_mean); the
+        gradient search plays its mean only."""
+        if self.optimizer == 'gradient':
+            return 1
         return self.N + int(self.eval_mean)
 
     @property
@@ -177,6 +195,11 @@ class _SearchBase(ABC):
 
     kind = ''
 
+    @property
+    def width(self) -> int:
+        """Variants per iteration that the history keeps: the N samples."""
+        return self.cfg.N
+
     def __init__(self, cfg: CEPSConfig, theta0: np.ndarray):
         self.cfg = cfg
         self.theta0 = np.asarray(theta0, dtype=np.float64).ravel().copy()
@@ -186,7 +209,7 @@ class _SearchBase(ABC):
         self.best_theta = self.theta0.copy()
         self.best_J = -np.inf
         self.best_iteration = -1
-        self.history_J = np.zeros((0, cfg.N))
+        self.history_J = np.zeros((0, self.width))
         self.history_mean_J = np.zeros(0)
         self.iteration_s = np.zeros(0)
         """Wall time of each finished iteration [s] (NaN: untimed, from an older checkpoint)."""
@@ -231,7 +254,7 @@ class _SearchBase(ABC):
         if J.shape != (gen.N,) or not np.all(np.isfinite(J)):
             raise ValueError(f"tell needs {gen.N} finite values, got shape {J.shape}")
         X = sample_matrix(gen)
-        N = self.cfg.N
+        N = self.width
         self._update(gen, X[:N], J[:N])
         b = int(np.argmax(J))
         if J[b] > self.best_J:
@@ -276,7 +299,7 @@ class _SearchBase(ABC):
         self.best_theta = np.array(state['best_theta'], dtype=np.float64)
         self.best_J = float(state['best_J'])
         self.best_iteration = int(state['best_iteration'])
-        self.history_J = np.array(state['history_J'], dtype=np.float64).reshape(-1, self.cfg.N)
+        self.history_J = np.array(state['history_J'], dtype=np.float64).reshape(-1, self.width)
         self.history_mean_J = np.array(state['history_mean_J'], dtype=np.float64).ravel()
         t = np.array(state.get('iteration_s', []), dtype=np.float64).ravel()[:self.iteration]
         self.iteration_s = np.concatenate([np.full(self.iteration - t.size, np.nan), t])
@@ -361,7 +384,10 @@ class SepCMA(_SearchBase):
         super().load_state(state)
 
 
-def make_optimizer(cfg: CEPSConfig, theta0: np.ndarray) -> CEPS | SepCMA:
+def make_optimizer(cfg: CEPSConfig, theta0: np.ndarray) -> _SearchBase:
     """The optimiser named by cfg.optimizer, starting from theta0 (D,)."""
     cfg.validate()
+    if cfg.optimizer == 'gradient':
+        from .gradient_search import GradientAscent
+        return GradientAscent(cfg, theta0)
     return {'ceps': CEPS, 'sep_cma': SepCMA}[cfg.optimizer](cfg, theta0)

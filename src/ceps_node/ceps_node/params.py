@@ -5,13 +5,14 @@ from pathlib import Path
 
 from arm_sim_node.param_table import Spec, check_value, declare_table
 
-from .optimizers import FINALS, OPTIMIZERS, CEPSConfig
+from .optimizers import CRITERIA, FINALS, OPTIMIZERS, CEPSConfig
 
 
 
 
 PARAMS: dict[str, Spec] = {
-    'optimizer': Spec('ceps', "'ceps' (Algorithm 1) or 'sep_cma' (separable CMA-ES)",
+    'optimizer': Spec('ceps', "'ceps' (Algorithm 1), 'sep_cma' (separable CMA-ES) or "
+                      "'gradient' (Adam on the surrogate's gradient through the closed loop)",
                       choices=OPTIMIZERS),
     'T': Spec(40, 'iterations', 1, 10_000),
     'N': Spec(100, 'parameter samples per iteration', 2, 10_000),
@@ -29,6 +30,11 @@ PARAMS: dict[str, Spec] = {
                          'noise on trial j (common random numbers)'),
     'final': Spec('best', "policy saved at the end: 'best' (best evaluated so far, the "
                   "paper's) or 'mean' (the final sampling distribution's mean)", choices=FINALS),
+    'lr': Spec(1e-3, "gradient: Adam's step size at iteration 0 (cosine decay to lr/10 at T)",
+               1e-12, 10.0),
+    'w_dist': Spec(1.0, "gradient: the surrogate's distance cost [J per m per step]", 0.0, 1e6),
+    'criterion': Spec('protect', "gradient: 'protect' (no step against a target reached this "
+                      "iteration) or 'sum' (the plain summed gradient)", choices=CRITERIA),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
               1, 1_000_000),
     'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),
@@ -79,7 +85,8 @@ def search_config(p: dict) -> CEPSConfig:
                       sigma0_sq=p['sigma0_sq'], sigma_bar_sq=p['sigma_bar_sq'], H=p['H'],
                       noise_std=p['noise_std'], seed=p['seed'], elite_spread=p['elite_spread'],
                       eval_mean=p['eval_mean'], common_noise=p['common_noise'],
-                      final=p['final'])
+                      final=p['final'], lr=p['lr'], w_dist=p['w_dist'],
+                      criterion=p['criterion'])
 
 
 def worker_list(p: dict) -> list[str]:

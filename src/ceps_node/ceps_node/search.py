@@ -89,10 +89,10 @@ class InProcessEvaluator:
         self.horizon, self.noise_std, self.max_batch = int(horizon), float(noise_std), max_batch
         self.timings = {'simulation': 0.0, 'policy': 0.0, 'steps': 0}
 
-    def play(self, rows: np.ndarray, gen: Generation, thetas: np.ndarray | None = None
-             ) -> np.ndarray:
+    def play(self, rows: np.ndarray, gen: Generation, thetas: np.ndarray | None = None,
+             recorder=None) -> np.ndarray:
         """Play request rows (E, 4 or 5); returns result rows (E, 5) = (id, J, reached,
-        steps, dist)."""
+        steps, dist). recorder (policy_gradient.EpisodeRecorder) gets every answered row."""
         ids = rows[:, 0].astype(np.int64)
         variants = gen.variant_of(ids)
         if thetas is None:
@@ -103,6 +103,8 @@ class InProcessEvaluator:
         while not env.done:
             t0 = time.perf_counter()
             u = self.policy(s, variants[env.active], thetas)
+            if recorder is not None:
+                recorder.add(ids[env.active], np.full(len(s), env.t), s, u)
             t1 = time.perf_counter()
             tm['steps'] += len(env.active)
             env.step(u)
@@ -119,6 +121,18 @@ class InProcessEvaluator:
         res = np.concatenate([self.play(rows[a:a + step], gen, thetas)
                               for a in range(0, len(rows), step)])
         return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
+
+    def gradient(self, gen: Generation, noise_seed: int) -> tuple:
+        """(results (M, 5) in episode order, their EpisodeGradients) of the mean gen.mu on
+        the M trials; the policy must be an XCSFVariantPolicy."""
+        from xcsf_policy_node.policy_gradient import EpisodeRecorder, episode_gradients
+        rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
+        rec = EpisodeRecorder()
+        res = self.play(rows, gen, gen.mu[None], recorder=rec)
+        played = rec.take(rows[:, 0], request_keys(rows), self.noise_std)
+        grads = episode_gradients(self.policy.model, gen.mu, played, noise_std=self.noise_std,
+                                  w_dist=gen.w_dist)
+        return res, grads
 
 
 # -- checkpoints: one .npz (no pickle), written atomically after every iteration
@@ -194,8 +208,10 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
             raise Cancelled(f"stopped before iteration {opt.iteration}")
         t0 = time.perf_counter()
         gen = opt.ask()
-        J = evaluate(gen, opt.noise_seed)
-        opt.tell(J)
+        if gen.gradient:
+            opt.tell_gradient(*evaluate.gradient(gen, opt.noise_seed))
+        else:
+            opt.tell(evaluate(gen, opt.noise_seed))
         opt.iteration_s = np.append(opt.iteration_s, time.perf_counter() - t0)
         if checkpoint is not None:
             save_checkpoint(checkpoint, opt)

@@ -15,6 +15,9 @@ namespace <ns>. For each iteration the evaluator
    no_worker_timeout_s for one, then raises AllWorkersFailed.
 The sim and the policy play the share between themselves on <ns>/arm/batch/states and
 <ns>/arm/batch/muscle_activation.
+A gradient generation (gen.gradient, the gradient optimiser) is played the same way, but an
+episode counts as done when its gradient arrives on <ns>/xcsf_policy/gradient (the policy
+node's backward pass over the share, with the sim's result rows), not on the sim's result.
 """
 from __future__ import annotations
 
@@ -86,7 +89,7 @@ def restarted(before: tuple | None, now: tuple) -> bool:
 class WorkerLink:
     """Publishers/subscriptions of one worker namespace; results go to a callback."""
 
-    def __init__(self, node: Node, ns: str, on_result, on_ready, group=None):
+    def __init__(self, node: Node, ns: str, on_result, on_ready, on_gradient, group=None):
         self.node, self.ns = node, ns
         self.request_topic = ns_join(ns, 'arm/batch/request')
         self.result_topic = ns_join(ns, 'arm/batch/result')
@@ -98,6 +101,9 @@ class WorkerLink:
             callback_group=group)
         self.sub_ready = node.create_subscription(
             Int64, self.ready_topic, lambda m: on_ready(self, m), LATCHED, callback_group=group)
+        self.sub_grad = node.create_subscription(
+            Float64MultiArray, ns_join(ns, 'xcsf_policy/gradient'), lambda m: on_gradient(self, m),
+            RELIABLE, callback_group=group)
         self.cancel = node.create_client(Trigger, ns_join(ns, 'arm_sim/cancel_batch'),
                                          callback_group=group)
 
@@ -133,6 +139,7 @@ class WorkerLink:
         self.node.destroy_publisher(self.pub)
         self.node.destroy_subscription(self.sub_res)
         self.node.destroy_subscription(self.sub_ready)
+        self.node.destroy_subscription(self.sub_grad)
         self.node.destroy_client(self.cancel)
 
 
@@ -159,6 +166,8 @@ class DistributedEvaluator:
         self.links: dict[str, WorkerLink] = {}
         self.cv = threading.Condition()
         self.disp: Dispatcher | None = None
+        self.grad_iteration: int | None = None   # set while a gradient generation plays
+        self.grad_parts: dict[int, tuple] = {}    # episode id -> (surrogate, cls, grad)
         self.stats = fresh_stats()
         self.log = node.get_logger()
 
@@ -180,6 +189,8 @@ class DistributedEvaluator:
 
     # -- callbacks (executor thread)
     def _on_result(self, link: WorkerLink, msg) -> None:
+        if self.grad_iteration is not None:   # the gradients bring the results
+            return
         try:
             tab = bp.from_msg(msg, bp.RESULT_FIELDS)
         except ValueError as e:
@@ -189,6 +200,24 @@ class DistributedEvaluator:
         with self.cv:
             if self.disp is not None:
                 self.disp.on_result(link.ns, tab)
+            self.cv.notify_all()
+
+    def _on_gradient(self, link: WorkerLink, msg) -> None:
+        from xcsf_policy_node import gradient_msg
+        try:
+            it, res, grads = gradient_msg.from_msg(msg)
+        except ValueError as e:
+            self.stats['rejected_results'] += 1
+            self.log.error(f"{link.ns}/xcsf_policy/gradient: bad message rejected: {e}")
+            return
+        with self.cv:
+            if self.disp is None or it != self.grad_iteration:
+                return   # a late answer of an earlier iteration
+            for k, e in enumerate(res[:, 0].astype(np.int64)):
+                a, b = grads.off[k], grads.off[k + 1]
+                self.grad_parts.setdefault(int(e), (grads.surrogate[k], grads.cls[a:b],
+                                                    grads.grad[a:b]))
+            self.disp.on_result(link.ns, res)
             self.cv.notify_all()
 
     def _on_ready(self, link: WorkerLink, msg) -> None:
@@ -235,7 +264,7 @@ class DistributedEvaluator:
         for ns in names:
             if ns not in self.links:
                 self.links[ns] = WorkerLink(self.node, ns, self._on_result, self._on_ready,
-                                            self.group)
+                                            self._on_gradient, self.group)
         return [self.links[ns] for ns in names if self.links[ns].alive()]
 
     def wait_for_workers(self, timeout: float, settle: float = 0.5) -> list[WorkerLink]:
@@ -280,6 +309,31 @@ class DistributedEvaluator:
         return live
 
     def __call__(self, gen: Generation, noise_seed: int) -> np.ndarray:
+        res = self._play(gen, noise_seed)
+        return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
+
+    def gradient(self, gen: Generation, noise_seed: int) -> tuple:
+        """(results (M, 5) in episode order, their EpisodeGradients) of a gradient generation
+        (the mean only), over the workers."""
+        from xcsf_policy_node.policy_gradient import EpisodeGradients
+        with self.cv:
+            self.grad_iteration, self.grad_parts = gen.iteration, {}
+        try:
+            res = self._play(gen, noise_seed)
+        finally:
+            with self.cv:
+                self.grad_iteration, parts = None, self.grad_parts
+                self.grad_parts = {}
+        res = res[np.argsort(res[:, 0], kind='stable')]
+        p = [parts[int(e)] for e in res[:, 0]]
+        sizes = [len(c) for _, c, _ in p]
+        return res, EpisodeGradients(np.array([s for s, _, _ in p]),
+                                     np.r_[0, np.cumsum(sizes)].astype(np.int64),
+                                     np.concatenate([c for _, c, _ in p]),
+                                     np.concatenate([g for _, _, g in p]))
+
+    def _play(self, gen: Generation, noise_seed: int) -> np.ndarray:
+        """Result rows (N M, 5) of a generation's episodes (request order)."""
         live = self._usable()
         self.stats['workers'] = [lk.ns for lk in live]
         rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
@@ -306,7 +360,7 @@ class DistributedEvaluator:
         res = disp.table()
         self.stats['plant_steps'] = self.stats.get('plant_steps', 0) + int(res[:, 3].sum())
         self.stats['episodes'] = self.stats.get('episodes', 0) + len(res)
-        return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
+        return res
 
     def _fail(self, disp: Dispatcher, ns: str, why: str) -> None:
         n = disp.fail(ns, why)

@@ -156,6 +156,32 @@ def test_small_run_through_processes_equals_in_process(start_node, client, popul
 
 
 @needs_policy_node
+def test_gradient_search_through_processes_equals_in_process(start_node, client, population,
+                                                             tmp_path):
+    """optimizer gradient: each worker's policy node backpropagates through its share and
+    publishes the gradients; the ceps node's steps equal the in-process search's."""
+    for ns in ('/w0', '/w1'):
+        start_worker(start_node, ns, population)
+    kw = dict(optimizer='gradient', lr=3e-3, final='mean')
+    ceps = start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0', '/w1'],
+                                                      **kw))
+    assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request(),
+                                 idempotent=False).success, 30, period=1.0)
+    st = wait_done(client, proc=ceps)
+    assert st['state'] == 'done', st
+    ok, summ = trigger(client, '/ceps/summary')
+    ref = expected(population, **kw)
+    assert ok and summ['optimizer'] == 'gradient' and summ['episodes'] == 2 * SMALL['M']
+    assert np.allclose(summ['curve']['mean_J'], ref.history_J[:, 0], rtol=0, atol=1e-9)
+    _, theta = load_population(summ['population_file'])
+    assert np.allclose(theta, ref.mu, rtol=0, atol=1e-9) and not np.allclose(theta, ref.theta0)
+    for ns in ('/w0', '/w1'):
+        ok, info = trigger(client, f'{ns}/xcsf_policy/info')
+        assert info['gradient']['gradient_errors'] == 0
+        assert info['gradient']['gradient_episodes'] > 0
+
+
+@needs_policy_node
 def test_worker_killed_mid_iteration_same_result(start_node, client, population, tmp_path):
     w0 = start_worker(start_node, '/w0', population)
     sim1, pol1 = start_worker(start_node, '/w1', population)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .dynamics import f_step, fk_jac
+from arm_sim_node.plant_derivatives import f_step, fk_jac
 from .ilqr import backward_pass
 
 CONVERGED, MAX_ITER, REG_FAILED = 0, 1, 2

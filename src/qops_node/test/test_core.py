@@ -5,7 +5,7 @@ import pytest
 from arm_sim_node.plant import forward_kinematics, step
 from arm_sim_node import task
 from arm_sim_node.task import TASK
-from qops_node.dynamics import linearize
+from arm_sim_node.plant_derivatives import linearize
 from qops_node.execute import execute
 from qops_node.ilqr import backward_pass
 from qops_node.planner import PlannerSettings, plan

@@ -31,6 +31,7 @@ from arm_sim_node.goal import subscribe_goal
 from arm_sim_node.task import targets_from_xy
 
 from . import population_file
+from .gradient_endpoint import GradientEndpoint
 from .params import PARAMS, declare_all, validate
 from .policy import XCSFPolicy
 from .variants import VariantTable
@@ -65,6 +66,7 @@ class XCSFPolicyNode(Node):
         sub('arm/joint_states', JointState, self.on_state)
         sub('arm/batch/states', Float64MultiArray, self.on_batch_states, 100)
         sub('/ceps/generation', Float64MultiArray, self.on_generation, LATCHED)
+        self.gradients = GradientEndpoint(self, topics)   # gradient generations only
         if self.p['population_topic']:   # a worker on a host without the ceps node's files
             try:
                 sub(self.p['population_topic'], UInt8MultiArray, self.on_population, LATCHED)
@@ -200,6 +202,7 @@ class XCSFPolicyNode(Node):
                 if self.p['use_generation']:
                     v, thetas = self.variants.lookup(tab[:, 0])
                     u = policy.actions(tab[:, 2:8], v, thetas)
+                    self.gradients.record(tab, u)
                 else:
                     u = policy.actions(tab[:, 2:8])
             except ValueError as e:
@@ -229,6 +232,7 @@ class XCSFPolicyNode(Node):
             return
         with self.lock:
             err = self.variants.set_generation(gen)
+            self.gradients.reset()
         if err:
             self.count['rejected_generations'] += 1
             self.get_logger().error(f"/ceps/generation {gen.iteration} rejected: {err}")
@@ -283,6 +287,7 @@ class XCSFPolicyNode(Node):
               'population': None if self.model is None else self.model.info(),
               'use_generation': self.p['use_generation'],
               'generation': None if gen is None else gen.iteration,
+              'gradient': {**self.gradients.count, 'seconds': self.gradients.seconds},
               'goal_q': None if self.q_goal is None else self.q_goal.tolist(),
               'step_ms': {'n': int(lat.size),
                           'p50': float(np.percentile(lat, 50)) if lat.size else None,

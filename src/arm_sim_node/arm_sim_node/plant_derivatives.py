@@ -1,4 +1,5 @@
-"""Analytic derivatives of the arm plant for the planner (numba kernels + numpy wrappers).
+"""Analytic derivatives of the arm plant (numba kernels + numpy wrappers), for the planner
+and the policy gradient.
 
 The dynamics are those of `arm_sim_node.plant.step` with `clamp=False` and no noise:
 x' = f(x, u), x = (q1, q2, qdot1, qdot2) [rad, rad/s], u in [0, 1]^6. The kernels read the
@@ -11,7 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from arm_sim_node.plant import DEFAULT, ArmParams
+from .plant import DEFAULT, ArmParams
 
 NX, NU = 4, 6
 

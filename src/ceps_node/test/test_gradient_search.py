@@ -1,0 +1,80 @@
+"""The gradient optimiser: the local criterion, Adam on the real closed loop, checkpoints."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ceps_node.gradient_search import GradientAscent, combine, step_size
+from ceps_node.optimizers import CEPSConfig
+from ceps_node.policies import XCSFVariantPolicy, load_population
+from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
+from xcsf_policy_node.policy_gradient import EpisodeGradients
+from tests.support import tiny_population
+
+SMALL = dict(optimizer='gradient', T=4, M=4, H=120, lr=3e-3)
+
+
+@pytest.fixture(scope='module')
+def population(tmp_path_factory):
+    return tiny_population(tmp_path_factory.mktemp('pop') / 'tiny.npz')
+
+
+def random_grads(E, size, rng):
+    off, cls, grad = [0], [], []
+    for _ in range(E):
+        c = np.sort(rng.choice(size, rng.integers(1, 6), replace=False))
+        cls.append(c)
+        grad.append(rng.standard_normal((len(c), 2, 3)))
+        off.append(off[-1] + len(c))
+    return EpisodeGradients(rng.standard_normal(E), np.array(off), np.concatenate(cls),
+                            np.concatenate(grad))
+
+
+def test_protect_never_points_against_a_protected_episode():
+    rng = np.random.default_rng(0)
+    for trial in range(20):
+        grads = random_grads(12, 8, rng)
+        protect = rng.random(12) < 0.4
+        g, info = combine(grads, 8, protect, passes=50)
+        plain, _ = combine(grads, 8, None)
+        assert np.allclose(plain, grads.total(8))
+        for e in np.flatnonzero(protect):
+            ge = np.zeros((8, 2, 3))
+            np.add.at(ge, grads.cls[grads.off[e]:grads.off[e + 1]],
+                      grads.grad[grads.off[e]:grads.off[e + 1]])
+            assert g @ ge.ravel() >= -1e-9 * np.linalg.norm(ge) * np.linalg.norm(plain)
+        assert info['protected'] == protect.sum()
+
+
+def test_step_size_schedule():
+    cfg = CEPSConfig(optimizer='gradient', T=10, lr=1e-3)
+    assert step_size(cfg, 0) == pytest.approx(1e-3)
+    assert step_size(cfg, 10) == pytest.approx(1e-4)
+    assert step_size(cfg, 5) == pytest.approx(5.5e-4)
+
+
+def evaluator(population, cfg):
+    model, theta0 = load_population(population)
+    return InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(cfg.M, target_set('test')),
+                              horizon=cfg.H, noise_std=cfg.noise_std), theta0
+
+
+def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path):
+    cfg = CEPSConfig(**SMALL)
+    ev, theta0 = evaluator(population, cfg)
+    ref = run_search(cfg, theta0, ev)
+    assert isinstance(ref, GradientAscent) and ref.history_J.shape == (4, 1)
+    assert not np.array_equal(ref.mu, theta0)
+    ck = tmp_path / 'ck.npz'
+    run_search(cfg, theta0, ev, checkpoint=ck, max_iterations=2)
+    opt = run_search(cfg, theta0, ev, checkpoint=ck)
+    assert np.array_equal(opt.mu, ref.mu) and np.array_equal(opt.history_J, ref.history_J)
+    assert opt.best_J == ref.best_J and np.array_equal(opt.best_theta, ref.best_theta)
+    with pytest.raises(RuntimeError, match='tell_gradient'):
+        GradientAscent(cfg, theta0).tell(np.zeros(1))
+
+
+def test_bad_gradient_settings_are_rejected():
+    for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'}):
+        with pytest.raises(ValueError):
+            CEPSConfig(optimizer='gradient', **kw)

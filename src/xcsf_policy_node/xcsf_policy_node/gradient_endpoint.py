@@ -1,0 +1,86 @@
+"""The xcsf_policy node's gradient endpoint: for a generation with gradient = true it records
+the batch rows it answers, and when the sim publishes a share's results it backpropagates
+through those episodes and publishes their gradients (gradient_msg) on xcsf_policy/gradient.
+
+The noise keys come from the share's request (arm/batch/request, read here too) and the
+noise std from the generation (the ceps node sets the same on the sims), so the backward
+pass meets the very noise the sim applied.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from std_msgs.msg import Float64MultiArray
+
+from arm_sim_node import batch_protocol as bp
+
+from . import gradient_msg
+from .policy_gradient import EpisodeRecorder, episode_gradients
+
+
+class GradientEndpoint:
+    def __init__(self, node, group):
+        self.node = node
+        self.recorder = EpisodeRecorder()
+        self.keys: dict[int, int] = {}
+        self.iteration = -1
+        self.count = {'gradient_shares': 0, 'gradient_episodes': 0, 'gradient_errors': 0}
+        self.seconds = 0.0
+        self.pub = node.create_publisher(Float64MultiArray, 'xcsf_policy/gradient', 10)
+        node.create_subscription(Float64MultiArray, 'arm/batch/request', self.on_request, 10,
+                                 callback_group=group)
+        node.create_subscription(Float64MultiArray, 'arm/batch/result', self.on_result, 10,
+                                 callback_group=group)
+
+    def generation(self):
+        gen = self.node.variants.generation
+        return gen if gen is not None and gen.gradient else None
+
+    def reset(self) -> None:
+        """A new generation: forget what was recorded."""
+        self.recorder.clear()
+        self.keys.clear()
+
+    def record(self, tab: np.ndarray, u: np.ndarray) -> None:
+        """Batch state rows answered (episode, t, q*, x) (A, 8) and the activations (A, 6)."""
+        if self.generation() is not None:
+            self.recorder.add(tab[:, 0], tab[:, 1], tab[:, 2:8], u)
+
+    def on_request(self, msg) -> None:
+        if self.generation() is None:
+            return
+        try:
+            rows = bp.from_msg(msg, bp.REQUEST_FIELDS, bp.REQUEST_MIN_FIELDS)
+        except ValueError:
+            return   # the sim rejects it and says why
+        self.keys.update(zip(rows[:, 0].astype(np.int64).tolist(),
+                             bp.request_keys(rows).tolist()))
+
+    def on_result(self, msg) -> None:
+        gen = self.generation()
+        if gen is None:
+            return
+        log = self.node.get_logger()
+        try:
+            res = bp.from_msg(msg, bp.RESULT_FIELDS)
+            ids = res[:, 0].astype(np.int64)
+            missing = [int(e) for e in ids if int(e) not in self.keys]
+            if missing:
+                raise ValueError(f"no request seen for episodes {missing[:5]}")
+            keys = np.array([self.keys.pop(int(e)) for e in ids], np.uint64)
+            t0 = time.perf_counter()
+            with self.node.lock:
+                model = self.node.model
+                rec = self.recorder.take(ids, keys, gen.noise_std)
+                grads = episode_gradients(model, gen.mu, rec, noise_std=gen.noise_std,
+                                          w_dist=gen.w_dist)
+            self.seconds += time.perf_counter() - t0
+        except ValueError as e:
+            self.count['gradient_errors'] += 1
+            log.error(f"xcsf_policy/gradient: share not differentiated: {e}")
+            return
+        self.pub.publish(gradient_msg.to_msg(Float64MultiArray, gen.iteration, res, grads))
+        self.count['gradient_shares'] += 1
+        self.count['gradient_episodes'] += len(ids)
+

@@ -1,0 +1,436 @@
+"""Gradient of a smooth reaching surrogate with respect to the XCSF prediction weights, by
+backpropagation through recorded closed-loop episodes (ROS-free).
+
+The paper's J rewards reaching with a step (the bonus beta gamma^t when the end-effector
+first comes within 1 cm), which has no useful gradient. The surrogate of an episode that
+played T steps keeps J's effort term and replaces the bonus by a discounted distance cost:
+
+    S = sum_{t<T} gamma^t (-alpha ||clip(u_t)||^2 - w_dist d(x_{t+1}))      [J units]
+
+d the end-effector distance to the target [m], w_dist [J per m per step]. The episode length T
+(the reaching step) and the match sets are held fixed: both are piecewise constant in the
+weights, so this is the exact derivative almost everywhere.
+
+Closed loop, per step: z_t = normalise(q*, x_t) (policy.normalise_states);
+u_t = sum_{i in M(z_t)} a_i W_i^T (x0, z_t) with a_i = F_i / sum_M F (Eq. 2, the match set
+and fitness weights fixed); the plant applies clip(u_t) (1 + sigma e_t) inside the softplus
+filter (e_t the episode's counter-based noise, so a recorded episode is replayed exactly);
+x_{t+1} = f(x_t, .) with the joint clamp. Where the support (support.py) puts a state
+outside, or nothing matches, u_t = 0 and no gradient passes through the policy.
+
+Backward pass (adjoint lambda_t = dS_{>=t}/dx_t, 4-vector), t = T-1 .. 0:
+    g_x = lambda_{t+1} - w_dist gamma^t dd/dx_{t+1}
+    g_u = (1 + sigma e_t) * (B_t^T g_x) - 2 alpha gamma^t clip(u_t),  0 where u_t is clipped
+    dS/dW_i += a_i (x0, z_t) g_u^T                 (i in M(z_t))
+    lambda_t = A_t^T g_x + (dz/dx)^T (sum_i a_i W_i[1:])^g_u
+with A_t, B_t the plant Jacobians (arm_sim_node.plant_derivatives, rows of a clamped joint
+zeroed). Every episode touches few classifiers, so its gradient is sparse: `EpisodeGradients`
+holds it per episode as (classifier, (n+1, m) block) rows.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from arm_sim_node.noise import normal_pair_from_counter
+from arm_sim_node.plant import DEFAULT, ArmParams, batch_step_inplace, forward_kinematics
+from arm_sim_node.plant_derivatives import f_step, fk_jac
+from arm_sim_node.task import TASK, TaskParams
+
+from .batch_predict import candidates as box_candidates
+from .policy import VELOCITY_BOUND, normalise_states
+from .xcsf import XCSF
+
+W_DIST = 1.0
+"""Default weight of the distance cost [J per m per step]: held 0.1 m off for 0.5 s costs
+~25 J, about the reach bonus."""
+
+
+@dataclass
+class Recorded:
+    """Episodes as played: rows (q*, x_t) for t = 0 .. T_e - 1 in episode-major order.
+
+    states (R, 6); off (E+1,) row offsets (episode e's rows off[e]:off[e+1], its T_e =
+    off[e+1] - off[e] >= 1); final_x (E, 4) the plant state after the last step; keys (E,)
+    uint64 noise keys."""
+
+    states: np.ndarray
+    off: np.ndarray
+    final_x: np.ndarray
+    keys: np.ndarray
+
+    @classmethod
+    def from_arrays(cls, S: np.ndarray, steps: np.ndarray, keys: np.ndarray) -> 'Recorded':
+        """From run_episodes(record=True): states (E, H+1, 6) (NaN after the end), steps (E,)."""
+        steps = np.asarray(steps, np.int64)
+        rows = np.concatenate([S[e, :steps[e]] for e in range(len(steps))])
+        final = np.stack([S[e, steps[e], 2:] for e in range(len(steps))])
+        return cls(rows, np.r_[0, np.cumsum(steps)], final, np.asarray(keys, np.uint64))
+
+    @property
+    def episodes(self) -> int:
+        return len(self.off) - 1
+
+
+@dataclass
+class EpisodeGradients:
+    """Per-episode surrogate and sparse gradient dS_e/dtheta.
+
+    surrogate (E,) [J units]; off (E+1,) CSR over rows; cls (K,) classifier of each row;
+    grad (K, n+1, m) dS_e/dW_cls. theta is classifier-major (XCSF.get_theta)."""
+
+    surrogate: np.ndarray
+    off: np.ndarray
+    cls: np.ndarray
+    grad: np.ndarray
+
+    @property
+    def episodes(self) -> int:
+        return len(self.off) - 1
+
+    def total(self, size: int, episodes: np.ndarray | None = None) -> np.ndarray:
+        """Sum over episodes (all, or a boolean/index selection) as a flat theta gradient (D,)."""
+        rows = np.arange(len(self.cls))
+        if episodes is not None:
+            ep = np.repeat(np.arange(self.episodes), np.diff(self.off))
+            rows = rows[np.isin(ep, np.arange(self.episodes)[episodes])]
+        out = np.zeros((size,) + self.grad.shape[1:])
+        np.add.at(out, self.cls[rows], self.grad[rows])
+        return out.ravel()
+
+    def subset(self, episodes: np.ndarray) -> 'EpisodeGradients':
+        """The gradients of the episodes with the given indices, in that order."""
+        episodes = np.asarray(episodes, np.int64)
+        parts = [np.arange(self.off[e], self.off[e + 1]) for e in episodes]
+        rows = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+        return EpisodeGradients(self.surrogate[episodes].copy(),
+                                np.r_[0, np.cumsum([len(p) for p in parts])].astype(np.int64),
+                                self.cls[rows].copy(), self.grad[rows].copy())
+
+    @classmethod
+    def concatenate(cls, parts: list['EpisodeGradients']) -> 'EpisodeGradients':
+        if not parts:
+            raise ValueError("nothing to concatenate")
+        offs = [parts[0].off]
+        for p in parts[1:]:
+            offs.append(p.off[1:] + offs[-1][-1])
+        return cls(np.concatenate([p.surrogate for p in parts]), np.concatenate(offs),
+                   np.concatenate([p.cls for p in parts]),
+                   np.concatenate([p.grad for p in parts]))
+
+
+# ------------------------------------------------------------------ match sets
+@njit(parallel=True, cache=True)
+def _match_count(Z, group, goff, gidx, center, inv, hw):
+    S, n = Z.shape
+    cnt = np.zeros(S + 1, np.int64)
+    for s in prange(S):
+        g = group[s]
+        c = 0
+        for p in range(goff[g], goff[g + 1]):
+            i = gidx[p]
+            ok = True
+            for j in range(n):
+                if abs(Z[s, j] - center[i, j]) > hw[i, j]:
+                    ok = False
+                    break
+            if not ok:
+                continue
+            d2 = 0.0
+            for r in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += inv[i, r, j] * (Z[s, j] - center[i, j])
+                d2 += acc * acc
+            if d2 < 1.0:
+                c += 1
+        cnt[s + 1] = c
+    return np.cumsum(cnt)
+
+
+@njit(parallel=True, cache=True)
+def _match_fill(Z, group, goff, gidx, center, inv, hw, fit, moff, mcls, ma):
+    S, n = Z.shape
+    for s in prange(S):
+        g = group[s]
+        q = moff[s]
+        fsum = 0.0
+        for p in range(goff[g], goff[g + 1]):
+            i = gidx[p]
+            ok = True
+            for j in range(n):
+                if abs(Z[s, j] - center[i, j]) > hw[i, j]:
+                    ok = False
+                    break
+            if not ok:
+                continue
+            d2 = 0.0
+            for r in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += inv[i, r, j] * (Z[s, j] - center[i, j])
+                d2 += acc * acc
+            if d2 < 1.0:
+                mcls[q] = i
+                ma[q] = fit[i]
+                fsum += fit[i]
+                q += 1
+        for k in range(moff[s], q):
+            ma[k] /= fsum
+
+
+def match_sets(model: XCSF, Z: np.ndarray, active: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Match sets of XCSF inputs Z (S, n) as CSR (offsets (S+1,), classifiers, weights
+    a_i = F_i / sum F); states with active[s] False (outside the support) get none."""
+    Z = np.ascontiguousarray(Z, dtype=np.float64)
+    p, size = model.pop, model.pop.size
+    center, inv, hw, fit = (np.ascontiguousarray(a) for a in model._tables())
+    v, group = np.unique(np.ascontiguousarray(Z[:, :2]).view(np.complex128).ravel(),
+                         return_inverse=True)
+    goff, gidx = box_candidates(v.view(np.float64).reshape(-1, 2), p.center, p.hw, size)
+    group = group.ravel().astype(np.int64)
+    if active is not None:   # an inactive state's group has no candidates
+        E = len(goff) - 1
+        group = np.where(active, group, E)
+        goff = np.r_[goff, goff[-1]]
+    moff = _match_count(Z, group, goff, gidx, center, inv, hw)
+    mcls, ma = np.empty(moff[-1], np.int64), np.empty(moff[-1])
+    _match_fill(Z, group, goff, gidx, center, inv, hw, fit, moff, mcls, ma)
+    return moff, mcls, ma
+
+
+# ------------------------------------------------------------------ backward pass
+@njit(cache=True)
+def _touched(off, moff, mcls, size):
+    """Per episode, its distinct classifiers: CSR (eoff (E+1,), ecls)."""
+    E = len(off) - 1
+    mark = np.full(size, -1, np.int64)
+    cnt = np.zeros(E + 1, np.int64)
+    for e in range(E):
+        for k in range(moff[off[e]], moff[off[e + 1]]):
+            i = mcls[k]
+            if mark[i] != e:
+                mark[i] = e
+                cnt[e + 1] += 1
+    eoff = np.cumsum(cnt)
+    ecls = np.empty(eoff[-1], np.int64)
+    mark[:] = -1
+    for e in range(E):
+        q = eoff[e]
+        for k in range(moff[off[e]], moff[off[e + 1]]):
+            i = mcls[k]
+            if mark[i] != e:
+                mark[i] = e
+                ecls[q] = i
+                q += 1
+        ecls[eoff[e]:q].sort()
+    return eoff, ecls
+
+
+@njit(parallel=True, cache=True)
+def _backward(X, Z, off, final_x, keys, tgt, moff, mcls, ma, W, x0, p, noise_std, zscale,
+              alpha, gamma, w_dist, eoff, ecls, G, S_out):
+    """Surrogate S_out (E,) and dS/dW rows G (K, n+1, m) (K = eoff[-1], row k the
+    classifier ecls[k]) of every episode; X (R, 4) plant states, Z (R, n) inputs."""
+    E = len(off) - 1
+    n1, m = W.shape[1], W.shape[2]
+    lo0, lo1, hi0, hi1 = p[9], p[10], p[11], p[12]
+    for e in prange(E):
+        mine = ecls[eoff[e]:eoff[e + 1]]
+        lam = np.zeros(4)
+        gx = np.zeros(4)
+        u = np.zeros(m)
+        ueff = np.zeros(m)
+        nf = np.zeros(m)
+        gu = np.zeros(m)
+        xt = np.empty(n1)
+        xn = np.empty(4)
+        A = np.empty((4, 4))
+        B = np.empty((4, m))
+        Jq = np.empty((2, 2))
+        s_e = 0.0
+        T = off[e + 1] - off[e]
+        for t in range(T - 1, -1, -1):
+            r = off[e] + t
+            xt[0] = x0
+            for j in range(n1 - 1):
+                xt[j + 1] = Z[r, j]
+            for o in range(m):
+                u[o] = 0.0
+            for k in range(moff[r], moff[r + 1]):
+                i = mcls[k]
+                for o in range(m):
+                    acc = 0.0
+                    for j in range(n1):
+                        acc += W[i, j, o] * xt[j]
+                    u[o] += ma[k] * acc
+            for h in range(3):
+                e0, e1 = normal_pair_from_counter(keys[e], t, h)
+                nf[2 * h], nf[2 * h + 1] = 1.0 + noise_std * e0, 1.0 + noise_std * e1
+            for o in range(m):
+                ueff[o] = min(max(u[o], 0.0), 1.0) * nf[o]
+            f_step(X[r], ueff, p, xn, A, B, True)
+            for j in range(2):   # the clamp: a joint past its bound stops there
+                lo, hi = (lo0, hi0) if j == 0 else (lo1, hi1)
+                if xn[j] < lo or xn[j] > hi:
+                    for c in range(4):
+                        A[j, c] = 0.0
+                        A[j + 2, c] = 0.0
+                    for c in range(m):
+                        B[j, c] = 0.0
+                        B[j + 2, c] = 0.0
+            if t == T - 1:
+                qa, qb = final_x[e, 0], final_x[e, 1]
+            else:
+                qa, qb = X[r + 1, 0], X[r + 1, 1]
+            ex, ey = fk_jac(qa, qb, p, Jq)
+            ex -= tgt[e, 0]
+            ey -= tgt[e, 1]
+            d = np.sqrt(ex * ex + ey * ey)
+            g = gamma ** t
+            eff = 0.0
+            for o in range(m):
+                uc = min(max(u[o], 0.0), 1.0)
+                eff += uc * uc
+            s_e += g * (-alpha * eff - w_dist * d)
+            for c in range(4):
+                gx[c] = lam[c]
+            if d > 1e-12:
+                gx[0] -= w_dist * g * (Jq[0, 0] * ex + Jq[1, 0] * ey) / d
+                gx[1] -= w_dist * g * (Jq[0, 1] * ex + Jq[1, 1] * ey) / d
+            for o in range(m):
+                if u[o] > 0.0 and u[o] < 1.0 and moff[r + 1] > moff[r]:
+                    acc = 0.0
+                    for c in range(4):
+                        acc += B[c, o] * gx[c]
+                    gu[o] = acc * nf[o] - 2.0 * alpha * g * u[o]
+                else:
+                    gu[o] = 0.0
+            for c in range(4):   # lambda_t = A^T g_x + policy term
+                acc = 0.0
+                for a in range(4):
+                    acc += A[a, c] * gx[a]
+                lam[c] = acc
+            for k in range(moff[r], moff[r + 1]):
+                i = mcls[k]
+                q = eoff[e] + np.searchsorted(mine, i)
+                a = ma[k]
+                for j in range(n1):
+                    for o in range(m):
+                        G[q, j, o] += a * xt[j] * gu[o]
+                for c in range(4):   # z index 2 + c is plant state c
+                    acc = 0.0
+                    for o in range(m):
+                        acc += W[i, 3 + c, o] * gu[o]
+                    lam[c] += a * zscale[c] * acc
+        S_out[e] = s_e
+
+
+def episode_gradients(model: XCSF, theta: np.ndarray, rec: Recorded, *,
+                      noise_std: float = 0.02, w_dist: float = W_DIST,
+                      params: ArmParams = DEFAULT, task: TaskParams = TASK) -> EpisodeGradients:
+    """Surrogate and dS/dtheta of each recorded episode played by the population with
+    prediction weights theta (D,) (the same matching, fitness and support)."""
+    theta = np.asarray(theta, dtype=np.float64)
+    if theta.shape != (model.n_theta,):
+        raise ValueError(f"theta must have shape ({model.n_theta},), got {theta.shape}")
+    if model.n_in != 6 or model.n_out != 6:
+        raise ValueError("the policy gradient needs the arm policy (6 inputs, 6 outputs)")
+    off = np.asarray(rec.off, np.int64)
+    if np.any(np.diff(off) < 1) or off[-1] != len(rec.states):
+        raise ValueError("every recorded episode needs at least one step")
+    S = np.ascontiguousarray(rec.states, dtype=np.float64)
+    Z = normalise_states(S, params)
+    active = None if model.support is None else model.support.inside(Z)
+    moff, mcls, ma = match_sets(model, Z, active)
+    size = model.pop.size
+    W = np.ascontiguousarray(theta.reshape(size, model.n_in + 1, model.n_out))
+    eoff, ecls = _touched(off, moff, mcls, size)
+    G = np.zeros((len(ecls), model.n_in + 1, model.n_out))
+    S_out = np.empty(len(off) - 1)
+    lo, hi = np.asarray(params.q_min), np.asarray(params.q_max)
+    zscale = np.r_[2.0 / (hi - lo), 1.0 / VELOCITY_BOUND, 1.0 / VELOCITY_BOUND]
+    tgt = forward_kinematics(S[off[:-1], :2], params)
+    _backward(np.ascontiguousarray(S[:, 2:]), Z, off, np.ascontiguousarray(rec.final_x, float),
+              np.asarray(rec.keys, np.uint64), np.ascontiguousarray(tgt), moff, mcls, ma, W,
+              float(model.config.prediction_offset), params.as_vector(), float(noise_std),
+              zscale, task.alpha, task.gamma, float(w_dist), eoff, ecls, G, S_out)
+    return EpisodeGradients(S_out, eoff, ecls, G)
+
+
+def final_states(last: np.ndarray, u: np.ndarray, keys: np.ndarray, t: np.ndarray,
+                 noise_std: float, params: ArmParams = DEFAULT) -> np.ndarray:
+    """The plant states after the last step, (E, 4), from the last recorded rows
+    (q*, x) (E, 6), the activations applied there (E, 6) and the step indices (E,)."""
+    x = np.ascontiguousarray(last[:, 2:], dtype=np.float64).copy()
+    tgt = np.ascontiguousarray(forward_kinematics(last[:, :2], params))
+    E = len(x)
+    batch_step_inplace(x, np.ascontiguousarray(u, float), np.asarray(keys, np.uint64),
+                       np.asarray(t, np.int64), tgt, params.as_vector(), float(noise_std),
+                       np.empty(E), np.empty(E))
+    return x
+
+
+def surrogate(states: np.ndarray, actions: np.ndarray, steps: np.ndarray, *,
+              w_dist: float = W_DIST, params: ArmParams = DEFAULT,
+              task: TaskParams = TASK) -> np.ndarray:
+    """S of played episodes from run_episodes(record=True) arrays: states (E, H+1, 6),
+    actions (E, H, 6) clipped, steps (E,) -> (E,). The reference the gradient is checked
+    against (plain numpy, independent of the kernels)."""
+    out = np.empty(len(steps))
+    for e, T in enumerate(np.asarray(steps, np.int64)):
+        d = np.linalg.norm(forward_kinematics(states[e, 1:T + 1, 2:4], params)
+                           - forward_kinematics(states[e, 0, :2], params), axis=1)
+        g = task.gamma ** np.arange(T)
+        out[e] = np.sum(g * (-task.alpha * np.sum(actions[e, :T] ** 2, 1) - w_dist * d))
+    return out
+
+
+class EpisodeRecorder:
+    """Collects the rows a policy answered (episode id, t, state (q*, x), activations) until
+    the episodes end, then hands them over as `Recorded` (the policy node's and the
+    in-process evaluator's one record of play). A row seen twice (a repeated state message)
+    counts once."""
+
+    def __init__(self):
+        self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def add(self, ids: np.ndarray, t: np.ndarray, states: np.ndarray, u: np.ndarray) -> None:
+        """Rows answered: ids (A,), steps t (A,), states (A, 6), activations u (A, 6)."""
+        self._parts.append((np.asarray(ids, np.int64).copy(), np.asarray(t, np.int64).copy(),
+                            np.array(states, np.float64), np.array(u, np.float64)))
+
+    def clear(self) -> None:
+        self._parts.clear()
+
+    @property
+    def rows(self) -> int:
+        return sum(len(p[0]) for p in self._parts)
+
+    def take(self, ids: np.ndarray, keys: np.ndarray, noise_std: float,
+             params: ArmParams = DEFAULT) -> Recorded:
+        """The finished episodes ids (E,) (noise keys (E,)) as Recorded, in that order, and
+        forget their rows. ValueError if an episode's steps 0 .. T-1 are not all there."""
+        ids = np.asarray(ids, np.int64)
+        if not self._parts:
+            raise ValueError("no rows recorded")
+        I, T, S, U = (np.concatenate(a) for a in zip(*self._parts))
+        pos = {int(e): k for k, e in enumerate(ids)}
+        rank = np.array([pos.get(int(e), -1) for e in I])
+        mine = rank >= 0
+        self._parts = [(I[~mine], T[~mine], S[~mine], U[~mine])] if (~mine).any() else []
+        rank, T, S, U = rank[mine], T[mine], S[mine], U[mine]
+        order = np.lexsort((T, rank))
+        rank, T, S, U = rank[order], T[order], S[order], U[order]
+        keep = np.r_[True, (np.diff(rank) != 0) | (np.diff(T) != 0)]   # duplicates
+        rank, T, S, U = rank[keep], T[keep], S[keep], U[keep]
+        steps = np.bincount(rank, minlength=len(ids))
+        off = np.r_[0, np.cumsum(steps)].astype(np.int64)
+        if np.any(steps == 0) or np.any(T != np.arange(len(T)) - np.repeat(off[:-1], steps)):
+            raise ValueError("an episode's recorded steps are incomplete")
+        last = off[1:] - 1
+        final = final_states(S[last], U[last], keys, T[last], noise_std, params)
+        return Recorded(S, off, final, np.asarray(keys, np.uint64))
