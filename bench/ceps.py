@@ -13,7 +13,11 @@ played through the processes, and the paper protocol time is extrapolated from t
 (x 101/(N+1) x 40; a small N overstates it, the per-step messaging then being shared by
 fewer states) unless CEPS_BENCH_FULL=1 runs it whole.
 Scaling and linearity use H = CEPS_BENCH_H (default 300) to stay short.
-CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma,hosts); the
+'gradient' times one iteration of the gradient optimiser (M = 121, H = CEPS_BENCH_H: the
+gradient generation with every worker's backward pass, then the 4-step line search) through
+one worker pair, beside the same iteration in this process (play and backward pass timed).
+CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma,hosts,
+gradient); the
 sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the population.
 'hosts' plays one iteration (N = CEPS_BENCH_HOSTS_N, default 32, M = 121, H = CEPS_BENCH_H)
 on one worker pair in one network-namespace host, then on two pairs in two hosts (each
@@ -37,6 +41,8 @@ TARGETS = {
     'ceps_iteration_linearity': 'per-iteration time ~ N M (ratio ~2 when N or M doubles)',
     'ceps_vs_sep_cma': 'CEPS and sep-CMA-ES at equal episode budget (in-process)',
     'ceps_sigma_sweep': 'J of one generation of samples at several sigma, beside the J of mu',
+    'ceps_gradient_iteration_s': 'one gradient-optimiser iteration through the processes, '
+                                 'beside the same in-process (baseline)',
     'ceps_two_hosts_throughput_ratio': '>= 1.8: episodes/s with worker pairs on 2 network-'
                                        'namespace hosts (a core each, UDPv4) over 1 host',
 }
@@ -223,7 +229,7 @@ def run() -> dict:
     h_short = int(os.environ.get('CEPS_BENCH_H', '300'))
     full = os.environ.get('CEPS_BENCH_FULL') == '1'
     parts = os.environ.get('CEPS_BENCH_PARTS',
-                           'probe,scaling,linearity,compare,sigma,hosts').split(',')
+                           'probe,scaling,linearity,compare,sigma,hosts,gradient').split(',')
     res: dict = {'ceps_bench_population': pop_note}
     cl = Cluster(population, work)
     try:
@@ -233,6 +239,8 @@ def run() -> dict:
             _scaling(cl, res, h_short)
         if 'linearity' in parts:
             _linearity(cl, res, h_short)
+        if 'gradient' in parts:
+            _gradient(cl, res, population, h_short)
     finally:
         cl.close()
     if 'compare' in parts:
@@ -310,6 +318,38 @@ def _linearity(cl: Cluster, res: dict, h: int) -> None:
         'ratio_M_doubled': lin['N=2,M=120']['seconds'] / b, 'H': h,
         'note': 'M=60 plays every other test target, M=120 every target but one: the '
                 'episodes differ in length and cost, see us_per_step'}
+
+
+def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
+    """One gradient iteration (M = 121, H = h) in this process (first: the numba kernels
+    compile and fill the on-disk cache the policy nodes load), then through 1 worker pair."""
+    from ceps_node.optimizers import CEPSConfig
+    from ceps_node.policies import XCSFVariantPolicy, load_population
+    from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
+    model, theta0 = load_population(population)
+    cfg = CEPSConfig(optimizer='gradient', T=1, M=121, H=h)
+    ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(121, target_set('test')),
+                            horizon=h)
+    run_search(CEPSConfig(optimizer='gradient', T=1, M=4, H=20), theta0, ev)   # compile
+    t0 = time.perf_counter()
+    run_search(cfg, theta0, ev)
+    inproc = time.perf_counter() - t0
+    from arm_sim_node.generation import Generation
+    gg = Generation(0, 121, np.array([-1]), theta0, np.zeros(1), gradient=True, w_dist=1.0,
+                    noise_std=cfg.noise_std)
+    t0 = time.perf_counter()
+    ev(Generation(0, 121, np.array([-1]), theta0, np.zeros(1)), 1)
+    play = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ev.gradient(gg, 1)
+    both = time.perf_counter() - t0
+    s = cl.run(1, optimizer='gradient', T=1, M=121, H=h)
+    res['ceps_gradient_iteration_s'] = {
+        'through_processes': s['seconds'], 'in_process_baseline': inproc,
+        'ratio': s['seconds'] / inproc,
+        'in_process_split': {'play_mu': play, 'backward_pass': max(0.0, both - play),
+                             'line_search_4_steps': max(0.0, inproc - both)},
+        'iteration': f'M=121, H={h}, step_rule line', 'D': int(theta0.size)}
 
 
 def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:

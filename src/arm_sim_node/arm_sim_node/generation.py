@@ -4,9 +4,12 @@ The CEPS node publishes a generation on `/ceps/generation` (std_msgs/Float64Mult
 TRANSIENT_LOCAL, depth 1); every policy node of every worker rebuilds the samples it
 needs as theta_i = mu + sigma * eps(seed_i) with noise.gaussian_vector (the seed trick
 of Salimans et al. 2017). The policy variant of batch episode id e is v = e // M; a seed
-of -1 means eps = 0 (theta = mu, to evaluate the mean itself).
+of -1 means eps = 0 (theta = mu, to evaluate the mean itself). A line generation (the
+gradient optimiser's line search) has step sizes instead: theta_v = mu + steps_v sigma,
+sigma the search direction (D,); it is played on common noise (noise id = trial).
 
-Flat layout, labelled dims: 'header' (HEADER_FIELDS), 'seeds' (N), 'mu' (D), 'sigma' (D or 1).
+Flat layout, labelled dims: 'header' (HEADER_FIELDS), 'seeds' (N), 'mu' (D), 'sigma' (D or 1),
+and 'steps' (N) for a line generation.
 """
 from __future__ import annotations
 
@@ -19,7 +22,7 @@ from .noise import gaussian_vector
 
 VERSION = 2
 HEADER_FIELDS = ('version', 'iteration', 'M', 'N', 'D', 'sigma_size', 'gradient',
-                 'w_dist', 'noise_std')
+                 'w_dist', 'noise_std', 'decay')
 
 
 @dataclass
@@ -27,7 +30,8 @@ class Generation:
     """mu (D,), sigma (D,) or scalar (1,), seeds (N,) int (-1: the mean), M trials per sample;
     gradient: the policy nodes also return the surrogate's gradient of every episode
     (xcsf_policy_node.policy_gradient, on xcsf_policy/gradient), the surrogate's distance
-    weight w_dist [J per m per step] and the activation noise std the sims apply."""
+    weight w_dist [J per m per step], the activation noise std the sims apply and the
+    adjoint's decay per step (1: the exact gradient)."""
 
     iteration: int
     M: int
@@ -37,6 +41,8 @@ class Generation:
     gradient: bool = False
     w_dist: float = 0.0
     noise_std: float = 0.0
+    decay: float = 1.0
+    steps: np.ndarray | None = None
 
     def __post_init__(self):
         self.seeds = np.asarray(self.seeds, dtype=np.int64).ravel()
@@ -50,6 +56,10 @@ class Generation:
             raise ValueError("mu and sigma must be finite")
         if np.any(self.seeds < -1):
             raise ValueError("seeds must be >= 0 (or -1 for the mean)")
+        if self.steps is not None:
+            self.steps = np.asarray(self.steps, dtype=np.float64).ravel()
+            if self.steps.size != self.seeds.size or not np.all(np.isfinite(self.steps)):
+                raise ValueError(f"a line generation needs {self.seeds.size} finite steps")
 
     @property
     def N(self) -> int:
@@ -67,7 +77,9 @@ class Generation:
         return v
 
     def theta(self, v: int) -> np.ndarray:
-        """theta_v = mu + sigma * eps(seed_v), (D,)."""
+        """theta_v = mu + sigma * eps(seed_v) (line generation: mu + steps_v sigma), (D,)."""
+        if self.steps is not None:
+            return self.mu + self.steps[v] * self.sigma
         s = int(self.seeds[v])
         if s < 0:
             return self.mu.copy()
@@ -81,9 +93,10 @@ class Generation:
     # -- wire format
     def to_fields(self) -> tuple[list[tuple[str, int, int]], array.array]:
         head = np.array([VERSION, self.iteration, self.M, self.N, self.D, self.sigma.size,
-                         float(self.gradient), self.w_dist, self.noise_std], float)
+                         float(self.gradient), self.w_dist, self.noise_std,
+                         self.decay], float)
         parts = [('header', head), ('seeds', self.seeds.astype(float)), ('mu', self.mu),
-                 ('sigma', self.sigma)]
+                 ('sigma', self.sigma)] + ([] if self.steps is None else [('steps', self.steps)])
         dims = [(name, a.size, a.size) for name, a in parts]
         return dims, array.array('d', np.concatenate([a for _, a in parts]).tobytes())
 
@@ -92,7 +105,8 @@ class Generation:
         buf = np.frombuffer(data, dtype=np.float64) if not isinstance(data, np.ndarray) \
             else np.asarray(data, dtype=np.float64)
         labels = [d[0] for d in dims]
-        if labels != ['header', 'seeds', 'mu', 'sigma']:
+        if labels not in (['header', 'seeds', 'mu', 'sigma'],
+                          ['header', 'seeds', 'mu', 'sigma', 'steps']):
             raise ValueError(f"not a CEPS generation (dims {labels})")
         sizes = [int(d[1]) for d in dims]
         if sum(sizes) != buf.size or sizes[0] != len(HEADER_FIELDS):
@@ -100,13 +114,13 @@ class Generation:
         head = buf[:sizes[0]]
         if int(head[0]) != VERSION:
             raise ValueError(f"generation version {int(head[0])}, expected {VERSION}")
-        _, it, M, N, D, ss, grad = (int(v) for v in head[:-2])
-        if (N, D, ss) != tuple(sizes[1:]):
+        _, it, M, N, D, ss, grad = (int(v) for v in head[:-3])
+        if (N, D, ss) != tuple(sizes[1:4]) or (len(sizes) > 4 and sizes[4] != N):
             raise ValueError("generation header disagrees with its layout")
         o = np.cumsum([0] + sizes)
         return cls(it, M, buf[o[1]:o[2]].astype(np.int64), buf[o[2]:o[3]].copy(),
-                   buf[o[3]:o[4]].copy(), bool(grad), float(head[-2]),
-                   float(head[-1]))
+                   buf[o[3]:o[4]].copy(), bool(grad), *(float(v) for v in head[-3:]),
+                   steps=buf[o[4]:o[5]].copy() if len(sizes) > 4 else None)
 
     def to_msg(self, msg_type):
         from std_msgs.msg import MultiArrayDimension

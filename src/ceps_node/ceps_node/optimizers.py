@@ -59,6 +59,9 @@ from arm_sim_node.noise import gaussian_vector
 
 OPTIMIZERS = ('ceps', 'sep_cma', 'gradient')
 CRITERIA = ('protect', 'sum')
+STEP_RULES = ('line', 'adam')
+LINE_STEPS = (0.25, 0.5, 1.0, 2.0)
+"""Step multipliers of the gradient optimiser's line search (gradient_search.py)."""
 FINALS = ('best', 'mean')
 SEED_LIMIT = 2 ** 53
 """Sample and noise seeds are drawn in [0, SEED_LIMIT): exact as float64 on the wire."""
@@ -102,10 +105,17 @@ class CEPSConfig:
     """Policy the search returns: 'best' (the best evaluated policy so far, the paper's) or
     'mean' (the final sampling distribution's mean; see the module docstring)."""
 
+    step_rule: str = 'line'
+    """gradient: 'line' (line search on J along the normalised gradient) or 'adam'."""
+    step0: float = 0.1
+    """gradient, line: first step length [norm in weight space]."""
     lr: float = 1e-3
-    """gradient: Adam's step size at iteration 0 (cosine decay to lr / 10 at T)."""
+    """gradient, adam: step size at iteration 0 (cosine decay to lr / 10 at T)."""
     w_dist: float = 1.0
     """gradient: weight of the surrogate's distance cost [J per m per step]."""
+    decay: float = 1.0
+    """gradient: the adjoint is multiplied by this per step back (1: the exact gradient;
+    below 1 the credit of a cost reaches back ~1 / (1 - decay) steps)."""
     criterion: str = 'protect'
     """gradient: 'protect' (no update direction against a target reached this iteration) or
     'sum' (the plain summed gradient)."""
@@ -137,6 +147,12 @@ class CEPSConfig:
         if not (np.isfinite(self.lr) and self.lr > 0) or not (np.isfinite(self.w_dist)
                                                               and self.w_dist >= 0):
             raise ValueError(f"lr must be > 0 and w_dist >= 0, got {self.lr}, {self.w_dist}")
+        if self.step_rule not in STEP_RULES:
+            raise ValueError(f"step_rule must be one of {STEP_RULES}, got {self.step_rule!r}")
+        if not (np.isfinite(self.step0) and self.step0 > 0):
+            raise ValueError(f"step0 must be > 0, got {self.step0}")
+        if not 0.0 <= self.decay <= 1.0:
+            raise ValueError(f"decay must be in [0, 1], got {self.decay}")
         if self.criterion not in CRITERIA:
             raise ValueError(f"criterion must be one of {CRITERIA}, got {self.criterion!r}")
         if self.final not in FINALS:
@@ -149,9 +165,9 @@ class CEPSConfig:
     @property
     def variants(self) -> int:
         """Policies evaluated per iteration: N samples (+ the mean if eval_mean); the
-        gradient search plays its mean only."""
+        gradient search plays its mean (and the line search's steps)."""
         if self.optimizer == 'gradient':
-            return 1
+            return 1 + (len(LINE_STEPS) if self.step_rule == 'line' else 0)
         return self.N + int(self.eval_mean)
 
     @property

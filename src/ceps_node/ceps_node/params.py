@@ -5,7 +5,7 @@ from pathlib import Path
 
 from arm_sim_node.param_table import Spec, check_value, declare_table
 
-from .optimizers import CRITERIA, FINALS, OPTIMIZERS, CEPSConfig
+from .optimizers import CRITERIA, FINALS, OPTIMIZERS, STEP_RULES, CEPSConfig
 
 
 
@@ -30,9 +30,14 @@ PARAMS: dict[str, Spec] = {
                          'noise on trial j (common random numbers)'),
     'final': Spec('best', "policy saved at the end: 'best' (best evaluated so far, the "
                   "paper's) or 'mean' (the final sampling distribution's mean)", choices=FINALS),
-    'lr': Spec(1e-3, "gradient: Adam's step size at iteration 0 (cosine decay to lr/10 at T)",
+    'step_rule': Spec('line', "gradient: 'line' (line search on J along the normalised "
+                      "gradient, 4 steps) or 'adam'", choices=STEP_RULES),
+    'step0': Spec(0.1, 'gradient, line: first step length [weight-space norm]', 1e-9, 1e6),
+    'lr': Spec(1e-3, "gradient, adam: step size at iteration 0 (cosine decay to lr/10 at T)",
                1e-12, 10.0),
     'w_dist': Spec(1.0, "gradient: the surrogate's distance cost [J per m per step]", 0.0, 1e6),
+    'decay': Spec(1.0, 'gradient: adjoint decay per step back (1: the exact gradient; d < 1: '
+                  'credit reaches back ~1/(1-d) steps)', 0.0, 1.0),
     'criterion': Spec('protect', "gradient: 'protect' (no step against a target reached this "
                       "iteration) or 'sum' (the plain summed gradient)", choices=CRITERIA),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
@@ -85,7 +90,8 @@ def search_config(p: dict) -> CEPSConfig:
                       sigma0_sq=p['sigma0_sq'], sigma_bar_sq=p['sigma_bar_sq'], H=p['H'],
                       noise_std=p['noise_std'], seed=p['seed'], elite_spread=p['elite_spread'],
                       eval_mean=p['eval_mean'], common_noise=p['common_noise'],
-                      final=p['final'], lr=p['lr'], w_dist=p['w_dist'],
+                      final=p['final'], step_rule=p['step_rule'],
+                      step0=p['step0'], lr=p['lr'], w_dist=p['w_dist'], decay=p['decay'],
                       criterion=p['criterion'])
 
 

@@ -56,7 +56,8 @@ def target_set(name: str) -> np.ndarray:
 def request_table(gen: Generation, q_trials: np.ndarray, noise_seed: int,
                   common_noise: bool = False) -> np.ndarray:
     """Batch request rows (N M, 5) = (episode id, noise seed, q*1, q*2, noise id), id
-    e = i M + j; noise id e, or j with common_noise."""
+    e = i M + j; noise id e, or j with common_noise (always for a line generation)."""
+    common_noise = common_noise or gen.steps is not None
     N, M = gen.N, gen.M
     q = np.asarray(q_trials, dtype=np.float64).reshape(M, 2)
     e = np.arange(N * M)
@@ -131,7 +132,7 @@ class InProcessEvaluator:
         res = self.play(rows, gen, gen.mu[None], recorder=rec)
         played = rec.take(rows[:, 0], request_keys(rows), self.noise_std)
         grads = episode_gradients(self.policy.model, gen.mu, played, noise_std=self.noise_std,
-                                  w_dist=gen.w_dist)
+                                  w_dist=gen.w_dist, decay=gen.decay)
         return res, grads
 
 
@@ -206,12 +207,14 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
     while not opt.stop() and (max_iterations is None or done < max_iterations):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before iteration {opt.iteration}")
-        t0 = time.perf_counter()
-        gen = opt.ask()
-        if gen.gradient:
-            opt.tell_gradient(*evaluate.gradient(gen, opt.noise_seed))
-        else:
-            opt.tell(evaluate(gen, opt.noise_seed))
+        t0, it, episodes = time.perf_counter(), opt.iteration, 0
+        while opt.iteration == it:   # the gradient optimiser asks twice per iteration
+            gen = opt.ask()
+            if gen.gradient:
+                opt.tell_gradient(*evaluate.gradient(gen, opt.noise_seed))
+            else:
+                opt.tell(evaluate(gen, opt.noise_seed))
+            episodes += gen.N * gen.M
         opt.iteration_s = np.append(opt.iteration_s, time.perf_counter() - t0)
         if checkpoint is not None:
             save_checkpoint(checkpoint, opt)
@@ -219,7 +222,7 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
         dt = opt.iteration_s[-1]
         if on_progress is not None:
             on_progress({**opt.progress(), 'seconds': dt,
-                         'episodes_per_s': gen.N * gen.M / dt if dt > 0 else None})
+                         'episodes_per_s': episodes / dt if dt > 0 else None})
     return opt
 
 

@@ -11,7 +11,7 @@ from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_t
 from xcsf_policy_node.policy_gradient import EpisodeGradients
 from tests.support import tiny_population
 
-SMALL = dict(optimizer='gradient', T=4, M=4, H=120, lr=3e-3)
+SMALL = dict(optimizer='gradient', T=4, M=4, H=120, lr=3e-3, step0=0.3)
 
 
 @pytest.fixture(scope='module')
@@ -59,8 +59,9 @@ def evaluator(population, cfg):
                               horizon=cfg.H, noise_std=cfg.noise_std), theta0
 
 
-def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path):
-    cfg = CEPSConfig(**SMALL)
+@pytest.mark.parametrize('rule', ['line', 'adam'])
+def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path, rule):
+    cfg = CEPSConfig(**SMALL, step_rule=rule)
     ev, theta0 = evaluator(population, cfg)
     ref = run_search(cfg, theta0, ev)
     assert isinstance(ref, GradientAscent) and ref.history_J.shape == (4, 1)
@@ -70,11 +71,13 @@ def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path):
     opt = run_search(cfg, theta0, ev, checkpoint=ck)
     assert np.array_equal(opt.mu, ref.mu) and np.array_equal(opt.history_J, ref.history_J)
     assert opt.best_J == ref.best_J and np.array_equal(opt.best_theta, ref.best_theta)
+    assert ref.history_step.shape == (4,) and ref.history_step.any()
     with pytest.raises(RuntimeError, match='tell_gradient'):
-        GradientAscent(cfg, theta0).tell(np.zeros(1))
+        GradientAscent(cfg, theta0).tell(np.zeros(4))
 
 
 def test_bad_gradient_settings_are_rejected():
-    for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'}):
+    for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'},
+               {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5}):
         with pytest.raises(ValueError):
             CEPSConfig(optimizer='gradient', **kw)

@@ -162,7 +162,7 @@ def test_gradient_search_through_processes_equals_in_process(start_node, client,
     publishes the gradients; the ceps node's steps equal the in-process search's."""
     for ns in ('/w0', '/w1'):
         start_worker(start_node, ns, population)
-    kw = dict(optimizer='gradient', lr=3e-3, final='mean')
+    kw = dict(optimizer='gradient', step0=0.3, final='mean')
     ceps = start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0', '/w1'],
                                                       **kw))
     assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request(),
@@ -171,7 +171,7 @@ def test_gradient_search_through_processes_equals_in_process(start_node, client,
     assert st['state'] == 'done', st
     ok, summ = trigger(client, '/ceps/summary')
     ref = expected(population, **kw)
-    assert ok and summ['optimizer'] == 'gradient' and summ['episodes'] == 2 * SMALL['M']
+    assert ok and summ['optimizer'] == 'gradient' and summ['episodes'] == 2 * 5 * SMALL['M']
     assert np.allclose(summ['curve']['mean_J'], ref.history_J[:, 0], rtol=0, atol=1e-9)
     _, theta = load_population(summ['population_file'])
     assert np.allclose(theta, ref.mu, rtol=0, atol=1e-9) and not np.allclose(theta, ref.theta0)

@@ -74,7 +74,7 @@ class GradientEndpoint:
                 model = self.node.model
                 rec = self.recorder.take(ids, keys, gen.noise_std)
                 grads = episode_gradients(model, gen.mu, rec, noise_std=gen.noise_std,
-                                          w_dist=gen.w_dist)
+                                          w_dist=gen.w_dist, decay=gen.decay)
             self.seconds += time.perf_counter() - t0
         except ValueError as e:
             self.count['gradient_errors'] += 1

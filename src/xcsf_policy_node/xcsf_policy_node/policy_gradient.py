@@ -232,7 +232,7 @@ def _touched(off, moff, mcls, size):
 
 @njit(parallel=True, cache=True)
 def _backward(X, Z, off, final_x, keys, tgt, moff, mcls, ma, W, x0, p, noise_std, zscale,
-              alpha, gamma, w_dist, eoff, ecls, G, S_out):
+              alpha, gamma, w_dist, decay, eoff, ecls, G, S_out):
     """Surrogate S_out (E,) and dS/dW rows G (K, n+1, m) (K = eoff[-1], row k the
     classifier ecls[k]) of every episode; X (R, 4) plant states, Z (R, n) inputs."""
     E = len(off) - 1
@@ -326,11 +326,13 @@ def _backward(X, Z, off, final_x, keys, tgt, moff, mcls, ma, W, x0, p, noise_std
                     for o in range(m):
                         acc += W[i, 3 + c, o] * gu[o]
                     lam[c] += a * zscale[c] * acc
+            for c in range(4):
+                lam[c] *= decay
         S_out[e] = s_e
 
 
 def episode_gradients(model: XCSF, theta: np.ndarray, rec: Recorded, *,
-                      noise_std: float = 0.02, w_dist: float = W_DIST,
+                      noise_std: float = 0.02, w_dist: float = W_DIST, decay: float = 1.0,
                       params: ArmParams = DEFAULT, task: TaskParams = TASK) -> EpisodeGradients:
     """Surrogate and dS/dtheta of each recorded episode played by the population with
     prediction weights theta (D,) (the same matching, fitness and support)."""
@@ -357,7 +359,7 @@ def episode_gradients(model: XCSF, theta: np.ndarray, rec: Recorded, *,
     _backward(np.ascontiguousarray(S[:, 2:]), Z, off, np.ascontiguousarray(rec.final_x, float),
               np.asarray(rec.keys, np.uint64), np.ascontiguousarray(tgt), moff, mcls, ma, W,
               float(model.config.prediction_offset), params.as_vector(), float(noise_std),
-              zscale, task.alpha, task.gamma, float(w_dist), eoff, ecls, G, S_out)
+              zscale, task.alpha, task.gamma, float(w_dist), float(decay), eoff, ecls, G, S_out)
     return EpisodeGradients(S_out, eoff, ecls, G)
 
 
