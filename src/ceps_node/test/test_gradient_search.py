@@ -81,3 +81,24 @@ def test_bad_gradient_settings_are_rejected():
                {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5}):
         with pytest.raises(ValueError):
             CEPSConfig(optimizer='gradient', **kw)
+
+
+def test_gradient_and_line_generations_on_the_wire():
+    from arm_sim_node.generation import Generation
+    cfg = CEPSConfig(optimizer='gradient', T=2, M=3, w_dist=2.5, decay=0.9, noise_std=0.01)
+    opt = GradientAscent(cfg, np.linspace(0, 1, 84))
+    gen = Generation.from_fields(*opt.ask().to_fields())
+    assert gen.gradient and gen.N == 1 and (gen.w_dist, gen.decay, gen.noise_std) == (2.5, 0.9, 0.01)
+    assert gen.steps is None and np.array_equal(gen.theta(0), opt.mu)
+    grads = EpisodeGradients(np.zeros(3), np.array([0, 1, 2, 3]), np.array([0, 1, 1]),
+                             np.ones((3, 7, 6)))
+    results = np.column_stack([np.arange(3), np.zeros((3, 4))])
+    opt.tell_gradient(results, grads)
+    d = np.r_[np.ones(42), 2 * np.ones(42)]
+    assert np.allclose(opt.direction, d / np.linalg.norm(d))
+    line = Generation.from_fields(*opt.ask().to_fields())
+    assert not line.gradient and line.N == 4
+    assert np.allclose(line.steps, 0.1 * np.array([0.25, 0.5, 1.0, 2.0]))
+    assert np.allclose(line.theta(3), opt.mu + 0.2 * opt.direction)
+    with pytest.raises(ValueError, match='steps'):
+        Generation(0, 3, np.zeros(2, np.int64), np.zeros(4), np.ones(4), steps=[1.0])
