@@ -59,6 +59,22 @@ def add_prediction(out, b, X, Wtab, k, c, f, x0):
         out[b, o] += f * v
 
 
+@njit(inline='always')
+def matches(X, b, i, center, inv, hw):
+    """Whether classifier i matches state X[b]: inside its bounding box, then d^2 < 1."""
+    n = X.shape[1]
+    for j in range(n):
+        if abs(X[b, j] - center[i, j]) > hw[i, j]:
+            return False
+    d2 = 0.0
+    for r in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += inv[i, r, j] * (X[b, j] - center[i, j])
+        d2 += acc * acc
+    return d2 < 1.0
+
+
 @njit(cache=True)
 def _one(X, b, k, off, idx, g, center, inv, hw, fit, Wtab, x0, out):
     """Eq. (2) for state b with weights Wtab[k]; returns coverage."""
@@ -69,20 +85,7 @@ def _one(X, b, k, off, idx, g, center, inv, hw, fit, Wtab, x0, out):
     fsum = 0.0
     for p in range(off[g], off[g + 1]):
         i = idx[p]
-        ok = True
-        for j in range(n):
-            if abs(X[b, j] - center[i, j]) > hw[i, j]:
-                ok = False
-                break
-        if not ok:
-            continue
-        d2 = 0.0
-        for r in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += inv[i, r, j] * (X[b, j] - center[i, j])
-            d2 += acc * acc
-        if d2 >= 1.0:
+        if not matches(X, b, i, center, inv, hw):
             continue
         f = fit[i]
         fsum += f

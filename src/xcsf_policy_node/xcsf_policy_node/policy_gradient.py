@@ -40,6 +40,7 @@ from arm_sim_node.plant_derivatives import f_step, fk_jac
 from arm_sim_node.task import TASK, TaskParams
 
 from .batch_predict import candidates as box_candidates
+from .batch_predict import matches
 from .policy import VELOCITY_BOUND, normalise_states
 from .xcsf import XCSF
 
@@ -124,27 +125,13 @@ class EpisodeGradients:
 # ------------------------------------------------------------------ match sets
 @njit(parallel=True, cache=True)
 def _match_count(Z, group, goff, gidx, center, inv, hw):
-    S, n = Z.shape
+    S = Z.shape[0]
     cnt = np.zeros(S + 1, np.int64)
     for s in prange(S):
         g = group[s]
         c = 0
         for p in range(goff[g], goff[g + 1]):
-            i = gidx[p]
-            ok = True
-            for j in range(n):
-                if abs(Z[s, j] - center[i, j]) > hw[i, j]:
-                    ok = False
-                    break
-            if not ok:
-                continue
-            d2 = 0.0
-            for r in range(n):
-                acc = 0.0
-                for j in range(n):
-                    acc += inv[i, r, j] * (Z[s, j] - center[i, j])
-                d2 += acc * acc
-            if d2 < 1.0:
+            if matches(Z, s, gidx[p], center, inv, hw):
                 c += 1
         cnt[s + 1] = c
     return np.cumsum(cnt)
@@ -152,27 +139,13 @@ def _match_count(Z, group, goff, gidx, center, inv, hw):
 
 @njit(parallel=True, cache=True)
 def _match_fill(Z, group, goff, gidx, center, inv, hw, fit, moff, mcls, ma):
-    S, n = Z.shape
-    for s in prange(S):
+    for s in prange(Z.shape[0]):
         g = group[s]
         q = moff[s]
         fsum = 0.0
         for p in range(goff[g], goff[g + 1]):
             i = gidx[p]
-            ok = True
-            for j in range(n):
-                if abs(Z[s, j] - center[i, j]) > hw[i, j]:
-                    ok = False
-                    break
-            if not ok:
-                continue
-            d2 = 0.0
-            for r in range(n):
-                acc = 0.0
-                for j in range(n):
-                    acc += inv[i, r, j] * (Z[s, j] - center[i, j])
-                d2 += acc * acc
-            if d2 < 1.0:
+            if matches(Z, s, i, center, inv, hw):
                 mcls[q] = i
                 ma[q] = fit[i]
                 fsum += fit[i]
