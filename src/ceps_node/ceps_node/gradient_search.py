@@ -2,9 +2,10 @@
 the direction, the paper's J decides the step; a local criterion protects the targets
 already reached.
 
-Each iteration first plays the current weights mu once on the M trials (a gradient
-generation, episode noise of the iteration) and gets back, per episode, its result (J,
-reached, ...) and the sparse gradient of its surrogate S (xcsf_policy_node.policy_gradient:
+Each iteration plays one gradient generation on the M trials (the episode noise of the
+iteration, common to its variants): the current weights mu and, after the first iteration,
+mu + a_k d along the last direction d; it gets back, per episode, its result (J, reached, ...)
+and the sparse gradient of its surrogate S (xcsf_policy_node.policy_gradient:
 backpropagation through plant, muscles, XCSF prediction and input normalisation, on the
 episode's own noise draw, so the reparameterisation is exact).
 
@@ -14,19 +15,19 @@ restricted to the protected episodes): to first order the step improves no targe
 expense of one already reached. 'sum' takes g as it is.
 
 Step rules:
-- 'line' (default): a line search along d = g / |g| on the same noise (common random
-  numbers): a line generation plays mu + a_k d for a_k = s (1/4, 1/2, 1, 2); the best a_k
-  is taken if its J beats mu's, and s becomes a_k (2 a_k when the longest step won);
-  otherwise mu stays and s /= 4. s starts at step0 [weight-space norm]. J rises on every
-  iteration's own noise; 5 M episodes per iteration.
+- 'line' (default): the variants are mu + a d for a in (0, s/4, s/2, s, 2s), d = g / |g| the
+  normalised direction of the last iteration (common random numbers: every variant meets
+  the same noise). The best variant by J becomes mu, and its own gradient the next
+  direction; s becomes the winning a (2a when the longest step won), or s / 4 when mu
+  itself won. s starts at step0 [weight-space norm]. 5 M episodes per iteration (M in the
+  first), in one batch per worker: the lock-step cost per step is paid once.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
   episodes per iteration. Adam's per-coordinate scaling turns the few large components of
   this gradient into a sign-like step over every weight, which measured worse (README).
 
-    gen = opt.ask()                        # gen.gradient: mu only; else a line generation
-    opt.tell_gradient(results, grads)      # results (M, 5) by episode id, grads in that order
-    opt.tell(J)                            # J (4,) of the line generation
+    gen = opt.ask()                        # a gradient generation: N variants, M trials
+    opt.tell_gradient(results, grads)      # results (N M, 5) by episode id, grads in that order
 """
 from __future__ import annotations
 
@@ -88,7 +89,7 @@ class GradientAscent(_SearchBase):
         self.m = np.zeros_like(self.mu)
         self.v = np.zeros_like(self.mu)
         self.s = float(cfg.step0)
-        self.direction: np.ndarray | None = None   # set between the two generations
+        self.direction: np.ndarray | None = None   # the line of the next iteration
         self.J_mu = np.nan
         self.history_step = np.zeros(0)
         self.last: dict = {}
@@ -101,62 +102,54 @@ class GradientAscent(_SearchBase):
             raise RuntimeError("the search is finished (iteration == T)")
         if self._pending is None:
             _, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, 1)
-            if self.direction is None:
-                self._pending = Generation(
-                    self.iteration, self.cfg.M, np.array([-1]), self.mu, np.zeros(1),
-                    gradient=True, w_dist=self.cfg.w_dist, noise_std=self.cfg.noise_std,
-                    decay=self.cfg.decay)
-            else:
-                self._pending = Generation(self.iteration, self.cfg.M,
-                                           np.zeros(len(LINE_STEPS), np.int64), self.mu,
-                                           self.direction, steps=self.s * np.array(LINE_STEPS))
+            if self.direction is None:   # mu alone
+                seeds, sigma, steps = np.array([-1]), np.zeros(1), None
+            else:                        # mu and the line along the last direction
+                steps = self.s * np.array((0.0,) + LINE_STEPS)
+                seeds, sigma = np.zeros(len(steps), np.int64), self.direction
+            self._pending = Generation(
+                self.iteration, self.cfg.M, seeds, self.mu, sigma, gradient=True,
+                w_dist=self.cfg.w_dist, noise_std=self.cfg.noise_std, decay=self.cfg.decay,
+                steps=steps)
         return self._pending
 
     def tell_gradient(self, results: np.ndarray, grads) -> None:
-        """results (M, 5) = (episode id, J, reached, steps, final distance) in id order;
+        """results (N M, 5) = (episode id, J, reached, steps, final distance) in id order;
         grads the episodes' EpisodeGradients in the same order."""
         gen = self.ask()
-        if not gen.gradient:
-            raise RuntimeError("the pending generation is a line search: tell(J)")
+        M = self.cfg.M
         results = np.asarray(results, dtype=np.float64)
-        if results.shape != (self.cfg.M, 5) or grads.episodes != self.cfg.M:
-            raise ValueError(f"need results and gradients of {self.cfg.M} episodes")
-        protect = results[:, 2] > 0.5 if self.cfg.criterion == 'protect' else None
+        if results.shape != (gen.N * M, 5) or grads.episodes != gen.N * M:
+            raise ValueError(f"need results and gradients of {gen.N * M} episodes")
+        J = results[:, 1].reshape(gen.N, M).mean(axis=1)
+        k = int(np.argmax(J)) if self.cfg.step_rule == 'line' else 0
+        mine = np.arange(k * M, (k + 1) * M)
+        res, grads = results[mine], grads.subset(mine)
+        protect = res[:, 2] > 0.5 if self.cfg.criterion == 'protect' else None
         g, info = combine(grads, self.dim // (grads.grad.shape[1] * grads.grad.shape[2]),
                           protect)
-        self.J_mu = float(results[:, 1].mean())
+        self.J_mu = float(J[0])
+        for v in range(gen.N):
+            self._consider(gen.theta(v), float(J[v]), gen.iteration)
         self.last = {'surrogate': float(np.mean(grads.surrogate)),
-                     'reached': float(np.mean(results[:, 2])),
-                     'grad_norm': float(np.linalg.norm(g) / self.cfg.M), **info}
-        self._consider(self.mu, self.J_mu, gen.iteration)
+                     'reached': float(np.mean(res[:, 2])),
+                     'grad_norm': float(np.linalg.norm(g) / M), **info}
         self._pending = None
         if self.cfg.step_rule == 'adam':
-            self._adam(g / self.cfg.M)
+            self._adam(g / M)
             self._finish(self.last['lr'])
-        else:
-            n = float(np.linalg.norm(g))
-            self.direction = g / n if n > 0 else np.zeros_like(g)
+            return
+        step = 0.0 if gen.steps is None else float(gen.steps[k])
+        if gen.steps is not None:
+            self.mu = gen.theta(k)
+            self.s = step * (2.0 if k == gen.N - 1 else 1.0) if k > 0 else self.s / 4.0
+            self.last.update({'line_J': J.tolist(), 'step': step, 'next_step': self.s})
+        n = float(np.linalg.norm(g))
+        self.direction = g / n if n > 0 else np.zeros_like(g)
+        self._finish(step)
 
     def tell(self, J: np.ndarray) -> None:
-        """J (len(LINE_STEPS),) of the pending line generation."""
-        gen = self.ask()
-        if gen.gradient:
-            raise RuntimeError("the gradient search is told with tell_gradient(results, grads)")
-        J = np.asarray(J, dtype=np.float64).ravel()
-        if J.shape != (gen.N,) or not np.all(np.isfinite(J)):
-            raise ValueError(f"tell needs {gen.N} finite values, got shape {J.shape}")
-        k = int(np.argmax(J))
-        step = 0.0
-        if J[k] > self.J_mu:
-            step = float(gen.steps[k])
-            self._consider(gen.theta(k), float(J[k]), gen.iteration)
-            self.mu = gen.theta(k)
-            self.s = step * (2.0 if k == len(J) - 1 else 1.0)
-        else:
-            self.s /= 4.0
-        self.last.update({'line_J': J.tolist(), 'step': step, 'next_step': self.s})
-        self.direction, self._pending = None, None
-        self._finish(step)
+        raise RuntimeError("the gradient search is told with tell_gradient(results, grads)")
 
     def _consider(self, theta: np.ndarray, J: float, iteration: int) -> None:
         if J > self.best_J:

@@ -167,7 +167,7 @@ class CEPSConfig:
         """Policies evaluated per iteration: N samples (+ the mean if eval_mean); the
         gradient search plays its mean (and the line search's steps)."""
         if self.optimizer == 'gradient':
-            return 1 + (len(LINE_STEPS) if self.step_rule == 'line' else 0)
+            return 1 + (len(LINE_STEPS) if self.step_rule == 'line' else 0)   # after the first
         return self.N + int(self.eval_mean)
 
     @property

@@ -124,15 +124,13 @@ class InProcessEvaluator:
         return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
 
     def gradient(self, gen: Generation, noise_seed: int) -> tuple:
-        """(results (M, 5) in episode order, their EpisodeGradients) of the mean gen.mu on
-        the M trials; the policy must be an XCSFVariantPolicy."""
-        from xcsf_policy_node.policy_gradient import EpisodeRecorder, episode_gradients
+        """(results (N M, 5) in episode order, their EpisodeGradients) of a gradient
+        generation; the policy must be an XCSFVariantPolicy."""
+        from xcsf_policy_node.policy_gradient import EpisodeRecorder, generation_gradients
         rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
         rec = EpisodeRecorder()
-        res = self.play(rows, gen, gen.mu[None], recorder=rec)
-        played = rec.take(rows[:, 0], request_keys(rows), self.noise_std)
-        grads = episode_gradients(self.policy.model, gen.mu, played, noise_std=self.noise_std,
-                                  w_dist=gen.w_dist, decay=gen.decay)
+        res = self.play(rows, gen, gen.thetas(np.arange(gen.N)), recorder=rec)
+        grads = generation_gradients(self.policy.model, gen, rec, rows[:, 0], request_keys(rows))
         return res, grads
 
 

@@ -313,8 +313,8 @@ class DistributedEvaluator:
         return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
 
     def gradient(self, gen: Generation, noise_seed: int) -> tuple:
-        """(results (M, 5) in episode order, their EpisodeGradients) of a gradient generation
-        (the mean only), over the workers."""
+        """(results (N M, 5) in episode order, their EpisodeGradients) of a gradient generation
+        (its variants are all differentiated), over the workers."""
         from xcsf_policy_node.policy_gradient import EpisodeGradients
         with self.cv:
             self.grad_iteration, self.grad_parts = gen.iteration, {}

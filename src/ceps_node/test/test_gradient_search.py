@@ -73,7 +73,7 @@ def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path, rul
     assert opt.best_J == ref.best_J and np.array_equal(opt.best_theta, ref.best_theta)
     assert ref.history_step.shape == (4,) and ref.history_step.any()
     with pytest.raises(RuntimeError, match='tell_gradient'):
-        GradientAscent(cfg, theta0).tell(np.zeros(4))
+        GradientAscent(cfg, theta0).tell(np.zeros(5))
 
 
 def test_bad_gradient_settings_are_rejected():
@@ -97,8 +97,9 @@ def test_gradient_and_line_generations_on_the_wire():
     d = np.r_[np.ones(42), 2 * np.ones(42)]
     assert np.allclose(opt.direction, d / np.linalg.norm(d))
     line = Generation.from_fields(*opt.ask().to_fields())
-    assert not line.gradient and line.N == 4
-    assert np.allclose(line.steps, 0.1 * np.array([0.25, 0.5, 1.0, 2.0]))
-    assert np.allclose(line.theta(3), opt.mu + 0.2 * opt.direction)
+    assert line.gradient and line.N == 5
+    assert np.allclose(line.steps, 0.1 * np.array([0.0, 0.25, 0.5, 1.0, 2.0]))
+    assert np.allclose(line.theta(4), opt.mu + 0.2 * opt.direction)
+    assert np.array_equal(line.theta(0), opt.mu)
     with pytest.raises(ValueError, match='steps'):
         Generation(0, 3, np.zeros(2, np.int64), np.zeros(4), np.ones(4), steps=[1.0])

@@ -16,7 +16,7 @@ from std_msgs.msg import Float64MultiArray
 from arm_sim_node import batch_protocol as bp
 
 from . import gradient_msg
-from .policy_gradient import EpisodeRecorder, episode_gradients
+from .policy_gradient import EpisodeRecorder, generation_gradients
 
 
 class GradientEndpoint:
@@ -71,10 +71,7 @@ class GradientEndpoint:
             keys = np.array([self.keys.pop(int(e)) for e in ids], np.uint64)
             t0 = time.perf_counter()
             with self.node.lock:
-                model = self.node.model
-                rec = self.recorder.take(ids, keys, gen.noise_std)
-                grads = episode_gradients(model, gen.mu, rec, noise_std=gen.noise_std,
-                                          w_dist=gen.w_dist, decay=gen.decay)
+                grads = generation_gradients(self.node.model, gen, self.recorder, ids, keys)
             self.seconds += time.perf_counter() - t0
         except ValueError as e:
             self.count['gradient_errors'] += 1

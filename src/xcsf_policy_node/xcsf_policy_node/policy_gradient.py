@@ -409,3 +409,21 @@ class EpisodeRecorder:
         last = off[1:] - 1
         final = final_states(S[last], U[last], keys, T[last], noise_std, params)
         return Recorded(S, off, final, np.asarray(keys, np.uint64))
+
+
+def generation_gradients(model: XCSF, gen, recorder: EpisodeRecorder, ids: np.ndarray,
+                         keys: np.ndarray) -> EpisodeGradients:
+    """Gradients of the finished episodes ids (E,) (noise keys (E,)) of a gradient generation
+    (arm_sim_node.generation), each with its variant's weights gen.theta(id // M), in the
+    order of ids; their rows leave the recorder."""
+    ids, keys = np.asarray(ids, np.int64), np.asarray(keys, np.uint64)
+    var = gen.variant_of(ids)
+    parts, order = [], []
+    for v in np.unique(var):
+        sel = np.flatnonzero(var == v)
+        rec = recorder.take(ids[sel], keys[sel], gen.noise_std)
+        parts.append(episode_gradients(model, gen.theta(int(v)), rec, noise_std=gen.noise_std,
+                                       w_dist=gen.w_dist, decay=gen.decay))
+        order.append(sel)
+    grads = EpisodeGradients.concatenate(parts)
+    return grads.subset(np.argsort(np.concatenate(order)))
