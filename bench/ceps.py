@@ -13,9 +13,9 @@ played through the processes, and the paper protocol time is extrapolated from t
 (x 101/(N+1) x 40; a small N overstates it, the per-step messaging then being shared by
 fewer states) unless CEPS_BENCH_FULL=1 runs it whole.
 Scaling and linearity use H = CEPS_BENCH_H (default 300) to stay short.
-'gradient' times one iteration of the gradient optimiser (M = 121, H = CEPS_BENCH_H: the
-gradient generation with every worker's backward pass, then the 4-step line search) through
-one worker pair, beside the same iteration in this process (play and backward pass timed).
+'gradient' times an iteration of the gradient optimiser (M = 121, H = CEPS_BENCH_H: mu and 4
+line steps played and differentiated by the worker) through one worker pair, beside the
+same iteration in this process (play and backward pass timed apart).
 CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma,hosts,
 gradient); the
 sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the population.
@@ -321,35 +321,39 @@ def _linearity(cl: Cluster, res: dict, h: int) -> None:
 
 
 def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
-    """One gradient iteration (M = 121, H = h) in this process (first: the numba kernels
-    compile and fill the on-disk cache the policy nodes load), then through 1 worker pair."""
+    """Two gradient iterations (M = 121, H = h; the second plays mu and 4 line steps, all
+    differentiated) in this process (first a tiny search: the numba kernels compile and fill
+    the on-disk cache the policy nodes load), then through 1 worker pair; the figures are the
+    second iteration's. In process, the backward pass is timed apart (the same generation
+    played without and with gradients)."""
+    from arm_sim_node.generation import Generation
     from ceps_node.optimizers import CEPSConfig
     from ceps_node.policies import XCSFVariantPolicy, load_population
     from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
     model, theta0 = load_population(population)
-    cfg = CEPSConfig(optimizer='gradient', T=1, M=121, H=h)
+    cfg = CEPSConfig(optimizer='gradient', T=2, M=121, H=h)
     ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(121, target_set('test')),
                             horizon=h)
-    run_search(CEPSConfig(optimizer='gradient', T=1, M=4, H=20), theta0, ev)   # compile
+    warm = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(121, target_set('test')),
+                              horizon=5)
+    run_search(CEPSConfig(optimizer='gradient', T=2, M=121, H=5), theta0, warm)   # compile
+    opt = run_search(cfg, theta0, ev)
+    line = Generation(1, 121, np.zeros(5, np.int64), opt.mu, opt.direction, gradient=True,
+                      w_dist=cfg.w_dist, noise_std=cfg.noise_std, steps=opt.s * np.array(
+                          [0.0, 0.25, 0.5, 1.0, 2.0]))
     t0 = time.perf_counter()
-    run_search(cfg, theta0, ev)
-    inproc = time.perf_counter() - t0
-    from arm_sim_node.generation import Generation
-    gg = Generation(0, 121, np.array([-1]), theta0, np.zeros(1), gradient=True, w_dist=1.0,
-                    noise_std=cfg.noise_std)
-    t0 = time.perf_counter()
-    ev(Generation(0, 121, np.array([-1]), theta0, np.zeros(1)), 1)
+    ev(Generation(1, 121, line.seeds, line.mu, line.sigma, steps=line.steps), 1)
     play = time.perf_counter() - t0
     t0 = time.perf_counter()
-    ev.gradient(gg, 1)
+    ev.gradient(line, 1)
     both = time.perf_counter() - t0
-    s = cl.run(1, optimizer='gradient', T=1, M=121, H=h)
+    s = cl.run(1, optimizer='gradient', T=2, M=121, H=h)
+    through = s['iteration_s'][1]
     res['ceps_gradient_iteration_s'] = {
-        'through_processes': s['seconds'], 'in_process_baseline': inproc,
-        'ratio': s['seconds'] / inproc,
-        'in_process_split': {'play_mu': play, 'backward_pass': max(0.0, both - play),
-                             'line_search_4_steps': max(0.0, inproc - both)},
-        'iteration': f'M=121, H={h}, step_rule line', 'D': int(theta0.size)}
+        'through_processes': through, 'in_process_baseline': float(opt.iteration_s[1]),
+        'ratio': through / float(opt.iteration_s[1]),
+        'in_process_split': {'play_5_variants': play, 'backward_pass': max(0.0, both - play)},
+        'iteration': f'the second: mu + 4 line steps, M=121, H={h}', 'D': int(theta0.size)}
 
 
 def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
