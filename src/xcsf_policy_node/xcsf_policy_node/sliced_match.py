@@ -455,3 +455,25 @@ def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.
     else:
         _serial(*args)
     return out, covered
+
+
+def match_hits(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.ndarray,
+               cap: int = HIT_CAP) -> tuple[np.ndarray, np.ndarray]:
+    """The match sets alone (pass 1) of states X (B, n) in groups group (B,) of `table`:
+    hits (B, cap) rows of table.cand in ascending order, nhit (B,) how many (-1: more than
+    cap, not listed)."""
+    B = len(X)
+    Phi = np.empty((B, PAD))
+    _features(X, table.g, Phi)
+    group = np.ascontiguousarray(group, np.int64)
+    order = np.argsort(group, kind='stable')
+    gstart = np.searchsorted(group[order], np.arange(len(table.off)))
+    hits = _hits_buffer(B, max(cap, 1))
+    nhit = np.zeros(B, np.int64)
+    size = int(table.cand.max()) + 1 if len(table.cand) else 1
+    W = np.zeros((1, size * (X.shape[1] + 1)))   # the spilled states' unused prediction
+    with _one_blas_thread():
+        _pass1(Phi, order, gstart, table.g, table.off, table.cand, table.coef, table.screen,
+               np.ascontiguousarray(X), np.zeros(B, np.int64), fit, W, 1.0, hits, nhit,
+               np.zeros((B, 1)), np.zeros(B, np.bool_))
+    return hits, nhit
