@@ -1,8 +1,10 @@
-# ros_ws/config/paper.yaml with --set ceps.final=mean experiment.name=paper_mean
+# ros_ws/config/paper.yaml with --set ceps.optimizer=gradient experiment.name=paper_gradient experiment.seeds=1 experiment.ceps_seeds=1
 experiment:
   ros__parameters:
-    name: paper_mean
+    name: paper_gradient
     workers: 1
+    seeds: 1
+    ceps_seeds: 1
     learning_seed: 0
     demo_seed: 0
     eval_seed: 7
@@ -30,7 +32,7 @@ experiment:
     progress_every: 10000
 /**/ceps:
   ros__parameters:
-    optimizer: ceps
+    optimizer: gradient
     T: 40
     N: 100
     M: 121
@@ -42,4 +44,3 @@ experiment:
     seed: 0
     targets: test
     timeout_s: 600.0
-    final: mean
