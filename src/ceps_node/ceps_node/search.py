@@ -238,7 +238,7 @@ def summary(opt: CEPS | SepCMA, **extra) -> dict:
                                                   for v in opt.history_mean_J],
                       'best_J': np.maximum(best, np.fmax.accumulate(np.nan_to_num(
                           opt.history_mean_J, nan=-np.inf))).tolist() if len(h) else []},
-            'episodes': int(opt.iteration * opt.cfg.variants * opt.cfg.M),
+            'episodes': int(getattr(opt, 'episodes', opt.iteration * opt.cfg.variants * opt.cfg.M)),
             'iteration_s': [None if np.isnan(v) else float(v) for v in opt.iteration_s],
             **search_seconds(opt.iteration_s, opt.cfg.T), **extra}
 

@@ -172,6 +172,7 @@ def test_gradient_search_through_processes_equals_in_process(start_node, client,
     ok, summ = trigger(client, '/ceps/summary')
     ref = expected(population, **kw)
     assert ok and summ['optimizer'] == 'gradient' and summ['iterations'] == 2
+    assert summ['episodes'] == SMALL['M'] + 5 * SMALL['M']   # mu alone, then mu + 4 steps
     assert np.allclose(summ['curve']['mean_J'], ref.history_J[:, 0], rtol=0, atol=1e-9)
     _, theta = load_population(summ['population_file'])
     assert np.allclose(theta, ref.mu, rtol=0, atol=1e-9) and not np.allclose(theta, ref.theta0)
