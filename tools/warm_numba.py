@@ -42,7 +42,16 @@ def main() -> None:
     XCSF(2, 1, XCSFConfig(max_size=20, iterations=100)).fit(
         np.random.default_rng(0).uniform(-1, 1, (50, 2)), np.zeros((50, 1)), rng=0).predict(
         np.zeros((3, 2)))
-    print(f"warm: xcsf {time.perf_counter() - t0:.1f} s (numba kernels cached)", flush=True)
+    print(f"warm: xcsf {time.perf_counter() - t0:.1f} s", flush=True)
+
+    from arm_sim_node.noise import episode_keys
+    from xcsf_policy_node import policy_gradient as pg
+    keys = episode_keys(0, np.arange(3))
+    r = episodes.run_episodes(pol, tt.q[:3], keys=keys, horizon=4, record=True)
+    pg.episode_gradients(model, model.get_theta(), pg.Recorded.from_arrays(r.states, r.steps,
+                                                                            keys))
+    print(f"warm: policy gradient {time.perf_counter() - t0:.1f} s (numba kernels cached)",
+          flush=True)
 
 
 if __name__ == '__main__':
