@@ -35,45 +35,18 @@ import numpy as np
 from numba import njit, prange
 
 from arm_sim_node.noise import normal_pair_from_counter
-from arm_sim_node.plant import DEFAULT, ArmParams, batch_step_inplace, forward_kinematics
+from arm_sim_node.plant import DEFAULT, ArmParams, forward_kinematics
 from arm_sim_node.plant_derivatives import f_step, fk_jac
 from arm_sim_node.task import TASK, TaskParams
 
-from .batch_predict import candidates as box_candidates
-from .batch_predict import matches
-from . import sliced_match as sm
+from .episode_records import EpisodeRecorder, Recorded
+from .match_sets import match_sets
 from .policy import VELOCITY_BOUND, normalise_states
 from .xcsf import XCSF
 
 W_DIST = 1.0
 """Default weight of the distance cost [J per m per step]: held 0.1 m off for 0.5 s costs
 ~25 J, about the reach bonus."""
-
-
-@dataclass
-class Recorded:
-    """Episodes as played: rows (q*, x_t) for t = 0 .. T_e - 1 in episode-major order.
-
-    states (R, 6); off (E+1,) row offsets (episode e's rows off[e]:off[e+1], its T_e =
-    off[e+1] - off[e] >= 1); final_x (E, 4) the plant state after the last step; keys (E,)
-    uint64 noise keys."""
-
-    states: np.ndarray
-    off: np.ndarray
-    final_x: np.ndarray
-    keys: np.ndarray
-
-    @classmethod
-    def from_arrays(cls, S: np.ndarray, steps: np.ndarray, keys: np.ndarray) -> 'Recorded':
-        """From run_episodes(record=True): states (E, H+1, 6) (NaN after the end), steps (E,)."""
-        steps = np.asarray(steps, np.int64)
-        rows = np.concatenate([S[e, :steps[e]] for e in range(len(steps))])
-        final = np.stack([S[e, steps[e], 2:] for e in range(len(steps))])
-        return cls(rows, np.r_[0, np.cumsum(steps)], final, np.asarray(keys, np.uint64))
-
-    @property
-    def episodes(self) -> int:
-        return len(self.off) - 1
 
 
 @dataclass
@@ -121,94 +94,6 @@ class EpisodeGradients:
         return cls(np.concatenate([p.surrogate for p in parts]), np.concatenate(offs),
                    np.concatenate([p.cls for p in parts]),
                    np.concatenate([p.grad for p in parts]))
-
-
-# ------------------------------------------------------------------ match sets
-@njit(parallel=True, cache=True)
-def _match_count(Z, group, goff, gidx, center, inv, hw):
-    S = Z.shape[0]
-    cnt = np.zeros(S + 1, np.int64)
-    for s in prange(S):
-        g = group[s]
-        c = 0
-        for p in range(goff[g], goff[g + 1]):
-            if matches(Z, s, gidx[p], center, inv, hw):
-                c += 1
-        cnt[s + 1] = c
-    return np.cumsum(cnt)
-
-
-@njit(parallel=True, cache=True)
-def _match_fill(Z, group, goff, gidx, center, inv, hw, fit, moff, mcls, ma):
-    for s in prange(Z.shape[0]):
-        g = group[s]
-        q = moff[s]
-        fsum = 0.0
-        for p in range(goff[g], goff[g + 1]):
-            i = gidx[p]
-            if matches(Z, s, i, center, inv, hw):
-                mcls[q] = i
-                ma[q] = fit[i]
-                fsum += fit[i]
-                q += 1
-        for k in range(moff[s], q):
-            ma[k] /= fsum
-
-
-MATCH_BLOCK = 16384
-"""States per block of the sliced match (its hit buffer is block x HIT_CAP)."""
-
-
-def match_sets(model: XCSF, Z: np.ndarray, active: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Match sets of XCSF inputs Z (S, n) as CSR (offsets (S+1,), classifiers, weights
-    a_i = F_i / sum F); states with active[s] False (outside the support) get none. Above
-    2 inputs the match test is sliced per target (sliced_match: the prediction's own);
-    a state matching more than HIT_CAP classifiers, and the 2-input case, take the plain
-    test over the target's bounding-box candidates."""
-    Z = np.ascontiguousarray(Z, dtype=np.float64)
-    p, size = model.pop, model.pop.size
-    center, inv, hw, fit = (np.ascontiguousarray(a) for a in model._tables())
-    v, group = np.unique(np.ascontiguousarray(Z[:, :2]).view(np.complex128).ravel(),
-                         return_inverse=True)
-    G = v.view(np.float64).reshape(-1, 2)
-    group = group.ravel().astype(np.int64)
-    act = np.ones(len(Z), bool) if active is None else np.asarray(active, bool)
-    plain = np.flatnonzero(act)
-    if model.n_in > 2 and len(plain):
-        table = model.candidates(G)[0]
-        nh = np.zeros(len(Z), np.int64)
-        cls_parts = []
-        for a in range(0, len(plain), MATCH_BLOCK):
-            rows = plain[a:a + MATCH_BLOCK]
-            hits, nhit = sm.match_hits(Z[rows], group[rows], table, fit)
-            nh[rows] = nhit
-            keep = np.arange(hits.shape[1])[None, :] < nhit[:, None]
-            cls_parts.append((rows, nhit, table.cand[hits[keep]]))
-        plain = np.flatnonzero(act & (nh < 0))
-    goff, gidx = box_candidates(G, p.center, p.hw, size)
-    grp = np.full(len(Z), len(goff) - 1, np.int64)   # the empty group: no candidates
-    grp[plain] = group[plain]
-    goff = np.r_[goff, goff[-1]]
-    moff = _match_count(Z, grp, goff, gidx, center, inv, hw)
-    counts = np.diff(moff)
-    if model.n_in > 2:
-        for rows, nhit, _ in cls_parts:
-            ok = nhit >= 0
-            counts[rows[ok]] = nhit[ok]
-    moff = np.r_[0, np.cumsum(counts)].astype(np.int64)
-    mcls, ma = np.empty(moff[-1], np.int64), np.empty(moff[-1])
-    _match_fill(Z, grp, goff, gidx, center, inv, hw, fit, moff, mcls, ma)   # plain states
-    if model.n_in > 2:
-        for rows, nhit, cls in cls_parts:
-            ok = nhit >= 0
-            n = nhit[ok]
-            owner = np.repeat(np.arange(len(n)), n)
-            dest = moff[rows[ok]][owner] + np.arange(len(owner)) - np.r_[0, np.cumsum(n)[:-1]][owner]
-            mcls[dest] = cls
-            f = fit[cls]
-            ma[dest] = f / np.bincount(owner, weights=f, minlength=ok.sum())[owner]
-    return moff, mcls, ma
 
 
 # ------------------------------------------------------------------ backward pass
@@ -372,19 +257,6 @@ def episode_gradients(model: XCSF, theta: np.ndarray, rec: Recorded, *,
     return EpisodeGradients(S_out, eoff, ecls, G)
 
 
-def final_states(last: np.ndarray, u: np.ndarray, keys: np.ndarray, t: np.ndarray,
-                 noise_std: float, params: ArmParams = DEFAULT) -> np.ndarray:
-    """The plant states after the last step, (E, 4), from the last recorded rows
-    (q*, x) (E, 6), the activations applied there (E, 6) and the step indices (E,)."""
-    x = np.ascontiguousarray(last[:, 2:], dtype=np.float64).copy()
-    tgt = np.ascontiguousarray(forward_kinematics(last[:, :2], params))
-    E = len(x)
-    batch_step_inplace(x, np.ascontiguousarray(u, float), np.asarray(keys, np.uint64),
-                       np.asarray(t, np.int64), tgt, params.as_vector(), float(noise_std),
-                       np.empty(E), np.empty(E))
-    return x
-
-
 def surrogate(states: np.ndarray, actions: np.ndarray, steps: np.ndarray, *,
               w_dist: float = W_DIST, params: ArmParams = DEFAULT,
               task: TaskParams = TASK) -> np.ndarray:
@@ -398,53 +270,6 @@ def surrogate(states: np.ndarray, actions: np.ndarray, steps: np.ndarray, *,
         g = task.gamma ** np.arange(T)
         out[e] = np.sum(g * (-task.alpha * np.sum(actions[e, :T] ** 2, 1) - w_dist * d))
     return out
-
-
-class EpisodeRecorder:
-    """Collects the rows a policy answered (episode id, t, state (q*, x), activations) until
-    the episodes end, then hands them over as `Recorded` (the policy node's and the
-    in-process evaluator's one record of play). A row seen twice (a repeated state message)
-    counts once."""
-
-    def __init__(self):
-        self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-
-    def add(self, ids: np.ndarray, t: np.ndarray, states: np.ndarray, u: np.ndarray) -> None:
-        """Rows answered: ids (A,), steps t (A,), states (A, 6), activations u (A, 6)."""
-        self._parts.append((np.asarray(ids, np.int64).copy(), np.asarray(t, np.int64).copy(),
-                            np.array(states, np.float64), np.array(u, np.float64)))
-
-    def clear(self) -> None:
-        self._parts.clear()
-
-    @property
-    def rows(self) -> int:
-        return sum(len(p[0]) for p in self._parts)
-
-    def take(self, ids: np.ndarray, keys: np.ndarray, noise_std: float,
-             params: ArmParams = DEFAULT) -> Recorded:
-        """The finished episodes ids (E,) (noise keys (E,)) as Recorded, in that order, and
-        forget their rows. ValueError if an episode's steps 0 .. T-1 are not all there."""
-        ids = np.asarray(ids, np.int64)
-        if not self._parts:
-            raise ValueError("no rows recorded")
-        I, T, S, U = (np.concatenate(a) for a in zip(*self._parts))
-        pos = {int(e): k for k, e in enumerate(ids)}
-        rank = np.array([pos.get(int(e), -1) for e in I])
-        mine = rank >= 0
-        self._parts = [(I[~mine], T[~mine], S[~mine], U[~mine])] if (~mine).any() else []
-        rank, T, S, U = rank[mine], T[mine], S[mine], U[mine]
-        order = np.lexsort((T, rank))
-        rank, T, S, U = rank[order], T[order], S[order], U[order]
-        keep = np.r_[True, (np.diff(rank) != 0) | (np.diff(T) != 0)]   # duplicates
-        rank, T, S, U = rank[keep], T[keep], S[keep], U[keep]
-        steps = np.bincount(rank, minlength=len(ids))
-        off = np.r_[0, np.cumsum(steps)].astype(np.int64)
-        if np.any(steps == 0) or np.any(T != np.arange(len(T)) - np.repeat(off[:-1], steps)):
-            raise ValueError("an episode's recorded steps are incomplete")
-        last = off[1:] - 1
-        final = final_states(S[last], U[last], keys, T[last], noise_std, params)
-        return Recorded(S, off, final, np.asarray(keys, np.uint64))
 
 
 def generation_gradients(model: XCSF, gen, recorder: EpisodeRecorder, ids: np.ndarray,
