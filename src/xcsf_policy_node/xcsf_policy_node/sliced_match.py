@@ -430,6 +430,17 @@ def _one_blas_thread():
     return _CONTROLLER[0].limit(limits=1, user_api='blas')
 
 
+def _pass1_inputs(X, group, table, cap):
+    """(features Phi, state order by group, group starts, hit buffer, hit counts) of pass 1."""
+    B = len(X)
+    Phi = np.empty((B, PAD))
+    _features(X, table.g, Phi)
+    group = np.ascontiguousarray(group, np.int64)
+    order = np.argsort(group, kind='stable')
+    gstart = np.searchsorted(group[order], np.arange(len(table.off)))
+    return Phi, order, gstart, _hits_buffer(B, max(cap, 1)), np.zeros(B, np.int64)
+
+
 def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.ndarray,
                    Wtab: np.ndarray, variant: np.ndarray, x0: float, n_out: int,
                    parallel: bool = True, hit_cap: int = HIT_CAP
@@ -437,13 +448,7 @@ def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.
     """Eq. (2) of states X (B, n) in groups group (B,) of `table`, state b with weights
     Wtab[variant[b]] (K, D). Returns (Y_hat (B, m), covered (B,))."""
     B = len(X)
-    Phi = np.empty((B, PAD))
-    _features(X, table.g, Phi)
-    group = np.ascontiguousarray(group, np.int64)
-    order = np.argsort(group, kind='stable')
-    gstart = np.searchsorted(group[order], np.arange(len(table.off)))
-    hits = _hits_buffer(B, max(hit_cap, 1))
-    nhit = np.zeros(B, np.int64)
+    Phi, order, gstart, hits, nhit = _pass1_inputs(X, group, table, hit_cap)
     out, covered = np.zeros((B, n_out)), np.zeros(B, np.bool_)
     args = (Phi, order, gstart, table.g, table.off, table.cand, table.coef, table.screen, X,
             variant, fit, Wtab, x0, hits, nhit, out, covered)
@@ -463,13 +468,7 @@ def match_hits(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.ndar
     hits (B, cap) rows of table.cand in ascending order, nhit (B,) how many (-1: more than
     cap, not listed)."""
     B = len(X)
-    Phi = np.empty((B, PAD))
-    _features(X, table.g, Phi)
-    group = np.ascontiguousarray(group, np.int64)
-    order = np.argsort(group, kind='stable')
-    gstart = np.searchsorted(group[order], np.arange(len(table.off)))
-    hits = _hits_buffer(B, max(cap, 1))
-    nhit = np.zeros(B, np.int64)
+    Phi, order, gstart, hits, nhit = _pass1_inputs(X, group, table, cap)
     size = int(table.cand.max()) + 1 if len(table.cand) else 1
     W = np.zeros((1, size * (X.shape[1] + 1)))   # the spilled states' unused prediction
     with _one_blas_thread():
