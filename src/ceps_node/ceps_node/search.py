@@ -56,7 +56,8 @@ def target_set(name: str) -> np.ndarray:
 def request_table(gen: Generation, q_trials: np.ndarray, noise_seed: int,
                   common_noise: bool = False) -> np.ndarray:
     """Batch request rows (N M, 5) = (episode id, noise seed, q*1, q*2, noise id), id
-    e = i M + j; noise id e, or j with common_noise."""
+    e = i M + j; noise id e, or j with common_noise (always for a line generation)."""
+    common_noise = common_noise or gen.steps is not None
     N, M = gen.N, gen.M
     q = np.asarray(q_trials, dtype=np.float64).reshape(M, 2)
     e = np.arange(N * M)
@@ -89,10 +90,10 @@ class InProcessEvaluator:
         self.horizon, self.noise_std, self.max_batch = int(horizon), float(noise_std), max_batch
         self.timings = {'simulation': 0.0, 'policy': 0.0, 'steps': 0}
 
-    def play(self, rows: np.ndarray, gen: Generation, thetas: np.ndarray | None = None
-             ) -> np.ndarray:
+    def play(self, rows: np.ndarray, gen: Generation, thetas: np.ndarray | None = None,
+             recorder=None) -> np.ndarray:
         """Play request rows (E, 4 or 5); returns result rows (E, 5) = (id, J, reached,
-        steps, dist)."""
+        steps, dist). recorder (policy_gradient.EpisodeRecorder) gets every answered row."""
         ids = rows[:, 0].astype(np.int64)
         variants = gen.variant_of(ids)
         if thetas is None:
@@ -103,6 +104,8 @@ class InProcessEvaluator:
         while not env.done:
             t0 = time.perf_counter()
             u = self.policy(s, variants[env.active], thetas)
+            if recorder is not None:
+                recorder.add(ids[env.active], np.full(len(s), env.t), s, u)
             t1 = time.perf_counter()
             tm['steps'] += len(env.active)
             env.step(u)
@@ -119,6 +122,16 @@ class InProcessEvaluator:
         res = np.concatenate([self.play(rows[a:a + step], gen, thetas)
                               for a in range(0, len(rows), step)])
         return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
+
+    def gradient(self, gen: Generation, noise_seed: int) -> tuple:
+        """(results (N M, 5) in episode order, their EpisodeGradients) of a gradient
+        generation; the policy must be an XCSFVariantPolicy."""
+        from xcsf_policy_node.policy_gradient import EpisodeRecorder, generation_gradients
+        rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
+        rec = EpisodeRecorder()
+        res = self.play(rows, gen, gen.thetas(np.arange(gen.N)), recorder=rec)
+        grads = generation_gradients(self.policy.model, gen, rec, rows[:, 0], request_keys(rows))
+        return res, grads
 
 
 # -- checkpoints: one .npz (no pickle), written atomically after every iteration
@@ -192,10 +205,14 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
     while not opt.stop() and (max_iterations is None or done < max_iterations):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before iteration {opt.iteration}")
-        t0 = time.perf_counter()
-        gen = opt.ask()
-        J = evaluate(gen, opt.noise_seed)
-        opt.tell(J)
+        t0, it, episodes = time.perf_counter(), opt.iteration, 0
+        while opt.iteration == it:   # the gradient optimiser asks twice per iteration
+            gen = opt.ask()
+            if gen.gradient:
+                opt.tell_gradient(*evaluate.gradient(gen, opt.noise_seed))
+            else:
+                opt.tell(evaluate(gen, opt.noise_seed))
+            episodes += gen.N * gen.M
         opt.iteration_s = np.append(opt.iteration_s, time.perf_counter() - t0)
         if checkpoint is not None:
             save_checkpoint(checkpoint, opt)
@@ -203,7 +220,7 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
         dt = opt.iteration_s[-1]
         if on_progress is not None:
             on_progress({**opt.progress(), 'seconds': dt,
-                         'episodes_per_s': gen.N * gen.M / dt if dt > 0 else None})
+                         'episodes_per_s': episodes / dt if dt > 0 else None})
     return opt
 
 
@@ -221,7 +238,7 @@ def summary(opt: CEPS | SepCMA, **extra) -> dict:
                                                   for v in opt.history_mean_J],
                       'best_J': np.maximum(best, np.fmax.accumulate(np.nan_to_num(
                           opt.history_mean_J, nan=-np.inf))).tolist() if len(h) else []},
-            'episodes': int(opt.iteration * opt.cfg.variants * opt.cfg.M),
+            'episodes': int(getattr(opt, 'episodes', opt.iteration * opt.cfg.variants * opt.cfg.M)),
             'iteration_s': [None if np.isnan(v) else float(v) for v in opt.iteration_s],
             **search_seconds(opt.iteration_s, opt.cfg.T), **extra}
 

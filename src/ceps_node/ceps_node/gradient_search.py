@@ -1,0 +1,197 @@
+"""The gradient optimiser (ROS-free): the surrogate's gradient through the closed loop gives
+the direction, the paper's J decides the step; a local criterion protects the targets
+already reached.
+
+Each iteration plays one gradient generation on the M trials (the episode noise of the
+iteration, common to its variants): the current weights mu and, after the first iteration,
+mu + a_k d along the last direction d; it gets back, per episode, its result (J, reached, ...)
+and the sparse gradient of its surrogate S (xcsf_policy_node.policy_gradient:
+backpropagation through plant, muscles, XCSF prediction and input normalisation, on the
+episode's own noise draw, so the reparameterisation is exact).
+
+Local criterion (criterion 'protect'): g = sum_e g_e, then for every episode e that reached
+its target and with g . g_e < 0, g -= (g . g_e / |g_e|^2) g_e (a few passes, PCGrad-style,
+restricted to the protected episodes): to first order the step improves no target at the
+expense of one already reached. 'sum' takes g as it is.
+
+Step rules:
+- 'line' (default): the variants are mu + a d for a in (0, s/4, s/2, s, 2s), d = g / |g| the
+  normalised direction of the last iteration (common random numbers: every variant meets
+  the same noise). The best variant by J becomes mu, and its own gradient the next
+  direction; s becomes the winning a (2a when the longest step won), or s / 4 when mu
+  itself won. s starts at step0 [weight-space norm]. 5 M episodes per iteration (M in the
+  first), in one batch per worker: the lock-step cost per step is paid once.
+- 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
+  from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
+  episodes per iteration. Adam's per-coordinate scaling turns the few large components of
+  this gradient into a sign-like step over every weight, which measured worse (README).
+
+    gen = opt.ask()                        # a gradient generation: N variants, M trials
+    opt.tell_gradient(results, grads)      # results (N M, 5) by episode id, grads in that order
+"""
+from __future__ import annotations
+
+import numpy as np
+from arm_sim_node.generation import Generation
+
+from .optimizers import LINE_STEPS, CEPSConfig, _SearchBase, iteration_seeds
+
+BETA1, BETA2, EPS = 0.9, 0.999, 1e-8
+PASSES = 3
+"""Projection passes of the 'protect' criterion."""
+
+
+def step_size(cfg: CEPSConfig, t: int) -> float:
+    """Adam's step size at iteration t: cosine from lr to lr / 10 over T iterations."""
+    return float(cfg.lr * (0.1 + 0.45 * (1.0 + np.cos(np.pi * t / cfg.T))))
+
+
+def combine(grads, size: int, protect: np.ndarray | None, passes: int = PASSES
+            ) -> tuple[np.ndarray, dict]:
+    """Update direction (D,) from per-episode gradients (policy_gradient.EpisodeGradients);
+    protect (E,) bool: episodes whose gradient the direction must not oppose (None: the plain
+    sum). Returns (g, info) with info the number of projections and of protected episodes."""
+    g = grads.total(size).reshape((size,) + grads.grad.shape[1:])
+    info = {'protected': 0, 'projections': 0}
+    if protect is None:
+        return g.ravel(), info
+    eps = np.flatnonzero(protect)
+    info['protected'] = int(eps.size)
+    for _ in range(passes):
+        moved = 0
+        for e in eps:
+            a, b = grads.off[e], grads.off[e + 1]
+            cls, ge = grads.cls[a:b], grads.grad[a:b]
+            nn = float(np.sum(ge * ge))
+            dot = float(np.sum(g[cls] * ge))
+            if nn > 0 and dot < -1e-12 * nn:
+                g[cls] -= (dot / nn) * ge
+                moved += 1
+        info['projections'] += moved
+        if not moved:
+            break
+    return g.ravel(), info
+
+
+class GradientAscent(_SearchBase):
+    """Gradient-directed ascent from theta0 (module docstring); history_J holds J of mu
+    per iteration, history_step the step taken (0: rejected)."""
+
+    kind = 'gradient'
+
+    @property
+    def width(self) -> int:
+        return 1
+
+    def __init__(self, cfg: CEPSConfig, theta0: np.ndarray):
+        super().__init__(cfg, theta0)
+        self.mu = self.theta0.copy()
+        self.m = np.zeros_like(self.mu)
+        self.v = np.zeros_like(self.mu)
+        self.s = float(cfg.step0)
+        self.direction: np.ndarray | None = None   # the line of the next iteration
+        self.J_mu = np.nan
+        self.history_step = np.zeros(0)
+        self.episodes = 0
+        """Episodes played so far (M in the first iteration, 5 M in the others)."""
+        self.last: dict = {}
+
+    def _mean_sigma(self):
+        return self.mu, np.zeros(1)
+
+    def ask(self) -> Generation:
+        if self.stop():
+            raise RuntimeError("the search is finished (iteration == T)")
+        if self._pending is None:
+            _, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, 1)
+            if self.direction is None:   # mu alone
+                seeds, sigma, steps = np.array([-1]), np.zeros(1), None
+            else:                        # mu and the line along the last direction
+                steps = self.s * np.array((0.0,) + LINE_STEPS)
+                seeds, sigma = np.zeros(len(steps), np.int64), self.direction
+            self._pending = Generation(
+                self.iteration, self.cfg.M, seeds, self.mu, sigma, gradient=True,
+                w_dist=self.cfg.w_dist, noise_std=self.cfg.noise_std, decay=self.cfg.decay,
+                steps=steps)
+        return self._pending
+
+    def tell_gradient(self, results: np.ndarray, grads) -> None:
+        """results (N M, 5) = (episode id, J, reached, steps, final distance) in id order;
+        grads the episodes' EpisodeGradients in the same order."""
+        gen = self.ask()
+        M = self.cfg.M
+        results = np.asarray(results, dtype=np.float64)
+        if results.shape != (gen.N * M, 5) or grads.episodes != gen.N * M:
+            raise ValueError(f"need results and gradients of {gen.N * M} episodes")
+        J = results[:, 1].reshape(gen.N, M).mean(axis=1)
+        self.episodes += gen.N * M
+        k = int(np.argmax(J)) if self.cfg.step_rule == 'line' else 0
+        mine = np.arange(k * M, (k + 1) * M)
+        res, grads = results[mine], grads.subset(mine)
+        protect = res[:, 2] > 0.5 if self.cfg.criterion == 'protect' else None
+        g, info = combine(grads, self.dim // (grads.grad.shape[1] * grads.grad.shape[2]),
+                          protect)
+        self.J_mu = float(J[0])
+        for v in range(gen.N):
+            self._consider(gen.theta(v), float(J[v]), gen.iteration)
+        self.last = {'surrogate': float(np.mean(grads.surrogate)),
+                     'reached': float(np.mean(res[:, 2])),
+                     'grad_norm': float(np.linalg.norm(g) / M), **info}
+        self._pending = None
+        if self.cfg.step_rule == 'adam':
+            self._adam(g / M)
+            self._finish(self.last['lr'])
+            return
+        step = 0.0 if gen.steps is None else float(gen.steps[k])
+        if gen.steps is not None:
+            self.mu = gen.theta(k)
+            self.s = step * (2.0 if k == gen.N - 1 else 1.0) if k > 0 else self.s / 4.0
+            self.last.update({'line_J': J.tolist(), 'step': step, 'next_step': self.s})
+        n = float(np.linalg.norm(g))
+        self.direction = g / n if n > 0 else np.zeros_like(g)
+        self._finish(step)
+
+    def tell(self, J: np.ndarray) -> None:
+        raise RuntimeError("the gradient search is told with tell_gradient(results, grads)")
+
+    def _consider(self, theta: np.ndarray, J: float, iteration: int) -> None:
+        if J > self.best_J:
+            self.best_J, self.best_theta, self.best_iteration = J, theta.copy(), iteration
+
+    def _finish(self, step: float) -> None:
+        self.history_J = np.vstack([self.history_J, [[self.J_mu]]])
+        self.history_mean_J = np.append(self.history_mean_J, np.nan)
+        self.history_step = np.append(self.history_step, step)
+        self.iteration += 1
+
+    def _adam(self, g: np.ndarray) -> None:
+        t = self.iteration + 1
+        self.m = BETA1 * self.m + (1 - BETA1) * g
+        self.v = BETA2 * self.v + (1 - BETA2) * g * g
+        mhat, vhat = self.m / (1 - BETA1 ** t), self.v / (1 - BETA2 ** t)
+        lr = step_size(self.cfg, self.iteration)
+        self.mu = self.mu + lr * mhat / (np.sqrt(vhat) + EPS)
+        self.last['lr'] = lr
+
+    def _update(self, gen, X, J):   # the steps are taken in tell / tell_gradient
+        raise NotImplementedError
+
+    def progress(self) -> dict:
+        return {**super().progress(), **self.last}
+
+    def state_dict(self):
+        return {**super().state_dict(), 'mu': self.mu, 'm': self.m, 'v': self.v,
+                's': np.array(self.s), 'J_mu': np.array(self.J_mu),
+                'history_step': self.history_step, 'episodes': np.array(self.episodes),
+                'direction': np.zeros(0) if self.direction is None else self.direction}
+
+    def load_state(self, state):
+        super().load_state(state)
+        self.mu = np.array(state['mu'], dtype=np.float64)
+        self.m = np.array(state['m'], dtype=np.float64)
+        self.v = np.array(state['v'], dtype=np.float64)
+        self.s, self.J_mu = float(state['s']), float(state['J_mu'])
+        self.history_step = np.array(state['history_step'], dtype=np.float64).ravel()
+        self.episodes = int(state.get('episodes', 0))
+        d = np.array(state['direction'], dtype=np.float64)
+        self.direction = d if d.size else None

@@ -1,0 +1,105 @@
+"""The gradient optimiser: the local criterion, Adam on the real closed loop, checkpoints."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ceps_node.gradient_search import GradientAscent, combine, step_size
+from ceps_node.optimizers import CEPSConfig
+from ceps_node.policies import XCSFVariantPolicy, load_population
+from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
+from xcsf_policy_node.policy_gradient import EpisodeGradients
+from tests.support import tiny_population
+
+SMALL = dict(optimizer='gradient', T=4, M=4, H=120, lr=3e-3, step0=0.3)
+
+
+@pytest.fixture(scope='module')
+def population(tmp_path_factory):
+    return tiny_population(tmp_path_factory.mktemp('pop') / 'tiny.npz')
+
+
+def random_grads(E, size, rng):
+    off, cls, grad = [0], [], []
+    for _ in range(E):
+        c = np.sort(rng.choice(size, rng.integers(1, 6), replace=False))
+        cls.append(c)
+        grad.append(rng.standard_normal((len(c), 2, 3)))
+        off.append(off[-1] + len(c))
+    return EpisodeGradients(rng.standard_normal(E), np.array(off), np.concatenate(cls),
+                            np.concatenate(grad))
+
+
+def test_protect_never_points_against_a_protected_episode():
+    rng = np.random.default_rng(0)
+    for trial in range(20):
+        grads = random_grads(12, 8, rng)
+        protect = rng.random(12) < 0.4
+        g, info = combine(grads, 8, protect, passes=50)
+        plain, _ = combine(grads, 8, None)
+        assert np.allclose(plain, grads.total(8))
+        for e in np.flatnonzero(protect):
+            ge = np.zeros((8, 2, 3))
+            np.add.at(ge, grads.cls[grads.off[e]:grads.off[e + 1]],
+                      grads.grad[grads.off[e]:grads.off[e + 1]])
+            assert g @ ge.ravel() >= -1e-9 * np.linalg.norm(ge) * np.linalg.norm(plain)
+        assert info['protected'] == protect.sum()
+
+
+def test_step_size_schedule():
+    cfg = CEPSConfig(optimizer='gradient', T=10, lr=1e-3)
+    assert step_size(cfg, 0) == pytest.approx(1e-3)
+    assert step_size(cfg, 10) == pytest.approx(1e-4)
+    assert step_size(cfg, 5) == pytest.approx(5.5e-4)
+
+
+def evaluator(population, cfg):
+    model, theta0 = load_population(population)
+    return InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(cfg.M, target_set('test')),
+                              horizon=cfg.H, noise_std=cfg.noise_std), theta0
+
+
+@pytest.mark.parametrize('rule', ['line', 'adam'])
+def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path, rule):
+    cfg = CEPSConfig(**SMALL, step_rule=rule)
+    ev, theta0 = evaluator(population, cfg)
+    ref = run_search(cfg, theta0, ev)
+    assert isinstance(ref, GradientAscent) and ref.history_J.shape == (4, 1)
+    assert not np.array_equal(ref.mu, theta0)
+    ck = tmp_path / 'ck.npz'
+    run_search(cfg, theta0, ev, checkpoint=ck, max_iterations=2)
+    opt = run_search(cfg, theta0, ev, checkpoint=ck)
+    assert np.array_equal(opt.mu, ref.mu) and np.array_equal(opt.history_J, ref.history_J)
+    assert opt.best_J == ref.best_J and np.array_equal(opt.best_theta, ref.best_theta)
+    assert ref.history_step.shape == (4,) and ref.history_step.any()
+    with pytest.raises(RuntimeError, match='tell_gradient'):
+        GradientAscent(cfg, theta0).tell(np.zeros(5))
+
+
+def test_bad_gradient_settings_are_rejected():
+    for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'},
+               {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5}):
+        with pytest.raises(ValueError):
+            CEPSConfig(optimizer='gradient', **kw)
+
+
+def test_gradient_and_line_generations_on_the_wire():
+    from arm_sim_node.generation import Generation
+    cfg = CEPSConfig(optimizer='gradient', T=2, M=3, w_dist=2.5, decay=0.9, noise_std=0.01)
+    opt = GradientAscent(cfg, np.linspace(0, 1, 84))
+    gen = Generation.from_fields(*opt.ask().to_fields())
+    assert gen.gradient and gen.N == 1 and (gen.w_dist, gen.decay, gen.noise_std) == (2.5, 0.9, 0.01)
+    assert gen.steps is None and np.array_equal(gen.theta(0), opt.mu)
+    grads = EpisodeGradients(np.zeros(3), np.array([0, 1, 2, 3]), np.array([0, 1, 1]),
+                             np.ones((3, 7, 6)))
+    results = np.column_stack([np.arange(3), np.zeros((3, 4))])
+    opt.tell_gradient(results, grads)
+    d = np.r_[np.ones(42), 2 * np.ones(42)]
+    assert np.allclose(opt.direction, d / np.linalg.norm(d))
+    line = Generation.from_fields(*opt.ask().to_fields())
+    assert line.gradient and line.N == 5
+    assert np.allclose(line.steps, 0.1 * np.array([0.0, 0.25, 0.5, 1.0, 2.0]))
+    assert np.allclose(line.theta(4), opt.mu + 0.2 * opt.direction)
+    assert np.array_equal(line.theta(0), opt.mu)
+    with pytest.raises(ValueError, match='steps'):
+        Generation(0, 3, np.zeros(2, np.int64), np.zeros(4), np.ones(4), steps=[1.0])
