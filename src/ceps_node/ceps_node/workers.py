@@ -108,8 +108,11 @@ class WorkerLink:
                                          callback_group=group)
 
     def alive(self) -> bool:
-        """Both processes on the graph: the sim listens for requests, the policy is ready."""
-        return self.pub.get_subscription_count() > 0 and self.sub_ready.get_publisher_count() > 0
+        """Both processes on the graph: the sim listens for requests (the policy node reads
+        them too, for gradients: the reader must be the sim's), the policy is ready."""
+        return self.sub_ready.get_publisher_count() > 0 and self.pub.get_subscription_count() > 0 \
+            and any(e.node_name == 'arm_sim' for e in
+                    self.node.get_subscriptions_info_by_topic(self.request_topic))
 
     def incarnation(self) -> tuple:
         """Endpoint ids of the worker's sim (request reader) and policy (ready writer): a
