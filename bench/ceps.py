@@ -324,25 +324,24 @@ def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
     """Two gradient iterations (M = 121, H = h; the second plays mu and 4 line steps, all
     differentiated) in this process (first a tiny search: the numba kernels compile and fill
     the on-disk cache the policy nodes load), then through 1 worker pair; the figures are the
-    second iteration's. In process, the backward pass is timed apart (the same generation
-    played without and with gradients)."""
-    from arm_sim_node.generation import Generation
+    second iteration's. In process, the backward pass is timed apart (the next line
+    generation played without and with gradients)."""
+    from dataclasses import replace
+
     from ceps_node.optimizers import CEPSConfig
     from ceps_node.policies import XCSFVariantPolicy, load_population
     from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
     model, theta0 = load_population(population)
-    cfg = CEPSConfig(optimizer='gradient', T=2, M=121, H=h)
+    cfg = CEPSConfig(optimizer='gradient', T=3, M=121, H=h)
     ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(121, target_set('test')),
                             horizon=h)
     warm = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(121, target_set('test')),
                               horizon=5)
     run_search(CEPSConfig(optimizer='gradient', T=2, M=121, H=5), theta0, warm)   # compile
-    opt = run_search(cfg, theta0, ev)
-    line = Generation(1, 121, np.zeros(5, np.int64), opt.mu, opt.direction, gradient=True,
-                      w_dist=cfg.w_dist, noise_std=cfg.noise_std, steps=opt.s * np.array(
-                          [0.0, 0.25, 0.5, 1.0, 2.0]))
+    opt = run_search(cfg, theta0, ev, max_iterations=2)
+    line = opt.ask()                    # the third iteration's: mu + 4 steps, differentiated
     t0 = time.perf_counter()
-    ev(Generation(1, 121, line.seeds, line.mu, line.sigma, steps=line.steps), 1)
+    ev(replace(line, gradient=False), 1)
     play = time.perf_counter() - t0
     t0 = time.perf_counter()
     ev.gradient(line, 1)

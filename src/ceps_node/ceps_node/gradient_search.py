@@ -92,8 +92,7 @@ class GradientAscent(_SearchBase):
         self.direction: np.ndarray | None = None   # the line of the next iteration
         self.J_mu = np.nan
         self.history_step = np.zeros(0)
-        self.episodes = 0
-        """Episodes played so far (M in the first iteration, 5 M in the others)."""
+        self._episodes = 0   # M in the first iteration, 5 M in the others
         self.last: dict = {}
 
     def _mean_sigma(self):
@@ -124,7 +123,7 @@ class GradientAscent(_SearchBase):
         if results.shape != (gen.N * M, 5) or grads.episodes != gen.N * M:
             raise ValueError(f"need results and gradients of {gen.N * M} episodes")
         J = results[:, 1].reshape(gen.N, M).mean(axis=1)
-        self.episodes += gen.N * M
+        self._episodes += gen.N * M
         k = int(np.argmax(J)) if self.cfg.step_rule == 'line' else 0
         mine = np.arange(k * M, (k + 1) * M)
         res, grads = results[mine], grads.subset(mine)
@@ -173,8 +172,9 @@ class GradientAscent(_SearchBase):
         self.mu = self.mu + lr * mhat / (np.sqrt(vhat) + EPS)
         self.last['lr'] = lr
 
-    def _update(self, gen, X, J):   # the steps are taken in tell / tell_gradient
-        raise NotImplementedError
+    @property
+    def episodes(self) -> int:
+        return self._episodes
 
     def progress(self) -> dict:
         return {**super().progress(), **self.last}
@@ -182,7 +182,7 @@ class GradientAscent(_SearchBase):
     def state_dict(self):
         return {**super().state_dict(), 'mu': self.mu, 'm': self.m, 'v': self.v,
                 's': np.array(self.s), 'J_mu': np.array(self.J_mu),
-                'history_step': self.history_step, 'episodes': np.array(self.episodes),
+                'history_step': self.history_step, 'episodes': np.array(self._episodes),
                 'direction': np.zeros(0) if self.direction is None else self.direction}
 
     def load_state(self, state):
@@ -192,6 +192,6 @@ class GradientAscent(_SearchBase):
         self.v = np.array(state['v'], dtype=np.float64)
         self.s, self.J_mu = float(state['s']), float(state['J_mu'])
         self.history_step = np.array(state['history_step'], dtype=np.float64).ravel()
-        self.episodes = int(state.get('episodes', 0))
+        self._episodes = int(state.get('episodes', 0))
         d = np.array(state['direction'], dtype=np.float64)
         self.direction = d if d.size else None

@@ -244,46 +244,16 @@ class _SearchBase(ABC):
         """Mean (D,) and scale (D,) or (1,) of the current sampling distribution."""
 
     @property
+    def episodes(self) -> int:
+        """Episodes played so far: iteration x variants x M."""
+        return int(self.iteration * self.cfg.variants * self.cfg.M)
+
+    @property
     def result_theta(self) -> np.ndarray:
         """The policy (D,) the search returns: best_theta, or the current mean (cfg.final)."""
         if self.cfg.final == 'mean':
             return np.array(self._mean_sigma()[0], dtype=np.float64)
         return self.best_theta.copy()
-
-    def ask(self) -> Generation:
-        """The generation of the current iteration (the same object until tell)."""
-        if self.stop():
-            raise RuntimeError("the search is finished (iteration == T)")
-        if self._pending is None:
-            seeds, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, self.cfg.N)
-            if self.cfg.eval_mean:
-                seeds = np.append(seeds, -1)
-            mu, sigma = self._mean_sigma()
-            self._pending = Generation(self.iteration, self.cfg.M, seeds, mu, sigma)
-        return self._pending
-
-    def tell(self, J: np.ndarray) -> None:
-        """Performance of each variant of ask()'s generation, (gen.N,) = the N samples
-        (then the mean if eval_mean), higher is better."""
-        gen = self.ask()
-        J = np.asarray(J, dtype=np.float64).ravel()
-        if J.shape != (gen.N,) or not np.all(np.isfinite(J)):
-            raise ValueError(f"tell needs {gen.N} finite values, got shape {J.shape}")
-        X = sample_matrix(gen)
-        N = self.width
-        self._update(gen, X[:N], J[:N])
-        b = int(np.argmax(J))
-        if J[b] > self.best_J:
-            self.best_J, self.best_theta = float(J[b]), X[b].copy()
-            self.best_iteration = gen.iteration
-        self.history_J = np.vstack([self.history_J, J[None, :N]])
-        self.history_mean_J = np.append(self.history_mean_J, J[N] if gen.N > N else np.nan)
-        self.iteration += 1
-        self._pending = None
-
-    @abstractmethod
-    def _update(self, gen: Generation, X: np.ndarray, J: np.ndarray) -> None:
-        """Update the distribution from the N samples X (N, D) and their J (N,)."""
 
     def progress(self) -> dict:
         """Summary of the last iteration: iteration, best J so far, mean and max J."""
@@ -322,7 +292,47 @@ class _SearchBase(ABC):
         self._pending = None
 
 
-class CEPS(_SearchBase):
+class _SampleSearch(_SearchBase):
+    """An evolution strategy: each iteration samples N parameter vectors by the seed trick,
+    is told their J and updates its distribution (_update)."""
+
+    def ask(self) -> Generation:
+        """The generation of the current iteration (the same object until tell)."""
+        if self.stop():
+            raise RuntimeError("the search is finished (iteration == T)")
+        if self._pending is None:
+            seeds, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, self.cfg.N)
+            if self.cfg.eval_mean:
+                seeds = np.append(seeds, -1)
+            mu, sigma = self._mean_sigma()
+            self._pending = Generation(self.iteration, self.cfg.M, seeds, mu, sigma)
+        return self._pending
+
+    def tell(self, J: np.ndarray) -> None:
+        """Performance of each variant of ask()'s generation, (gen.N,) = the N samples
+        (then the mean if eval_mean), higher is better."""
+        gen = self.ask()
+        J = np.asarray(J, dtype=np.float64).ravel()
+        if J.shape != (gen.N,) or not np.all(np.isfinite(J)):
+            raise ValueError(f"tell needs {gen.N} finite values, got shape {J.shape}")
+        X = sample_matrix(gen)
+        N = self.width
+        self._update(gen, X[:N], J[:N])
+        b = int(np.argmax(J))
+        if J[b] > self.best_J:
+            self.best_J, self.best_theta = float(J[b]), X[b].copy()
+            self.best_iteration = gen.iteration
+        self.history_J = np.vstack([self.history_J, J[None, :N]])
+        self.history_mean_J = np.append(self.history_mean_J, J[N] if gen.N > N else np.nan)
+        self.iteration += 1
+        self._pending = None
+
+    @abstractmethod
+    def _update(self, gen: Generation, X: np.ndarray, J: np.ndarray) -> None:
+        """Update the distribution from the N samples X (N, D) and their J (N,)."""
+
+
+class CEPS(_SampleSearch):
     """Cross-Entropy Policy Search, Algorithm 1: mu <- mean(S_rho),
     sigma^2 <- spread(S_rho) + sigma_bar^2."""
 
@@ -356,7 +366,7 @@ class CEPS(_SearchBase):
         self.sigma = np.array(state['sigma'], dtype=np.float64)
 
 
-class SepCMA(_SearchBase):
+class SepCMA(_SampleSearch):
     """Separable CMA-ES (`cma` with CMA_diagonal=True, popsize N), sampled by the seed trick.
 
     The samples theta_i = m + sigma * sqrt(diag C) * eps(seed_i) are told to `cma` as they

@@ -205,14 +205,12 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
     while not opt.stop() and (max_iterations is None or done < max_iterations):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before iteration {opt.iteration}")
-        t0, it, episodes = time.perf_counter(), opt.iteration, 0
-        while opt.iteration == it:   # the gradient optimiser asks twice per iteration
-            gen = opt.ask()
-            if gen.gradient:
-                opt.tell_gradient(*evaluate.gradient(gen, opt.noise_seed))
-            else:
-                opt.tell(evaluate(gen, opt.noise_seed))
-            episodes += gen.N * gen.M
+        t0 = time.perf_counter()
+        gen = opt.ask()
+        if gen.gradient:
+            opt.tell_gradient(*evaluate.gradient(gen, opt.noise_seed))
+        else:
+            opt.tell(evaluate(gen, opt.noise_seed))
         opt.iteration_s = np.append(opt.iteration_s, time.perf_counter() - t0)
         if checkpoint is not None:
             save_checkpoint(checkpoint, opt)
@@ -220,7 +218,7 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
         dt = opt.iteration_s[-1]
         if on_progress is not None:
             on_progress({**opt.progress(), 'seconds': dt,
-                         'episodes_per_s': episodes / dt if dt > 0 else None})
+                         'episodes_per_s': gen.N * gen.M / dt if dt > 0 else None})
     return opt
 
 
@@ -238,7 +236,7 @@ def summary(opt: CEPS | SepCMA, **extra) -> dict:
                                                   for v in opt.history_mean_J],
                       'best_J': np.maximum(best, np.fmax.accumulate(np.nan_to_num(
                           opt.history_mean_J, nan=-np.inf))).tolist() if len(h) else []},
-            'episodes': int(getattr(opt, 'episodes', opt.iteration * opt.cfg.variants * opt.cfg.M)),
+            'episodes': opt.episodes,
             'iteration_s': [None if np.isnan(v) else float(v) for v in opt.iteration_s],
             **search_seconds(opt.iteration_s, opt.cfg.T), **extra}
 

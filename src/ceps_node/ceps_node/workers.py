@@ -170,7 +170,7 @@ class DistributedEvaluator:
         self.cv = threading.Condition()
         self.disp: Dispatcher | None = None
         self.grad_iteration: int | None = None   # set while a gradient generation plays
-        self.grad_parts: dict[int, tuple] = {}    # episode id -> (surrogate, cls, grad)
+        self.grad_parts: list[tuple] = []   # (episode ids, EpisodeGradients) per message
         self.stats = fresh_stats()
         self.log = node.get_logger()
 
@@ -216,10 +216,7 @@ class DistributedEvaluator:
         with self.cv:
             if self.disp is None or it != self.grad_iteration:
                 return   # a late answer of an earlier iteration
-            for k, e in enumerate(res[:, 0].astype(np.int64)):
-                a, b = grads.off[k], grads.off[k + 1]
-                self.grad_parts.setdefault(int(e), (grads.surrogate[k], grads.cls[a:b],
-                                                    grads.grad[a:b]))
+            self.grad_parts.append((res[:, 0].astype(np.int64), grads))
             self.disp.on_result(link.ns, res)
             self.cv.notify_all()
 
@@ -320,20 +317,18 @@ class DistributedEvaluator:
         (its variants are all differentiated), over the workers."""
         from xcsf_policy_node.policy_gradient import EpisodeGradients
         with self.cv:
-            self.grad_iteration, self.grad_parts = gen.iteration, {}
+            self.grad_iteration, self.grad_parts = gen.iteration, []
         try:
             res = self._play(gen, noise_seed)
         finally:
             with self.cv:
                 self.grad_iteration, parts = None, self.grad_parts
-                self.grad_parts = {}
+                self.grad_parts = []
         res = res[np.argsort(res[:, 0], kind='stable')]
-        p = [parts[int(e)] for e in res[:, 0]]
-        sizes = [len(c) for _, c, _ in p]
-        return res, EpisodeGradients(np.array([s for s, _, _ in p]),
-                                     np.r_[0, np.cumsum(sizes)].astype(np.int64),
-                                     np.concatenate([c for _, c, _ in p]),
-                                     np.concatenate([g for _, _, g in p]))
+        ids = np.concatenate([i for i, _ in parts])
+        grads = EpisodeGradients.concatenate([g for _, g in parts])
+        first = {int(e): k for k, e in reversed(list(enumerate(ids)))}   # a retried share: once
+        return res, grads.subset(np.array([first[int(e)] for e in res[:, 0]], np.int64))
 
     def _play(self, gen: Generation, noise_seed: int) -> np.ndarray:
         """Result rows (N M, 5) of a generation's episodes (request order)."""

@@ -29,6 +29,12 @@ def play(model, theta, q, keys, H):
         model.set_theta(saved)
 
 
+def played_gradients(model, theta, q, keys, H):
+    """(the episodes played with theta, their gradients)."""
+    r = play(model, theta, q, keys, H)
+    return r, pg.episode_gradients(model, theta, pg.Recorded.from_arrays(r.states, r.steps, keys))
+
+
 def surrogate_sum(model, theta, q, keys, H):
     r = play(model, theta, q, keys, H)
     return pg.surrogate(r.states, r.actions, r.steps).sum()
@@ -41,8 +47,7 @@ def test_gradient_matches_finite_differences(model, H):
     q = grid_targets().q[::20]
     keys = episode_keys(3, np.arange(len(q)))
     th0 = model.get_theta()
-    r = play(model, th0, q, keys, H)
-    grads = pg.episode_gradients(model, th0, pg.Recorded.from_arrays(r.states, r.steps, keys))
+    r, grads = played_gradients(model, th0, q, keys, H)
     assert np.allclose(grads.surrogate, pg.surrogate(r.states, r.actions, r.steps), atol=1e-9)
     g = grads.total(model.pop.size)
     v = np.where(g != 0, np.random.default_rng(0).standard_normal(g.size), 0.0)
@@ -58,9 +63,7 @@ def test_a_few_steps_raise_the_surrogate(model):
     theta = model.get_theta()
     S0 = surrogate_sum(model, theta, q, keys, 100)
     for _ in range(5):
-        r = play(model, theta, q, keys, 100)
-        g = pg.episode_gradients(model, theta, pg.Recorded.from_arrays(r.states, r.steps, keys)
-                                 ).total(model.pop.size)
+        g = played_gradients(model, theta, q, keys, 100)[1].total(model.pop.size)
         theta = theta + 1e-4 * g / np.abs(g).max()
     assert surrogate_sum(model, theta, q, keys, 100) > S0
 
@@ -70,8 +73,7 @@ def test_recorder_rows_give_the_same_gradients(model):
     q = grid_targets().q[::30]
     keys = episode_keys(1, np.arange(len(q)))
     th0 = model.get_theta()
-    r = play(model, th0, q, keys, 80)
-    ref = pg.episode_gradients(model, th0, pg.Recorded.from_arrays(r.states, r.steps, keys))
+    r, ref = played_gradients(model, th0, q, keys, 80)
     rec = pg.EpisodeRecorder()
     for t in reversed(range(80)):
         live = np.flatnonzero(t < r.steps)
@@ -93,8 +95,7 @@ def test_wire_format_round_trip_and_bad_messages(model):
     q = grid_targets().q[::40]
     keys = episode_keys(2, np.arange(len(q)))
     th0 = model.get_theta()
-    r = play(model, th0, q, keys, 30)
-    grads = pg.episode_gradients(model, th0, pg.Recorded.from_arrays(r.states, r.steps, keys))
+    r, grads = played_gradients(model, th0, q, keys, 30)
     res = np.column_stack([np.arange(len(q)), r.J, r.reached, r.steps, r.final_distance])
     dims, data = gradient_msg.to_fields(4, res, grads)
     it, res2, g2 = gradient_msg.from_fields(dims, data)

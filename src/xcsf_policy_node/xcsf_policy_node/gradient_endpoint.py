@@ -24,7 +24,6 @@ class GradientEndpoint:
         self.node = node
         self.recorder = EpisodeRecorder()
         self.keys: dict[int, int] = {}
-        self.iteration = -1
         self.count = {'gradient_shares': 0, 'gradient_episodes': 0, 'gradient_errors': 0}
         self.seconds = 0.0
         self.pub = node.create_publisher(Float64MultiArray, 'xcsf_policy/gradient', 10)
