@@ -3,9 +3,10 @@
 `experiment.kill: "NODE@K[+S]"` (off by default: '') kills NODE with SIGKILL during search
 iteration K (1-based, as the progress lines "iteration K/T" count), S seconds (default 0)
 after the iteration began for it: for a worker node (/wN/arm_sim, /wN/xcsf_policy) when
-worker /wN announced the iteration's generation (its share is on the way or playing); for
-/ceps when iteration K-1's progress arrived (K = 1: when the search started). The kill
-fires once, also across restarts.
+worker /wN's first share of the iteration was sent (seen on its arm/batch/request while
+/ceps/generation is the iteration's), so the share is unfinished when a delay-0 kill
+lands; for /ceps when iteration K-1's progress arrived (K = 1: when the search started).
+The kill fires once, also across restarts.
 
 `SearchWatch` follows one CEPS run through the launcher's respawns: it polls ~/status,
 starts a restarted ceps again (it resumes from its checkpoint; the pipeline waits for it),
@@ -19,6 +20,8 @@ import re
 import time
 from dataclasses import dataclass
 from typing import Callable
+
+from arm_sim_node.generation import HEADER_FIELDS
 
 from .driver import DriverError
 
@@ -78,8 +81,9 @@ class KillSwitch:
         if self.plan.worker is None and iteration == self.plan.iteration - 1:
             self._arm()
 
-    def on_ready(self, generation: int) -> None:
-        """The target worker loaded generation `generation` (0-based = iteration - 1)."""
+    def on_share(self, generation: int) -> None:
+        """A share was sent to the target worker while generation `generation` (0-based =
+        iteration - 1) was out."""
         if self.plan.worker is not None and generation == self.plan.iteration - 1:
             self._arm()
 
@@ -107,17 +111,32 @@ class SearchWatch:
         self.ceps_starts = launch.restarts.get('/ceps', 0)
         self.seen, self.asked = 0, -float('inf')
         self.pending_start = False
-        self.ready_sub = None
+        self.subs = []
+        self.generation = -1                    # iteration - 1 of /ceps/generation
         self.deaths_before = len(launch.deaths)
         if plan and plan.worker:
-            from std_msgs.msg import Int64
+            from std_msgs.msg import Float64MultiArray
 
-            from .workers import LATCHED, ns_join
-            self.ready_sub = drv.node.create_subscription(
-                Int64, ns_join(plan.worker, 'xcsf_policy/generation_ready'),
-                lambda m: self.switch.on_ready(int(m.data)), LATCHED)
+            from .workers import GENERATION_TOPIC, LATCHED, RELIABLE, ns_join
+            self.subs = [drv.node.create_subscription(
+                Float64MultiArray, GENERATION_TOPIC, self._on_generation, LATCHED),
+                drv.node.create_subscription(
+                Float64MultiArray, ns_join(plan.worker, 'arm/batch/request'),
+                self._on_share, RELIABLE)]
         if self.switch:
             self.switch.started()
+
+    def _on_generation(self, msg) -> None:
+        self.generation = int(msg.data[HEADER_FIELDS.index('iteration')])
+
+    def _on_share(self, msg) -> None:
+        """The target worker's share: arm, and kill now (mid-share) unless delayed."""
+        self.switch.on_share(self.generation)
+        self._fire()
+
+    def _fire(self) -> None:
+        if self.switch and self.switch.due():
+            self.launch.kill(self.switch.plan.node)
 
     def done(self) -> bool:
         """Finished (done, failed or stopped, in self.status)? Restarts a respawned ceps."""
@@ -125,8 +144,7 @@ class SearchWatch:
             if self.switch and isinstance(msg, dict) and 'iteration' in msg:
                 self.switch.on_progress(int(msg['iteration']))
         self.seen = len(self.progress)
-        if self.switch and self.switch.due():
-            self.launch.kill(self.switch.plan.node)
+        self._fire()
         if '/ceps' not in self.launch.alive():
             return False                        # dead: the launcher's check respawns it
         n = self.launch.restarts.get('/ceps', 0)
@@ -169,8 +187,9 @@ class SearchWatch:
                                     'restarts': len(deaths)}))
 
     def close(self) -> None:
-        if self.ready_sub is not None:
-            self.drv.node.destroy_subscription(self.ready_sub)
+        for sub in self.subs:
+            self.drv.node.destroy_subscription(sub)
+        self.subs = []
 
 
 def remember_search(launch, workers: int, population, out, ceps: dict) -> None:

@@ -23,9 +23,9 @@ def test_kill_switch_fires_once_when_the_iteration_began():
     worker = KillSwitch(KillPlan('/w1/xcsf_policy', 2, 0.5), clock=lambda: t[0])
     worker.started()
     worker.on_progress(1)                 # progress does not arm a worker kill
-    worker.on_ready(0)                    # generation 0 = iteration 1: too early
+    worker.on_share(0)                    # generation 0 = iteration 1: too early
     assert not worker.due()
-    worker.on_ready(1)
+    worker.on_share(1)
     assert not worker.due()               # 0.5 s later
     t[0] = 0.6
     assert worker.due() and not worker.due()
@@ -34,7 +34,7 @@ def test_kill_switch_fires_once_when_the_iteration_began():
     assert ceps.due()
     ceps2 = KillSwitch(KillPlan('/ceps', 3), clock=lambda: t[0])
     ceps2.started()
-    ceps2.on_ready(2)
+    ceps2.on_share(2)
     ceps2.on_progress(1)
     assert not ceps2.due()
     ceps2.on_progress(2)
