@@ -1,10 +1,10 @@
-# ros_ws/config/paper.yaml with --set experiment.ceps_seeds=1
+# ros_ws/config/paper.yaml with --set experiment.ceps_seeds=2
 experiment:
   ros__parameters:
     name: paper
     workers: 1
     seeds: 5
-    ceps_seeds: 1
+    ceps_seeds: 2
     learning_seed: 0
     demo_seed: 0
     eval_seed: 7
