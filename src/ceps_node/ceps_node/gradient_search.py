@@ -9,10 +9,15 @@ and the sparse gradient of its surrogate S (xcsf_policy_node.policy_gradient:
 backpropagation through plant, muscles, XCSF prediction and input normalisation, on the
 episode's own noise draw, so the reparameterisation is exact).
 
-Local criterion (criterion 'protect'): g = sum_e g_e, then for every episode e that reached
-its target and with g . g_e < 0, g -= (g . g_e / |g_e|^2) g_e (a few passes, PCGrad-style,
-restricted to the protected episodes): to first order the step improves no target at the
-expense of one already reached. 'sum' takes g as it is.
+Local criterion (criterion 'protect'), at the direction and at the step:
+- direction: g = sum_e g_e, then for every episode e that reached its target and with
+  g . g_e < 0, g -= (g . g_e / |g_e|^2) g_e (a few passes, PCGrad-style, restricted to the
+  protected episodes): to first order the step improves no target at the expense of one
+  already reached;
+- step (line rule): a step is admissible only if every trial that mu reached is still
+  reached and its J drops by at most protect_tol (`admissible`; common noise makes the
+  per-trial comparison paired); the best admissible variant wins (mu always is one).
+'sum' takes g as it is and the best variant by mean J.
 
 Step rules:
 - 'line' (default): the variants are mu + a d for a in (0, s/4, s/2, s, 2s), d = g / |g| the
@@ -73,6 +78,15 @@ def combine(grads, size: int, protect: np.ndarray | None, passes: int = PASSES
     return g.ravel(), info
 
 
+def admissible(J: np.ndarray, reached: np.ndarray, tol: float) -> np.ndarray:
+    """Variants (N,) bool of a line generation that protect row 0 (mu): J, reached (N, M)
+    per variant and trial (common noise); a variant is admissible when every trial mu
+    reached is reached and its J is at least mu's - tol. Row 0 always is."""
+    J, reached = np.asarray(J, np.float64), np.asarray(reached, bool)
+    keep = reached[0]
+    return np.all(reached[:, keep] & (J[:, keep] >= J[0, keep] - tol), axis=1)
+
+
 class GradientAscent(_SearchBase):
     """Gradient-directed ascent from theta0 (module docstring); history_J holds J of mu
     per iteration, history_step the step taken (0: rejected)."""
@@ -122,9 +136,14 @@ class GradientAscent(_SearchBase):
         results = np.asarray(results, dtype=np.float64)
         if results.shape != (gen.N * M, 5) or grads.episodes != gen.N * M:
             raise ValueError(f"need results and gradients of {gen.N * M} episodes")
-        J = results[:, 1].reshape(gen.N, M).mean(axis=1)
+        J_trials = results[:, 1].reshape(gen.N, M)
+        J = J_trials.mean(axis=1)
         self._episodes += gen.N * M
-        k = int(np.argmax(J)) if self.cfg.step_rule == 'line' else 0
+        ok = np.ones(gen.N, bool)
+        if gen.steps is not None and self.cfg.criterion == 'protect':
+            ok = admissible(J_trials, results[:, 2].reshape(gen.N, M) > 0.5,
+                            self.cfg.protect_tol)
+        k = int(np.argmax(np.where(ok, J, -np.inf))) if self.cfg.step_rule == 'line' else 0
         mine = np.arange(k * M, (k + 1) * M)
         res, grads = results[mine], grads.subset(mine)
         protect = res[:, 2] > 0.5 if self.cfg.criterion == 'protect' else None
@@ -145,7 +164,8 @@ class GradientAscent(_SearchBase):
         if gen.steps is not None:
             self.mu = gen.theta(k)
             self.s = step * (2.0 if k == gen.N - 1 else 1.0) if k > 0 else self.s / 4.0
-            self.last.update({'line_J': J.tolist(), 'step': step, 'next_step': self.s})
+            self.last.update({'line_J': J.tolist(), 'admissible': ok.tolist(), 'step': step,
+                              'next_step': self.s})
         n = float(np.linalg.norm(g))
         self.direction = g / n if n > 0 else np.zeros_like(g)
         self._finish(step)

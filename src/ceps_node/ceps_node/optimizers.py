@@ -117,8 +117,11 @@ class CEPSConfig:
     """gradient: the adjoint is multiplied by this per step back (1: the exact gradient;
     below 1 the credit of a cost reaches back ~1 / (1 - decay) steps)."""
     criterion: str = 'protect'
-    """gradient: 'protect' (no update direction against a target reached this iteration) or
-    'sum' (the plain summed gradient)."""
+    """gradient: 'protect' (no update direction against a target reached this iteration, and
+    a line step only if it keeps those targets: gradient_search.admissible) or 'sum' (the
+    plain summed gradient, the best step by mean J)."""
+    protect_tol: float = 1.0
+    """gradient, protect: the J a reached trial may lose in an accepted line step [J]."""
 
     def __post_init__(self):
         self.validate()
@@ -153,6 +156,8 @@ class CEPSConfig:
             raise ValueError(f"step0 must be > 0, got {self.step0}")
         if not 0.0 <= self.decay <= 1.0:
             raise ValueError(f"decay must be in [0, 1], got {self.decay}")
+        if not (np.isfinite(self.protect_tol) and self.protect_tol >= 0):
+            raise ValueError(f"protect_tol must be >= 0, got {self.protect_tol}")
         if self.criterion not in CRITERIA:
             raise ValueError(f"criterion must be one of {CRITERIA}, got {self.criterion!r}")
         if self.final not in FINALS:

@@ -39,7 +39,10 @@ PARAMS: dict[str, Spec] = {
     'decay': Spec(1.0, 'gradient: adjoint decay per step back (1: the exact gradient; d < 1: '
                   'credit reaches back ~1/(1-d) steps)', 0.0, 1.0),
     'criterion': Spec('protect', "gradient: 'protect' (no step against a target reached this "
-                      "iteration) or 'sum' (the plain summed gradient)", choices=CRITERIA),
+                      "iteration, in direction and accepted step) or 'sum' (the plain summed "
+                      "gradient, the best step by mean J)", choices=CRITERIA),
+    'protect_tol': Spec(1.0, 'gradient, protect: J a reached trial may lose in an accepted '
+                        'line step [J]', 0.0, 1e6),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
               1, 1_000_000),
     'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),
@@ -92,7 +95,7 @@ def search_config(p: dict) -> CEPSConfig:
                       eval_mean=p['eval_mean'], common_noise=p['common_noise'],
                       final=p['final'], step_rule=p['step_rule'],
                       step0=p['step0'], lr=p['lr'], w_dist=p['w_dist'], decay=p['decay'],
-                      criterion=p['criterion'])
+                      criterion=p['criterion'], protect_tol=p['protect_tol'])
 
 
 def worker_list(p: dict) -> list[str]:

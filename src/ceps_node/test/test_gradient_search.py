@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ceps_node.gradient_search import GradientAscent, combine, step_size
+from ceps_node.gradient_search import GradientAscent, admissible, combine, step_size
 from ceps_node.optimizers import CEPSConfig
 from ceps_node.policies import XCSFVariantPolicy, load_population
 from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
@@ -78,7 +78,8 @@ def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path, rul
 
 def test_bad_gradient_settings_are_rejected():
     for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'},
-               {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5}):
+               {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5},
+               {'protect_tol': -0.1}, {'protect_tol': float('inf')}):
         with pytest.raises(ValueError):
             CEPSConfig(optimizer='gradient', **kw)
 
@@ -103,3 +104,43 @@ def test_gradient_and_line_generations_on_the_wire():
     assert np.array_equal(line.theta(0), opt.mu)
     with pytest.raises(ValueError, match='steps'):
         Generation(0, 3, np.zeros(2, np.int64), np.zeros(4), np.ones(4), steps=[1.0])
+
+
+def test_admissible_steps_keep_what_mu_reached():
+    J = np.array([[20.0, -5.0, 10.0], [19.5, 30.0, 10.0], [25.0, 40.0, 8.0], [30.0, 1.0, 30.0]])
+    reached = np.array([[1, 0, 1], [1, 1, 1], [1, 1, 1], [0, 1, 1]], bool)
+    # row 1: loses 0.5 J on trial 0 (within 1 J); row 2: loses 2 J on trial 2; row 3:
+    # no longer reaches trial 0; an unreached trial of mu (1) is free
+    assert admissible(J, reached, 1.0).tolist() == [True, True, False, False]
+    assert admissible(J, reached, 2.0).tolist() == [True, True, True, False]
+    assert admissible(J, np.zeros_like(reached), 0.0).all()   # nothing to protect
+
+
+def line_results(J, reached, M):
+    N = len(J)
+    ids = np.arange(N * M)
+    return np.column_stack([ids, np.ravel(J), np.ravel(reached), np.full(N * M, 10.0),
+                            np.zeros(N * M)])
+
+
+@pytest.mark.parametrize('criterion, winner', [('protect', 1), ('sum', 4)])
+def test_line_step_accepted_by_criterion(criterion, winner):
+    """The longest step has the best mean J but loses a target mu reached: 'protect' takes
+    the best admissible step, 'sum' the best mean."""
+    M = 2
+    cfg = CEPSConfig(optimizer='gradient', T=3, M=M, criterion=criterion)
+    opt = GradientAscent(cfg, np.linspace(0, 1, 84))
+    ones = EpisodeGradients(np.zeros(M), np.arange(M + 1), np.zeros(M, np.int64),
+                            np.ones((M, 7, 6)))
+    opt.tell_gradient(line_results([[20.0, -5.0]], [[1, 0]], M), ones)
+    line = opt.ask()
+    J = [[20.0, -5.0], [21.0, -4.0], [19.0, -4.0], [15.0, 1.0], [-10.0, 40.0]]
+    reached = [[1, 0], [1, 0], [1, 0], [1, 1], [0, 1]]
+    N = len(J)
+    grads = EpisodeGradients(np.zeros(N * M), np.arange(N * M + 1), np.zeros(N * M, np.int64),
+                             np.ones((N * M, 7, 6)))
+    opt.tell_gradient(line_results(J, reached, M), grads)
+    assert np.array_equal(opt.mu, line.theta(winner))
+    assert opt.last['step'] == line.steps[winner]
+    assert opt.last['admissible'] == ([True, True, True, False, False]
+                                      if criterion == 'protect' else [True] * N)
