@@ -2,8 +2,9 @@
 with a worker process or the ceps node killed (SIGKILL) mid-search by the experiment's
 fault injection; the launcher restarts it, the search goes on (a worker's share is
 re-queued; a ceps node resumes from its checkpoint) and the report is the one of the
-uninterrupted run, bit for bit. The stages before CEPS come from the uninterrupted run's
-cache, so each faulty run plays only the search and the +CEPS evaluation."""
+uninterrupted run, bit for bit, with the CEPS and with the gradient optimiser. The stages
+before CEPS come from the uninterrupted run's cache, so each faulty run plays only the
+search and the +CEPS evaluation."""
 from __future__ import annotations
 
 import json
@@ -51,6 +52,9 @@ experiment:
 """
 
 
+GRADIENT = 'ceps.optimizer=gradient'
+
+
 def run(cfg, results, *sets):
     cmd = [sys.executable, '-m', 'ceps_node.experiment', '--config', str(cfg),
            '--results-dir', str(results), *[a for s in sets for a in ('--set', s)]]
@@ -69,14 +73,31 @@ def baseline(tmp_path_factory):
     return cfg, root / 'base' / 'faults'
 
 
-def faulty(baseline, tmp_path, kill):
-    """The same experiment with experiment.kill = kill, from the baseline's cached stages
-    before CEPS; returns (report, ceps summary, stdout+stderr)."""
-    cfg, base = baseline
-    cache = tmp_path / 'faults' / 'cache'
+def stages_before_search(base, results):
+    """Copy the cached stages before CEPS of run directory base into results/faults/cache."""
+    cache = results / 'faults' / 'cache'
     shutil.copytree(base / 'cache', cache, ignore=lambda d, names: [
         n for n in names if n.startswith(('ceps-', 'eval_ceps-'))])
-    out = run(cfg, tmp_path, f'experiment.kill={kill}')
+    return cache
+
+
+@pytest.fixture(scope='module')
+def gradient_baseline(baseline):
+    """The uninterrupted run with the gradient optimiser (issue 20: a lost worker is handled
+    as for episodes), from the CEPS baseline's stages before the search."""
+    cfg, base = baseline
+    root = base.parent.parent / 'gradient'
+    stages_before_search(base, root)
+    run(cfg, root, GRADIENT)
+    return cfg, root / 'faults'
+
+
+def faulty(baseline, tmp_path, kill, *sets):
+    """The same experiment (with sets) with experiment.kill = kill, from the baseline's
+    cached stages before CEPS; returns (report, ceps summary, stdout+stderr)."""
+    cfg, base = baseline
+    cache = stages_before_search(base, tmp_path)
+    out = run(cfg, tmp_path, *sets, f'experiment.kill={kill}')
     assert ' ...' in out.stdout and out.stdout.count('cached:') == 4   # CEPS and its eval ran
     rep = json.loads((tmp_path / 'faults' / 'report.json').read_text())
     (summ,) = cache.glob('ceps-*/summary_best.json')
@@ -128,6 +149,17 @@ def test_worker_killed_mid_iteration_same_report(baseline, tmp_path):
     assert f['search']['worker_failures'] >= 1 and f['search']['requeued_episodes'] > 0
     assert f['search']['requeued_shares'] >= 1
     assert 'fault injection' in log and 'restart 1 of 3' in log
+
+
+def test_worker_killed_mid_gradient_iteration_same_report(gradient_baseline, tmp_path):
+    """Iteration 2 of the gradient search is its line generation: the re-queued share is
+    played and differentiated again by the live worker."""
+    rep, summ, log, cache = faulty(gradient_baseline, tmp_path, '/w1/xcsf_policy@2', GRADIENT)
+    assert_same_result(gradient_baseline, rep, summ, cache)
+    f = rep['faults']
+    assert f['deaths'] == [{'node': '/w1/xcsf_policy', 'code': -9}]
+    assert f['search']['worker_failures'] >= 1 and f['search']['requeued_episodes'] > 0
+    assert rep['table1']['ceps'] != {}
 
 
 def test_ceps_killed_mid_search_resumes_same_report(baseline, tmp_path):

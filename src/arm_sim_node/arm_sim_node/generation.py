@@ -20,9 +20,9 @@ import numpy as np
 
 from .noise import gaussian_vector
 
-VERSION = 2
+VERSION = 3
 HEADER_FIELDS = ('version', 'iteration', 'M', 'N', 'D', 'sigma_size', 'gradient',
-                 'w_dist', 'noise_std', 'decay')
+                 'w_dist', 'noise_std', 'decay', 'leak')
 
 
 @dataclass
@@ -30,8 +30,9 @@ class Generation:
     """mu (D,), sigma (D,) or scalar (1,), seeds (N,) int (-1: the mean), M trials per sample;
     gradient: the policy nodes also return the surrogate's gradient of every episode
     (xcsf_policy_node.policy_gradient, on xcsf_policy/gradient), the surrogate's distance
-    weight w_dist [J per m per step], the activation noise std the sims apply and the
-    adjoint's decay per step (1: the exact gradient)."""
+    weight w_dist [J per m per step], the activation noise std the sims apply, the
+    adjoint's decay per step (1: the exact gradient) and the leak through the clip (0: the
+    exact gradient)."""
 
     iteration: int
     M: int
@@ -42,6 +43,7 @@ class Generation:
     w_dist: float = 0.0
     noise_std: float = 0.0
     decay: float = 1.0
+    leak: float = 0.0
     steps: np.ndarray | None = None
 
     def __post_init__(self):
@@ -94,7 +96,7 @@ class Generation:
     def to_fields(self) -> tuple[list[tuple[str, int, int]], array.array]:
         head = np.array([VERSION, self.iteration, self.M, self.N, self.D, self.sigma.size,
                          float(self.gradient), self.w_dist, self.noise_std,
-                         self.decay], float)
+                         self.decay, self.leak], float)
         parts = [('header', head), ('seeds', self.seeds.astype(float)), ('mu', self.mu),
                  ('sigma', self.sigma)] + ([] if self.steps is None else [('steps', self.steps)])
         dims = [(name, a.size, a.size) for name, a in parts]
@@ -114,12 +116,12 @@ class Generation:
         head = buf[:sizes[0]]
         if int(head[0]) != VERSION:
             raise ValueError(f"generation version {int(head[0])}, expected {VERSION}")
-        _, it, M, N, D, ss, grad = (int(v) for v in head[:-3])
+        _, it, M, N, D, ss, grad = (int(v) for v in head[:-4])
         if (N, D, ss) != tuple(sizes[1:4]) or (len(sizes) > 4 and sizes[4] != N):
             raise ValueError("generation header disagrees with its layout")
         o = np.cumsum([0] + sizes)
         return cls(it, M, buf[o[1]:o[2]].astype(np.int64), buf[o[2]:o[3]].copy(),
-                   buf[o[3]:o[4]].copy(), bool(grad), *(float(v) for v in head[-3:]),
+                   buf[o[3]:o[4]].copy(), bool(grad), *(float(v) for v in head[-4:]),
                    steps=buf[o[4]:o[5]].copy() if len(sizes) > 4 else None)
 
     def to_msg(self, msg_type):

@@ -16,7 +16,8 @@ Local criterion (criterion 'protect'), at the direction and at the step:
   already reached;
 - step (line rule): a step is admissible only if every trial that mu reached is still
   reached and its J drops by at most protect_tol (`admissible`; common noise makes the
-  per-trial comparison paired); the best admissible variant wins (mu always is one).
+  per-trial comparison paired); the best admissible variant wins (mu always is one), and
+  only admissible variants compete for the best policy so far (final 'best').
 'sum' takes g as it is and the best variant by mean J.
 
 Step rules:
@@ -125,7 +126,7 @@ class GradientAscent(_SearchBase):
             self._pending = Generation(
                 self.iteration, self.cfg.M, seeds, self.mu, sigma, gradient=True,
                 w_dist=self.cfg.w_dist, noise_std=self.cfg.noise_std, decay=self.cfg.decay,
-                steps=steps)
+                leak=self.cfg.leak, steps=steps)
         return self._pending
 
     def tell_gradient(self, results: np.ndarray, grads) -> None:
@@ -150,8 +151,8 @@ class GradientAscent(_SearchBase):
         g, info = combine(grads, self.dim // (grads.grad.shape[1] * grads.grad.shape[2]),
                           protect)
         self.J_mu = float(J[0])
-        for v in range(gen.N):
-            self._consider(gen.theta(v), float(J[v]), gen.iteration)
+        for v in np.flatnonzero(ok):   # the best policy so far is an admissible one
+            self._consider(gen.theta(int(v)), float(J[v]), gen.iteration)
         self.last = {'surrogate': float(np.mean(grads.surrogate)),
                      'reached': float(np.mean(res[:, 2])),
                      'grad_norm': float(np.linalg.norm(g) / M), **info}

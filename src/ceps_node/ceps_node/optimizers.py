@@ -116,6 +116,9 @@ class CEPSConfig:
     decay: float = 1.0
     """gradient: the adjoint is multiplied by this per step back (1: the exact gradient;
     below 1 the credit of a cost reaches back ~1 / (1 - decay) steps)."""
+    leak: float = 0.0
+    """gradient: a pseudo-gradient through the clip of the muscle activations at 0 and 1,
+    this times the unclipped one (0: the exact gradient; policy_gradient.episode_gradients)."""
     criterion: str = 'protect'
     """gradient: 'protect' (no update direction against a target reached this iteration, and
     a line step only if it keeps those targets: gradient_search.admissible) or 'sum' (the
@@ -156,6 +159,8 @@ class CEPSConfig:
             raise ValueError(f"step0 must be > 0, got {self.step0}")
         if not 0.0 <= self.decay <= 1.0:
             raise ValueError(f"decay must be in [0, 1], got {self.decay}")
+        if not 0.0 <= self.leak <= 1.0:
+            raise ValueError(f"leak must be in [0, 1], got {self.leak}")
         if not (np.isfinite(self.protect_tol) and self.protect_tol >= 0):
             raise ValueError(f"protect_tol must be >= 0, got {self.protect_tol}")
         if self.criterion not in CRITERIA:

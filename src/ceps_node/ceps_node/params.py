@@ -38,6 +38,8 @@ PARAMS: dict[str, Spec] = {
     'w_dist': Spec(1.0, "gradient: the surrogate's distance cost [J per m per step]", 0.0, 1e6),
     'decay': Spec(1.0, 'gradient: adjoint decay per step back (1: the exact gradient; d < 1: '
                   'credit reaches back ~1/(1-d) steps)', 0.0, 1.0),
+    'leak': Spec(0.0, 'gradient: pseudo-gradient through the activation clip at 0 and 1, this '
+                 'times the unclipped one (0: the exact gradient)', 0.0, 1.0),
     'criterion': Spec('protect', "gradient: 'protect' (no step against a target reached this "
                       "iteration, in direction and accepted step) or 'sum' (the plain summed "
                       "gradient, the best step by mean J)", choices=CRITERIA),
@@ -95,6 +97,7 @@ def search_config(p: dict) -> CEPSConfig:
                       eval_mean=p['eval_mean'], common_noise=p['common_noise'],
                       final=p['final'], step_rule=p['step_rule'],
                       step0=p['step0'], lr=p['lr'], w_dist=p['w_dist'], decay=p['decay'],
+                      leak=p['leak'],
                       criterion=p['criterion'], protect_tol=p['protect_tol'])
 
 

@@ -79,17 +79,20 @@ def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path, rul
 def test_bad_gradient_settings_are_rejected():
     for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'},
                {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5},
-               {'protect_tol': -0.1}, {'protect_tol': float('inf')}):
+               {'protect_tol': -0.1}, {'protect_tol': float('inf')},
+               {'leak': -0.1}, {'leak': 1.5}):
         with pytest.raises(ValueError):
             CEPSConfig(optimizer='gradient', **kw)
 
 
 def test_gradient_and_line_generations_on_the_wire():
     from arm_sim_node.generation import Generation
-    cfg = CEPSConfig(optimizer='gradient', T=2, M=3, w_dist=2.5, decay=0.9, noise_std=0.01)
+    cfg = CEPSConfig(optimizer='gradient', T=2, M=3, w_dist=2.5, decay=0.9, noise_std=0.01,
+                     leak=0.1)
     opt = GradientAscent(cfg, np.linspace(0, 1, 84))
     gen = Generation.from_fields(*opt.ask().to_fields())
-    assert gen.gradient and gen.N == 1 and (gen.w_dist, gen.decay, gen.noise_std) == (2.5, 0.9, 0.01)
+    assert gen.gradient and gen.N == 1
+    assert (gen.w_dist, gen.decay, gen.noise_std, gen.leak) == (2.5, 0.9, 0.01, 0.1)
     assert gen.steps is None and np.array_equal(gen.theta(0), opt.mu)
     grads = EpisodeGradients(np.zeros(3), np.array([0, 1, 2, 3]), np.array([0, 1, 1]),
                              np.ones((3, 7, 6)))
@@ -144,3 +147,4 @@ def test_line_step_accepted_by_criterion(criterion, winner):
     assert opt.last['step'] == line.steps[winner]
     assert opt.last['admissible'] == ([True, True, True, False, False]
                                       if criterion == 'protect' else [True] * N)
+    assert np.array_equal(opt.best_theta, line.theta(winner))   # best so far: admissible

@@ -68,6 +68,27 @@ def test_a_few_steps_raise_the_surrogate(model):
     assert surrogate_sum(model, theta, q, keys, 100) > S0
 
 
+def test_leak_passes_gradient_through_the_clip_only(model):
+    """leak 0 is the exact gradient; leak > 0 lets a pseudo-gradient through where the clip
+    holds an output that classifiers predict (offsets lowered so that some are) and leaves S
+    as it is."""
+    q = grid_targets().q[::20]
+    keys = episode_keys(3, np.arange(len(q)))
+    W = model.get_theta().reshape(model.pop.size, model.n_in + 1, model.n_out).copy()
+    W[:, 0] -= 0.3
+    th0 = W.ravel()
+    r = play(model, th0, q, keys, 100)
+    rec = pg.Recorded.from_arrays(r.states, r.steps, keys)
+    size = model.pop.size
+    exact = pg.episode_gradients(model, th0, rec)
+    g0, g1, g2 = (pg.episode_gradients(model, th0, rec, leak=v).total(size)
+                  for v in (0.0, 0.5, 1.0))
+    assert np.array_equal(g0, exact.total(size))
+    assert not np.allclose(g1, g0) and not np.allclose(g2, g1)
+    assert np.array_equal(pg.episode_gradients(model, th0, rec, leak=1.0).surrogate,
+                          exact.surrogate)
+
+
 def test_recorder_rows_give_the_same_gradients(model):
     """Rows in any order, some twice (a repeated state message), as a policy node sees them."""
     q = grid_targets().q[::30]

@@ -21,6 +21,7 @@ outside, or nothing matches, u_t = 0 and no gradient passes through the policy.
 Backward pass (adjoint lambda_t = dS_{>=t}/dx_t, 4-vector), t = T-1 .. 0:
     g_x = lambda_{t+1} - w_dist gamma^t dd/dx_{t+1}
     g_u = (1 + sigma e_t) * (B_t^T g_x) - 2 alpha gamma^t clip(u_t),  0 where u_t is clipped
+          (times `leak` there instead, for a straight-through pseudo-gradient; default 0)
     dS/dW_i += a_i (x0, z_t) g_u^T                 (i in M(z_t))
     lambda_t = A_t^T g_x + (dz/dx)^T (sum_i a_i W_i[1:])^g_u
 with A_t, B_t the plant Jacobians (arm_sim_node.plant_derivatives, rows of a clamped joint
@@ -126,7 +127,7 @@ def _touched(off, moff, mcls, size):
 
 @njit(parallel=True, cache=True)
 def _backward(X, Z, off, final_x, keys, tgt, moff, mcls, ma, W, x0, p, noise_std, zscale,
-              alpha, gamma, w_dist, decay, eoff, ecls, G, S_out):
+              alpha, gamma, w_dist, decay, leak, eoff, ecls, G, S_out):
     """Surrogate S_out (E,) and dS/dW rows G (K, n+1, m) (K = eoff[-1], row k the
     classifier ecls[k]) of every episode; X (R, 4) plant states, Z (R, n) inputs."""
     E = len(off) - 1
@@ -196,11 +197,13 @@ def _backward(X, Z, off, final_x, keys, tgt, moff, mcls, ma, W, x0, p, noise_std
                 gx[0] -= w_dist * g * (Jq[0, 0] * ex + Jq[1, 0] * ey) / d
                 gx[1] -= w_dist * g * (Jq[0, 1] * ex + Jq[1, 1] * ey) / d
             for o in range(m):
-                if u[o] > 0.0 and u[o] < 1.0 and moff[r + 1] > moff[r]:
+                inside = u[o] > 0.0 and u[o] < 1.0
+                if moff[r + 1] > moff[r] and (inside or leak > 0.0):
                     acc = 0.0
                     for c in range(4):
                         acc += B[c, o] * gx[c]
-                    gu[o] = acc * nf[o] - 2.0 * alpha * g * u[o]
+                    uc = min(max(u[o], 0.0), 1.0)
+                    gu[o] = (acc * nf[o] - 2.0 * alpha * g * uc) * (1.0 if inside else leak)
                 else:
                     gu[o] = 0.0
             for c in range(4):   # lambda_t = A^T g_x + policy term
@@ -227,9 +230,12 @@ def _backward(X, Z, off, final_x, keys, tgt, moff, mcls, ma, W, x0, p, noise_std
 
 def episode_gradients(model: XCSF, theta: np.ndarray, rec: Recorded, *,
                       noise_std: float = 0.02, w_dist: float = W_DIST, decay: float = 1.0,
-                      params: ArmParams = DEFAULT, task: TaskParams = TASK) -> EpisodeGradients:
+                      leak: float = 0.0, params: ArmParams = DEFAULT,
+                      task: TaskParams = TASK) -> EpisodeGradients:
     """Surrogate and dS/dtheta of each recorded episode played by the population with
-    prediction weights theta (D,) (the same matching, fitness and support)."""
+    prediction weights theta (D,) (the same matching, fitness and support). leak > 0 lets
+    leak times the gradient through where the clip holds an output at 0 or 1 (a
+    straight-through pseudo-gradient, not S's derivative; 0: the exact gradient)."""
     theta = np.asarray(theta, dtype=np.float64)
     if theta.shape != (model.n_theta,):
         raise ValueError(f"theta must have shape ({model.n_theta},), got {theta.shape}")
@@ -253,7 +259,8 @@ def episode_gradients(model: XCSF, theta: np.ndarray, rec: Recorded, *,
     _backward(np.ascontiguousarray(S[:, 2:]), Z, off, np.ascontiguousarray(rec.final_x, float),
               np.asarray(rec.keys, np.uint64), np.ascontiguousarray(tgt), moff, mcls, ma, W,
               float(model.config.prediction_offset), params.as_vector(), float(noise_std),
-              zscale, task.alpha, task.gamma, float(w_dist), float(decay), eoff, ecls, G, S_out)
+              zscale, task.alpha, task.gamma, float(w_dist), float(decay), float(leak), eoff,
+              ecls, G, S_out)
     return EpisodeGradients(S_out, eoff, ecls, G)
 
 
@@ -284,7 +291,7 @@ def generation_gradients(model: XCSF, gen, recorder: EpisodeRecorder, ids: np.nd
         sel = np.flatnonzero(var == v)
         rec = recorder.take(ids[sel], keys[sel], gen.noise_std)
         parts.append(episode_gradients(model, gen.theta(int(v)), rec, noise_std=gen.noise_std,
-                                       w_dist=gen.w_dist, decay=gen.decay))
+                                       w_dist=gen.w_dist, decay=gen.decay, leak=gen.leak))
         order.append(sel)
     grads = EpisodeGradients.concatenate(parts)
     return grads.subset(np.argsort(np.concatenate(order)))
