@@ -110,8 +110,14 @@ def main(argv=None) -> None:
     lines += [f"| {r['leak']:g} | {r['step']:g} | {r['dJ_same']:+.2f} | {r['dJ_fresh']:+.2f} | "
               f"{r['reached_same']:.2f} | {r['reached_fresh']:.2f} | {r['lost_same']} | "
               f"{r['lost_fresh']} |" for r in rows_out]
-    lines += ['', f"`python studies/gradient_line.py --population <that file>` "
-              f"({time.perf_counter() - t0:.0f} s)."]
+    pop = Path(a.population).resolve()
+    try:
+        pop = pop.relative_to(Path.cwd())
+    except ValueError:
+        pop = Path(pop.name)    # no machine's absolute path in the table
+    lines += ['', f"`python studies/gradient_line.py --population {pop} --steps "
+              f"{' '.join(f'{v:g}' for v in a.steps)} --leak {' '.join(f'{v:g}' for v in a.leak)} "
+              f"--w-dist {a.w_dist:g} --horizon {a.horizon}` ({time.perf_counter() - t0:.0f} s)."]
     (out / 'table.md').write_text('\n'.join(lines) + '\n')
     print(f"[study] wrote {out / 'table.md'}", flush=True)
 
