@@ -1,7 +1,11 @@
 """The whole pipeline, tiny: every node its own process, report.json by the schema, figures."""
 import json
+import os
+import re
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -222,3 +226,31 @@ def test_refuses_to_run_beside_a_system_of_the_same_names(start_node, tmp_path):
     assert run.returncode == 1, run.stderr[-2000:]
     assert "nodes ['/ceps'] already run in ROS domain" in run.stderr
     assert 'ROS_DOMAIN_ID' in run.stderr and not (tmp_path / 'tiny' / 'report.json').exists()
+
+
+def test_ctrl_c_stops_every_node_cleanly(tmp_path):
+    """SIGINT mid-stage (a user's Ctrl-C): exit code 130 with a clear line, no traceback, and
+    no launched node left running."""
+    cfg = tmp_path / 'tiny.yaml'
+    cfg.write_text(TINY)
+    proc = subprocess.Popen([sys.executable, '-m', 'ceps_node.experiment', '--config', str(cfg),
+                             '--results-dir', str(tmp_path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        for line in proc.stdout:              # interrupt once a stage is at work
+            if line.rstrip().endswith(' ...'):
+                break
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err[-3000:]
+    assert 'experiment interrupted: every node stopped' in err and 'Traceback' not in err
+    pids = [int(p) for p in re.findall(r'\[launch\] started \S+ \(pid (\d+)\)', err)]
+    assert pids
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from rclpy.executors import ExternalShutdownException
 
 from arm_sim_node.plant import forward_kinematics
 from arm_sim_node.task import learning_targets, reduced_indices, test_targets
@@ -396,8 +397,9 @@ def main(argv: list[str] | None = None) -> int:
     except (NodeDied, DriverError) as e:
         print(f"experiment failed: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("experiment interrupted: every node stopped", file=sys.stderr)
+    except (KeyboardInterrupt, ExternalShutdownException):   # Ctrl-C, or SIGINT mid-spin
+        print("experiment interrupted: every node stopped; a rerun resumes from the cached "
+              "stages and the search's checkpoint", file=sys.stderr)
         return 130
     return 0
 

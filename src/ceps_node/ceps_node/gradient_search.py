@@ -14,10 +14,12 @@ Local criterion (criterion 'protect'), at the direction and at the step:
   g . g_e < 0, g -= (g . g_e / |g_e|^2) g_e (a few passes, PCGrad-style, restricted to the
   protected episodes): to first order the step improves no target at the expense of one
   already reached;
-- step (line rule): a step is admissible only if every trial that mu reached is still
-  reached and its J drops by at most protect_tol (`admissible`; common noise makes the
-  per-trial comparison paired); the best admissible variant wins (mu always is one), and
-  only admissible variants compete for the best policy so far (final 'best').
+- step (line rule): the trials mu reached are one group, and a step is admissible only if
+  their mean J drops by at most protect_tol (`admissible`; common noise makes it a paired
+  comparison); the best admissible variant wins (mu always is one), and only admissible
+  variants compete for the best policy so far (final 'best'). (Per trial - every reached
+  trial kept within protect_tol - no step of norm >= 0.0016 passed on the paper
+  population: a tiny change of the weights flips some target reached at the margin.)
 'sum' takes g as it is and the best variant by mean J.
 
 Step rules:
@@ -25,7 +27,7 @@ Step rules:
   normalised direction of the last iteration (common random numbers: every variant meets
   the same noise). The best variant by J becomes mu, and its own gradient the next
   direction; s becomes the winning a (2a when the longest step won), or s / 4 when mu
-  itself won. s starts at step0 [weight-space norm]. 5 M episodes per iteration (M in the
+  itself won, never below step_min. s starts at step0 [weight-space norm]. 5 M episodes per iteration (M in the
   first), in one batch per worker: the lock-step cost per step is paid once.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
@@ -81,11 +83,14 @@ def combine(grads, size: int, protect: np.ndarray | None, passes: int = PASSES
 
 def admissible(J: np.ndarray, reached: np.ndarray, tol: float) -> np.ndarray:
     """Variants (N,) bool of a line generation that protect row 0 (mu): J, reached (N, M)
-    per variant and trial (common noise); a variant is admissible when every trial mu
-    reached is reached and its J is at least mu's - tol. Row 0 always is."""
+    per variant and trial (common noise). The trials mu reached are one group: a variant is
+    admissible when their mean J is at least mu's - tol (a paired comparison). Row 0 always
+    is; with no trial reached, every variant is."""
     J, reached = np.asarray(J, np.float64), np.asarray(reached, bool)
     keep = reached[0]
-    return np.all(reached[:, keep] & (J[:, keep] >= J[0, keep] - tol), axis=1)
+    if not keep.any():
+        return np.ones(len(J), bool)
+    return (J[:, keep] - J[0, keep]).mean(axis=1) >= -tol
 
 
 class GradientAscent(_SearchBase):
@@ -164,7 +169,8 @@ class GradientAscent(_SearchBase):
         step = 0.0 if gen.steps is None else float(gen.steps[k])
         if gen.steps is not None:
             self.mu = gen.theta(k)
-            self.s = step * (2.0 if k == gen.N - 1 else 1.0) if k > 0 else self.s / 4.0
+            self.s = max(step * (2.0 if k == gen.N - 1 else 1.0) if k > 0 else self.s / 4.0,
+                         self.cfg.step_min)
             self.last.update({'line_J': J.tolist(), 'admissible': ok.tolist(), 'step': step,
                               'next_step': self.s})
         n = float(np.linalg.norm(g))

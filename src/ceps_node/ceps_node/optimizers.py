@@ -109,6 +109,9 @@ class CEPSConfig:
     """gradient: 'line' (line search on J along the normalised gradient) or 'adam'."""
     step0: float = 0.1
     """gradient, line: first step length [norm in weight space]."""
+    step_min: float = 0.0
+    """gradient, line: the step length s never drops below this (0: no floor; a step won on
+    one noise draw can shrink s to nothing)."""
     lr: float = 1e-3
     """gradient, adam: step size at iteration 0 (cosine decay to lr / 10 at T)."""
     w_dist: float = 1.0
@@ -121,10 +124,11 @@ class CEPSConfig:
     this times the unclipped one (0: the exact gradient; policy_gradient.episode_gradients)."""
     criterion: str = 'protect'
     """gradient: 'protect' (no update direction against a target reached this iteration, and
-    a line step only if it keeps those targets: gradient_search.admissible) or 'sum' (the
+    a line step only if those targets keep their mean J: gradient_search.admissible) or 'sum' (the
     plain summed gradient, the best step by mean J)."""
-    protect_tol: float = 1.0
-    """gradient, protect: the J a reached trial may lose in an accepted line step [J]."""
+    protect_tol: float = 0.0
+    """gradient, protect: the mean J the trials mu reached may lose in an accepted line
+    step [J]."""
 
     def __post_init__(self):
         self.validate()
@@ -155,6 +159,8 @@ class CEPSConfig:
             raise ValueError(f"lr must be > 0 and w_dist >= 0, got {self.lr}, {self.w_dist}")
         if self.step_rule not in STEP_RULES:
             raise ValueError(f"step_rule must be one of {STEP_RULES}, got {self.step_rule!r}")
+        if not (np.isfinite(self.step_min) and 0 <= self.step_min <= self.step0):
+            raise ValueError(f"step_min must be in [0, step0 = {self.step0}], got {self.step_min}")
         if not (np.isfinite(self.step0) and self.step0 > 0):
             raise ValueError(f"step0 must be > 0, got {self.step0}")
         if not 0.0 <= self.decay <= 1.0:

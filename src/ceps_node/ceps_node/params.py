@@ -33,6 +33,8 @@ PARAMS: dict[str, Spec] = {
     'step_rule': Spec('line', "gradient: 'line' (line search on J along the normalised "
                       "gradient, 4 steps) or 'adam'", choices=STEP_RULES),
     'step0': Spec(0.1, 'gradient, line: first step length [weight-space norm]', 1e-9, 1e6),
+    'step_min': Spec(0.0, 'gradient, line: floor of the step length (0: none; <= step0) '
+                     '[weight-space norm]', 0.0, 1e6),
     'lr': Spec(1e-3, "gradient, adam: step size at iteration 0 (cosine decay to lr/10 at T)",
                1e-12, 10.0),
     'w_dist': Spec(1.0, "gradient: the surrogate's distance cost [J per m per step]", 0.0, 1e6),
@@ -43,8 +45,8 @@ PARAMS: dict[str, Spec] = {
     'criterion': Spec('protect', "gradient: 'protect' (no step against a target reached this "
                       "iteration, in direction and accepted step) or 'sum' (the plain summed "
                       "gradient, the best step by mean J)", choices=CRITERIA),
-    'protect_tol': Spec(1.0, 'gradient, protect: J a reached trial may lose in an accepted '
-                        'line step [J]', 0.0, 1e6),
+    'protect_tol': Spec(0.0, 'gradient, protect: mean J the trials mu reached may lose in '
+                        'an accepted line step [J]', 0.0, 1e6),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
               1, 1_000_000),
     'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),
@@ -96,7 +98,7 @@ def search_config(p: dict) -> CEPSConfig:
                       noise_std=p['noise_std'], seed=p['seed'], elite_spread=p['elite_spread'],
                       eval_mean=p['eval_mean'], common_noise=p['common_noise'],
                       final=p['final'], step_rule=p['step_rule'],
-                      step0=p['step0'], lr=p['lr'], w_dist=p['w_dist'], decay=p['decay'],
+                      step0=p['step0'], step_min=p['step_min'], lr=p['lr'], w_dist=p['w_dist'], decay=p['decay'],
                       leak=p['leak'],
                       criterion=p['criterion'], protect_tol=p['protect_tol'])
 

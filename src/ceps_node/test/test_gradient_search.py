@@ -80,7 +80,7 @@ def test_bad_gradient_settings_are_rejected():
     for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'},
                {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5},
                {'protect_tol': -0.1}, {'protect_tol': float('inf')},
-               {'leak': -0.1}, {'leak': 1.5}):
+               {'leak': -0.1}, {'leak': 1.5}, {'step_min': 0.2}, {'step_min': -1.0}):
         with pytest.raises(ValueError):
             CEPSConfig(optimizer='gradient', **kw)
 
@@ -110,12 +110,13 @@ def test_gradient_and_line_generations_on_the_wire():
 
 
 def test_admissible_steps_keep_what_mu_reached():
-    J = np.array([[20.0, -5.0, 10.0], [19.5, 30.0, 10.0], [25.0, 40.0, 8.0], [30.0, 1.0, 30.0]])
+    J = np.array([[20.0, -5.0, 10.0], [19.5, 30.0, 10.0], [25.0, 40.0, 3.0], [10.0, 1.0, 30.0]])
     reached = np.array([[1, 0, 1], [1, 1, 1], [1, 1, 1], [0, 1, 1]], bool)
-    # row 1: loses 0.5 J on trial 0 (within 1 J); row 2: loses 2 J on trial 2; row 3:
-    # no longer reaches trial 0; an unreached trial of mu (1) is free
-    assert admissible(J, reached, 1.0).tolist() == [True, True, False, False]
-    assert admissible(J, reached, 2.0).tolist() == [True, True, True, False]
+    # mu reached trials 0 and 2 (mean 15); row 1: 14.75 (-0.25); row 2: 14.0 (-1.0);
+    # row 3: 20.0 (+5, though it loses trial 0); trial 1, unreached by mu, is free
+    assert admissible(J, reached, 0.0).tolist() == [True, False, False, True]
+    assert admissible(J, reached, 0.5).tolist() == [True, True, False, True]
+    assert admissible(J, reached, 1.0).tolist() == [True, True, True, True]
     assert admissible(J, np.zeros_like(reached), 0.0).all()   # nothing to protect
 
 
@@ -138,13 +139,27 @@ def test_line_step_accepted_by_criterion(criterion, winner):
     opt.tell_gradient(line_results([[20.0, -5.0]], [[1, 0]], M), ones)
     line = opt.ask()
     J = [[20.0, -5.0], [21.0, -4.0], [19.0, -4.0], [15.0, 1.0], [-10.0, 40.0]]
-    reached = [[1, 0], [1, 0], [1, 0], [1, 1], [0, 1]]
+    reached = [[1, 0], [1, 0], [1, 0], [1, 1], [0, 1]]     # trial 0 (mu reached): 21 > 20
     N = len(J)
     grads = EpisodeGradients(np.zeros(N * M), np.arange(N * M + 1), np.zeros(N * M, np.int64),
                              np.ones((N * M, 7, 6)))
     opt.tell_gradient(line_results(J, reached, M), grads)
     assert np.array_equal(opt.mu, line.theta(winner))
     assert opt.last['step'] == line.steps[winner]
-    assert opt.last['admissible'] == ([True, True, True, False, False]
+    assert opt.last['admissible'] == ([True, True, False, False, False]
                                       if criterion == 'protect' else [True] * N)
     assert np.array_equal(opt.best_theta, line.theta(winner))   # best so far: admissible
+
+
+def test_step_length_never_drops_below_step_min():
+    M = 2
+    cfg = CEPSConfig(optimizer='gradient', T=4, M=M, step0=0.1, step_min=0.02)
+    opt = GradientAscent(cfg, np.linspace(0, 1, 84))
+    for it in range(3):                  # mu wins every line: s / 4, floored
+        gen = opt.ask()
+        grads = EpisodeGradients(np.zeros(gen.N * M), np.arange(gen.N * M + 1),
+                                 np.zeros(gen.N * M, np.int64), np.ones((gen.N * M, 7, 6)))
+        J = np.full((gen.N, M), -1.0)
+        J[0] = 0.0
+        opt.tell_gradient(line_results(J, np.zeros((gen.N, M)), M), grads)
+    assert opt.s == 0.02
