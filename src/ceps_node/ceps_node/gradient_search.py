@@ -9,18 +9,18 @@ and the sparse gradient of its surrogate S (xcsf_policy_node.policy_gradient:
 backpropagation through plant, muscles, XCSF prediction and input normalisation, on the
 episode's own noise draw, so the reparameterisation is exact).
 
-Local criterion (criterion 'protect'), at the direction and at the step:
-- direction: g = sum_e g_e, then for every episode e that reached its target and with
-  g . g_e < 0, g -= (g . g_e / |g_e|^2) g_e (a few passes, PCGrad-style, restricted to the
-  protected episodes): to first order the step improves no target at the expense of one
-  already reached;
-- step (line rule): the trials mu reached are one group, and a step is admissible only if
-  their mean J drops by at most protect_tol (`admissible`; common noise makes it a paired
-  comparison); the best admissible variant wins (mu always is one), and only admissible
-  variants compete for the best policy so far (final 'best'). (Per trial - every reached
-  trial kept within protect_tol - no step of norm >= 0.0016 passed on the paper
-  population: a tiny change of the weights flips some target reached at the margin.)
-'sum' takes g as it is and the best variant by mean J.
+Local criterion, at the direction (criterion) and at the step (accept):
+- criterion 'protect': g = sum_e g_e, then for every episode e that reached its target
+  and with g . g_e < 0, g -= (g . g_e / |g_e|^2) g_e (a few passes, PCGrad-style,
+  restricted to the protected episodes): to first order the step improves no target at
+  the expense of one already reached;
+- accept 'protect' (line rule): the trials mu reached are one group, and a step is
+  admissible only if their mean J drops by at most protect_tol (`admissible`; common noise
+  makes it a paired comparison); the best admissible variant wins (mu always is one), and
+  only admissible variants compete for the best policy so far (final 'best'). Measured on
+  the paper population it stalls the search: per trial (every reached trial kept) no step
+  of norm >= 0.0016 passed, by the group at protect_tol 0 two tiny steps in 8 iterations.
+criterion 'sum' takes g as it is; accept 'mean' (default) the best variant by mean J.
 
 Step rules:
 - 'line' (default): the variants are mu + a d for a in (0, s/4, s/2, s, 2s), d = g / |g| the
@@ -146,7 +146,7 @@ class GradientAscent(_SearchBase):
         J = J_trials.mean(axis=1)
         self._episodes += gen.N * M
         ok = np.ones(gen.N, bool)
-        if gen.steps is not None and self.cfg.criterion == 'protect':
+        if gen.steps is not None and self.cfg.accept == 'protect':
             ok = admissible(J_trials, results[:, 2].reshape(gen.N, M) > 0.5,
                             self.cfg.protect_tol)
         k = int(np.argmax(np.where(ok, J, -np.inf))) if self.cfg.step_rule == 'line' else 0

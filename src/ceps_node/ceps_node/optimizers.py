@@ -59,6 +59,7 @@ from arm_sim_node.noise import gaussian_vector
 
 OPTIMIZERS = ('ceps', 'sep_cma', 'gradient')
 CRITERIA = ('protect', 'sum')
+ACCEPTS = ('mean', 'protect')
 STEP_RULES = ('line', 'adam')
 LINE_STEPS = (0.25, 0.5, 1.0, 2.0)
 """Step multipliers of the gradient optimiser's line search (gradient_search.py)."""
@@ -119,16 +120,19 @@ class CEPSConfig:
     decay: float = 1.0
     """gradient: the adjoint is multiplied by this per step back (1: the exact gradient;
     below 1 the credit of a cost reaches back ~1 / (1 - decay) steps)."""
-    leak: float = 0.0
+    leak: float = 0.1
     """gradient: a pseudo-gradient through the clip of the muscle activations at 0 and 1,
-    this times the unclipped one (0: the exact gradient; policy_gradient.episode_gradients)."""
+    this times the unclipped one (0: the exact gradient; policy_gradient.episode_gradients;
+    0.1 measured better on the paper protocol, ceps README)."""
     criterion: str = 'protect'
-    """gradient: 'protect' (no update direction against a target reached this iteration, and
-    a line step only if those targets keep their mean J: gradient_search.admissible) or 'sum' (the
-    plain summed gradient, the best step by mean J)."""
+    """gradient: 'protect' (no update direction against a target reached this iteration) or
+    'sum' (the plain summed gradient)."""
+    accept: str = 'mean'
+    """gradient, line: the step taken: 'mean' (the best variant by mean J) or 'protect' (the
+    best whose trials mu reached keep their mean J: gradient_search.admissible)."""
     protect_tol: float = 0.0
-    """gradient, protect: the mean J the trials mu reached may lose in an accepted line
-    step [J]."""
+    """gradient, accept 'protect': the mean J the trials mu reached may lose in an accepted
+    line step [J]."""
 
     def __post_init__(self):
         self.validate()
@@ -169,6 +173,8 @@ class CEPSConfig:
             raise ValueError(f"leak must be in [0, 1], got {self.leak}")
         if not (np.isfinite(self.protect_tol) and self.protect_tol >= 0):
             raise ValueError(f"protect_tol must be >= 0, got {self.protect_tol}")
+        if self.accept not in ACCEPTS:
+            raise ValueError(f"accept must be one of {ACCEPTS}, got {self.accept!r}")
         if self.criterion not in CRITERIA:
             raise ValueError(f"criterion must be one of {CRITERIA}, got {self.criterion!r}")
         if self.final not in FINALS:

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from arm_sim_node.param_table import Spec, check_value, declare_table
 
-from .optimizers import CRITERIA, FINALS, OPTIMIZERS, STEP_RULES, CEPSConfig
+from .optimizers import ACCEPTS, CRITERIA, FINALS, OPTIMIZERS, STEP_RULES, CEPSConfig
 
 
 
@@ -40,13 +40,15 @@ PARAMS: dict[str, Spec] = {
     'w_dist': Spec(1.0, "gradient: the surrogate's distance cost [J per m per step]", 0.0, 1e6),
     'decay': Spec(1.0, 'gradient: adjoint decay per step back (1: the exact gradient; d < 1: '
                   'credit reaches back ~1/(1-d) steps)', 0.0, 1.0),
-    'leak': Spec(0.0, 'gradient: pseudo-gradient through the activation clip at 0 and 1, this '
+    'leak': Spec(0.1, 'gradient: pseudo-gradient through the activation clip at 0 and 1, this '
                  'times the unclipped one (0: the exact gradient)', 0.0, 1.0),
-    'criterion': Spec('protect', "gradient: 'protect' (no step against a target reached this "
-                      "iteration, in direction and accepted step) or 'sum' (the plain summed "
-                      "gradient, the best step by mean J)", choices=CRITERIA),
-    'protect_tol': Spec(0.0, 'gradient, protect: mean J the trials mu reached may lose in '
-                        'an accepted line step [J]', 0.0, 1e6),
+    'criterion': Spec('protect', "gradient: 'protect' (no update direction against a target "
+                      "reached this iteration) or 'sum' (the plain summed gradient)",
+                      choices=CRITERIA),
+    'accept': Spec('mean', "gradient, line: step taken: 'mean' (best variant by mean J) or "
+                   "'protect' (best whose trials mu reached keep their mean J)", choices=ACCEPTS),
+    'protect_tol': Spec(0.0, "gradient, accept 'protect': mean J the trials mu reached may "
+                        'lose in an accepted line step [J]', 0.0, 1e6),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
               1, 1_000_000),
     'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),
@@ -100,7 +102,8 @@ def search_config(p: dict) -> CEPSConfig:
                       final=p['final'], step_rule=p['step_rule'],
                       step0=p['step0'], step_min=p['step_min'], lr=p['lr'], w_dist=p['w_dist'], decay=p['decay'],
                       leak=p['leak'],
-                      criterion=p['criterion'], protect_tol=p['protect_tol'])
+                      criterion=p['criterion'], accept=p['accept'],
+                      protect_tol=p['protect_tol'])
 
 
 def worker_list(p: dict) -> list[str]:

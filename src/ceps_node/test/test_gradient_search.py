@@ -80,7 +80,8 @@ def test_bad_gradient_settings_are_rejected():
     for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'},
                {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5},
                {'protect_tol': -0.1}, {'protect_tol': float('inf')},
-               {'leak': -0.1}, {'leak': 1.5}, {'step_min': 0.2}, {'step_min': -1.0}):
+               {'leak': -0.1}, {'leak': 1.5}, {'step_min': 0.2}, {'step_min': -1.0},
+               {'accept': 'median'}):
         with pytest.raises(ValueError):
             CEPSConfig(optimizer='gradient', **kw)
 
@@ -127,12 +128,12 @@ def line_results(J, reached, M):
                             np.zeros(N * M)])
 
 
-@pytest.mark.parametrize('criterion, winner', [('protect', 1), ('sum', 4)])
-def test_line_step_accepted_by_criterion(criterion, winner):
-    """The longest step has the best mean J but loses a target mu reached: 'protect' takes
-    the best admissible step, 'sum' the best mean."""
+@pytest.mark.parametrize('accept, winner', [('protect', 1), ('mean', 4)])
+def test_line_step_accepted_by_criterion(accept, winner):
+    """The longest step has the best mean J but loses a target mu reached: accept 'protect'
+    takes the best admissible step, 'mean' the best mean."""
     M = 2
-    cfg = CEPSConfig(optimizer='gradient', T=3, M=M, criterion=criterion)
+    cfg = CEPSConfig(optimizer='gradient', T=3, M=M, accept=accept)
     opt = GradientAscent(cfg, np.linspace(0, 1, 84))
     ones = EpisodeGradients(np.zeros(M), np.arange(M + 1), np.zeros(M, np.int64),
                             np.ones((M, 7, 6)))
@@ -147,7 +148,7 @@ def test_line_step_accepted_by_criterion(criterion, winner):
     assert np.array_equal(opt.mu, line.theta(winner))
     assert opt.last['step'] == line.steps[winner]
     assert opt.last['admissible'] == ([True, True, False, False, False]
-                                      if criterion == 'protect' else [True] * N)
+                                      if accept == 'protect' else [True] * N)
     assert np.array_equal(opt.best_theta, line.theta(winner))   # best so far: admissible
 
 
