@@ -9,17 +9,25 @@ and the sparse gradient of its surrogate S (xcsf_policy_node.policy_gradient:
 backpropagation through plant, muscles, XCSF prediction and input normalisation, on the
 episode's own noise draw, so the reparameterisation is exact).
 
-Local criterion (criterion 'protect'): g = sum_e g_e, then for every episode e that reached
-its target and with g . g_e < 0, g -= (g . g_e / |g_e|^2) g_e (a few passes, PCGrad-style,
-restricted to the protected episodes): to first order the step improves no target at the
-expense of one already reached. 'sum' takes g as it is.
+Local criterion, at the direction (criterion) and at the step (accept):
+- criterion 'protect': g = sum_e g_e, then for every episode e that reached its target
+  and with g . g_e < 0, g -= (g . g_e / |g_e|^2) g_e (a few passes, PCGrad-style,
+  restricted to the protected episodes): to first order the step improves no target at
+  the expense of one already reached;
+- accept 'protect' (line rule): the trials mu reached are one group, and a step is
+  admissible only if their mean J drops by at most protect_tol (`admissible`; common noise
+  makes it a paired comparison); the best admissible variant wins (mu always is one), and
+  only admissible variants compete for the best policy so far (final 'best'). Measured on
+  the paper population it stalls the search: per trial (every reached trial kept) no step
+  of norm >= 0.0016 passed, by the group at protect_tol 0 two tiny steps in 8 iterations.
+criterion 'sum' takes g as it is; accept 'mean' (default) the best variant by mean J.
 
 Step rules:
 - 'line' (default): the variants are mu + a d for a in (0, s/4, s/2, s, 2s), d = g / |g| the
   normalised direction of the last iteration (common random numbers: every variant meets
   the same noise). The best variant by J becomes mu, and its own gradient the next
   direction; s becomes the winning a (2a when the longest step won), or s / 4 when mu
-  itself won. s starts at step0 [weight-space norm]. 5 M episodes per iteration (M in the
+  itself won, never below step_min. s starts at step0 [weight-space norm]. 5 M episodes per iteration (M in the
   first), in one batch per worker: the lock-step cost per step is paid once.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
@@ -73,6 +81,18 @@ def combine(grads, size: int, protect: np.ndarray | None, passes: int = PASSES
     return g.ravel(), info
 
 
+def admissible(J: np.ndarray, reached: np.ndarray, tol: float) -> np.ndarray:
+    """Variants (N,) bool of a line generation that protect row 0 (mu): J, reached (N, M)
+    per variant and trial (common noise). The trials mu reached are one group: a variant is
+    admissible when their mean J is at least mu's - tol (a paired comparison). Row 0 always
+    is; with no trial reached, every variant is."""
+    J, reached = np.asarray(J, np.float64), np.asarray(reached, bool)
+    keep = reached[0]
+    if not keep.any():
+        return np.ones(len(J), bool)
+    return (J[:, keep] - J[0, keep]).mean(axis=1) >= -tol
+
+
 class GradientAscent(_SearchBase):
     """Gradient-directed ascent from theta0 (module docstring); history_J holds J of mu
     per iteration, history_step the step taken (0: rejected)."""
@@ -111,7 +131,7 @@ class GradientAscent(_SearchBase):
             self._pending = Generation(
                 self.iteration, self.cfg.M, seeds, self.mu, sigma, gradient=True,
                 w_dist=self.cfg.w_dist, noise_std=self.cfg.noise_std, decay=self.cfg.decay,
-                steps=steps)
+                leak=self.cfg.leak, steps=steps)
         return self._pending
 
     def tell_gradient(self, results: np.ndarray, grads) -> None:
@@ -122,17 +142,22 @@ class GradientAscent(_SearchBase):
         results = np.asarray(results, dtype=np.float64)
         if results.shape != (gen.N * M, 5) or grads.episodes != gen.N * M:
             raise ValueError(f"need results and gradients of {gen.N * M} episodes")
-        J = results[:, 1].reshape(gen.N, M).mean(axis=1)
+        J_trials = results[:, 1].reshape(gen.N, M)
+        J = J_trials.mean(axis=1)
         self._episodes += gen.N * M
-        k = int(np.argmax(J)) if self.cfg.step_rule == 'line' else 0
+        ok = np.ones(gen.N, bool)
+        if gen.steps is not None and self.cfg.accept == 'protect':
+            ok = admissible(J_trials, results[:, 2].reshape(gen.N, M) > 0.5,
+                            self.cfg.protect_tol)
+        k = int(np.argmax(np.where(ok, J, -np.inf))) if self.cfg.step_rule == 'line' else 0
         mine = np.arange(k * M, (k + 1) * M)
         res, grads = results[mine], grads.subset(mine)
         protect = res[:, 2] > 0.5 if self.cfg.criterion == 'protect' else None
         g, info = combine(grads, self.dim // (grads.grad.shape[1] * grads.grad.shape[2]),
                           protect)
         self.J_mu = float(J[0])
-        for v in range(gen.N):
-            self._consider(gen.theta(v), float(J[v]), gen.iteration)
+        for v in np.flatnonzero(ok):   # the best policy so far is an admissible one
+            self._consider(gen.theta(int(v)), float(J[v]), gen.iteration)
         self.last = {'surrogate': float(np.mean(grads.surrogate)),
                      'reached': float(np.mean(res[:, 2])),
                      'grad_norm': float(np.linalg.norm(g) / M), **info}
@@ -144,8 +169,10 @@ class GradientAscent(_SearchBase):
         step = 0.0 if gen.steps is None else float(gen.steps[k])
         if gen.steps is not None:
             self.mu = gen.theta(k)
-            self.s = step * (2.0 if k == gen.N - 1 else 1.0) if k > 0 else self.s / 4.0
-            self.last.update({'line_J': J.tolist(), 'step': step, 'next_step': self.s})
+            self.s = max(step * (2.0 if k == gen.N - 1 else 1.0) if k > 0 else self.s / 4.0,
+                         self.cfg.step_min)
+            self.last.update({'line_J': J.tolist(), 'admissible': ok.tolist(), 'step': step,
+                              'next_step': self.s})
         n = float(np.linalg.norm(g))
         self.direction = g / n if n > 0 else np.zeros_like(g)
         self._finish(step)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from arm_sim_node.param_table import Spec, check_value, declare_table
 
-from .optimizers import CRITERIA, FINALS, OPTIMIZERS, STEP_RULES, CEPSConfig
+from .optimizers import ACCEPTS, CRITERIA, FINALS, OPTIMIZERS, STEP_RULES, CEPSConfig
 
 
 
@@ -33,13 +33,22 @@ PARAMS: dict[str, Spec] = {
     'step_rule': Spec('line', "gradient: 'line' (line search on J along the normalised "
                       "gradient, 4 steps) or 'adam'", choices=STEP_RULES),
     'step0': Spec(0.1, 'gradient, line: first step length [weight-space norm]', 1e-9, 1e6),
+    'step_min': Spec(0.0, 'gradient, line: floor of the step length (0: none; <= step0) '
+                     '[weight-space norm]', 0.0, 1e6),
     'lr': Spec(1e-3, "gradient, adam: step size at iteration 0 (cosine decay to lr/10 at T)",
                1e-12, 10.0),
     'w_dist': Spec(1.0, "gradient: the surrogate's distance cost [J per m per step]", 0.0, 1e6),
     'decay': Spec(1.0, 'gradient: adjoint decay per step back (1: the exact gradient; d < 1: '
                   'credit reaches back ~1/(1-d) steps)', 0.0, 1.0),
-    'criterion': Spec('protect', "gradient: 'protect' (no step against a target reached this "
-                      "iteration) or 'sum' (the plain summed gradient)", choices=CRITERIA),
+    'leak': Spec(0.1, 'gradient: pseudo-gradient through the activation clip at 0 and 1, this '
+                 'times the unclipped one (0: the exact gradient)', 0.0, 1.0),
+    'criterion': Spec('protect', "gradient: 'protect' (no update direction against a target "
+                      "reached this iteration) or 'sum' (the plain summed gradient)",
+                      choices=CRITERIA),
+    'accept': Spec('mean', "gradient, line: step taken: 'mean' (best variant by mean J) or "
+                   "'protect' (best whose trials mu reached keep their mean J)", choices=ACCEPTS),
+    'protect_tol': Spec(0.0, "gradient, accept 'protect': mean J the trials mu reached may "
+                        'lose in an accepted line step [J]', 0.0, 1e6),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
               1, 1_000_000),
     'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),
@@ -91,8 +100,10 @@ def search_config(p: dict) -> CEPSConfig:
                       noise_std=p['noise_std'], seed=p['seed'], elite_spread=p['elite_spread'],
                       eval_mean=p['eval_mean'], common_noise=p['common_noise'],
                       final=p['final'], step_rule=p['step_rule'],
-                      step0=p['step0'], lr=p['lr'], w_dist=p['w_dist'], decay=p['decay'],
-                      criterion=p['criterion'])
+                      step0=p['step0'], step_min=p['step_min'], lr=p['lr'], w_dist=p['w_dist'], decay=p['decay'],
+                      leak=p['leak'],
+                      criterion=p['criterion'], accept=p['accept'],
+                      protect_tol=p['protect_tol'])
 
 
 def worker_list(p: dict) -> list[str]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ceps_node.gradient_search import GradientAscent, combine, step_size
+from ceps_node.gradient_search import GradientAscent, admissible, combine, step_size
 from ceps_node.optimizers import CEPSConfig
 from ceps_node.policies import XCSFVariantPolicy, load_population
 from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
@@ -78,17 +78,22 @@ def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path, rul
 
 def test_bad_gradient_settings_are_rejected():
     for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'},
-               {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5}):
+               {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5},
+               {'protect_tol': -0.1}, {'protect_tol': float('inf')},
+               {'leak': -0.1}, {'leak': 1.5}, {'step_min': 0.2}, {'step_min': -1.0},
+               {'accept': 'median'}):
         with pytest.raises(ValueError):
             CEPSConfig(optimizer='gradient', **kw)
 
 
 def test_gradient_and_line_generations_on_the_wire():
     from arm_sim_node.generation import Generation
-    cfg = CEPSConfig(optimizer='gradient', T=2, M=3, w_dist=2.5, decay=0.9, noise_std=0.01)
+    cfg = CEPSConfig(optimizer='gradient', T=2, M=3, w_dist=2.5, decay=0.9, noise_std=0.01,
+                     leak=0.1)
     opt = GradientAscent(cfg, np.linspace(0, 1, 84))
     gen = Generation.from_fields(*opt.ask().to_fields())
-    assert gen.gradient and gen.N == 1 and (gen.w_dist, gen.decay, gen.noise_std) == (2.5, 0.9, 0.01)
+    assert gen.gradient and gen.N == 1
+    assert (gen.w_dist, gen.decay, gen.noise_std, gen.leak) == (2.5, 0.9, 0.01, 0.1)
     assert gen.steps is None and np.array_equal(gen.theta(0), opt.mu)
     grads = EpisodeGradients(np.zeros(3), np.array([0, 1, 2, 3]), np.array([0, 1, 1]),
                              np.ones((3, 7, 6)))
@@ -103,3 +108,59 @@ def test_gradient_and_line_generations_on_the_wire():
     assert np.array_equal(line.theta(0), opt.mu)
     with pytest.raises(ValueError, match='steps'):
         Generation(0, 3, np.zeros(2, np.int64), np.zeros(4), np.ones(4), steps=[1.0])
+
+
+def test_admissible_steps_keep_what_mu_reached():
+    J = np.array([[20.0, -5.0, 10.0], [19.5, 30.0, 10.0], [25.0, 40.0, 3.0], [10.0, 1.0, 30.0]])
+    reached = np.array([[1, 0, 1], [1, 1, 1], [1, 1, 1], [0, 1, 1]], bool)
+    # mu reached trials 0 and 2 (mean 15); row 1: 14.75 (-0.25); row 2: 14.0 (-1.0);
+    # row 3: 20.0 (+5, though it loses trial 0); trial 1, unreached by mu, is free
+    assert admissible(J, reached, 0.0).tolist() == [True, False, False, True]
+    assert admissible(J, reached, 0.5).tolist() == [True, True, False, True]
+    assert admissible(J, reached, 1.0).tolist() == [True, True, True, True]
+    assert admissible(J, np.zeros_like(reached), 0.0).all()   # nothing to protect
+
+
+def line_results(J, reached, M):
+    N = len(J)
+    ids = np.arange(N * M)
+    return np.column_stack([ids, np.ravel(J), np.ravel(reached), np.full(N * M, 10.0),
+                            np.zeros(N * M)])
+
+
+@pytest.mark.parametrize('accept, winner', [('protect', 1), ('mean', 4)])
+def test_line_step_accepted_by_criterion(accept, winner):
+    """The longest step has the best mean J but loses a target mu reached: accept 'protect'
+    takes the best admissible step, 'mean' the best mean."""
+    M = 2
+    cfg = CEPSConfig(optimizer='gradient', T=3, M=M, accept=accept)
+    opt = GradientAscent(cfg, np.linspace(0, 1, 84))
+    ones = EpisodeGradients(np.zeros(M), np.arange(M + 1), np.zeros(M, np.int64),
+                            np.ones((M, 7, 6)))
+    opt.tell_gradient(line_results([[20.0, -5.0]], [[1, 0]], M), ones)
+    line = opt.ask()
+    J = [[20.0, -5.0], [21.0, -4.0], [19.0, -4.0], [15.0, 1.0], [-10.0, 40.0]]
+    reached = [[1, 0], [1, 0], [1, 0], [1, 1], [0, 1]]     # trial 0 (mu reached): 21 > 20
+    N = len(J)
+    grads = EpisodeGradients(np.zeros(N * M), np.arange(N * M + 1), np.zeros(N * M, np.int64),
+                             np.ones((N * M, 7, 6)))
+    opt.tell_gradient(line_results(J, reached, M), grads)
+    assert np.array_equal(opt.mu, line.theta(winner))
+    assert opt.last['step'] == line.steps[winner]
+    assert opt.last['admissible'] == ([True, True, False, False, False]
+                                      if accept == 'protect' else [True] * N)
+    assert np.array_equal(opt.best_theta, line.theta(winner))   # best so far: admissible
+
+
+def test_step_length_never_drops_below_step_min():
+    M = 2
+    cfg = CEPSConfig(optimizer='gradient', T=4, M=M, step0=0.1, step_min=0.02)
+    opt = GradientAscent(cfg, np.linspace(0, 1, 84))
+    for it in range(3):                  # mu wins every line: s / 4, floored
+        gen = opt.ask()
+        grads = EpisodeGradients(np.zeros(gen.N * M), np.arange(gen.N * M + 1),
+                                 np.zeros(gen.N * M, np.int64), np.ones((gen.N * M, 7, 6)))
+        J = np.full((gen.N, M), -1.0)
+        J[0] = 0.0
+        opt.tell_gradient(line_results(J, np.zeros((gen.N, M)), M), grads)
+    assert opt.s == 0.02
