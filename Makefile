@@ -34,7 +34,7 @@ test: setup
 	$(ENV) python -m pytest tests src $(PYTEST_ARGS)
 
 bench: setup
-	$(ENV) python -m bench.run
+	$(ENV) python tools/warm_numba.py && python -m bench.run
 
 experiment: setup
 	$(ENV) python -m ceps_node.experiment --config $(CONFIG) $(foreach s,$(SET),--set $(s))

@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -11,6 +14,15 @@ from tests.support import NodeProcess
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 200))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+
+
+def pytest_sessionstart(session):
+    """Every numba kernel compiled into the cache first (tools/warm_numba.py): a process
+    that compiles a kernel itself computes ~1e-14 differently from one that loads it."""
+    warm = Path(__file__).resolve().parent / 'tools' / 'warm_numba.py'
+    out = subprocess.run([sys.executable, str(warm)], capture_output=True, text=True)
+    if out.returncode:
+        raise pytest.UsageError(f"tools/warm_numba.py failed:\n{out.stdout}{out.stderr}")
 
 
 @pytest.fixture

@@ -2,7 +2,12 @@
 
 Run by `make setup` after the build, so that no node process compiles at run time
 (a cold compile costs seconds per process on a 2-core machine and would delay a node's
-first answer). Exercises the same code paths as the nodes, on tiny inputs.
+first answer), and before every test session and experiment (conftest.py,
+ceps_node.experiment; 1.5 s when nothing changed): a process that compiles a kernel
+computes results ~1e-14 away from one that loads it from the cache (numba builds the
+cached object code apart from the in-process JIT; measured on the demonstrations and the
+policy gradient), while cache-loaded code agrees bit for bit across processes and
+checkouts. Exercises the same code paths as the nodes, on tiny inputs.
 """
 from __future__ import annotations
 

@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -378,6 +379,20 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
     return path
 
 
+def warm_numba() -> None:
+    """Compile every kernel into numba's cache before any node starts (tools/warm_numba.py,
+    where the workspace has it): a process that compiles a kernel itself computes ~1e-14
+    differently from one that loads it, and the stages would depend on which did."""
+    try:
+        warm = workspace_root() / 'tools' / 'warm_numba.py'
+    except FileNotFoundError:
+        return
+    if warm.exists():
+        out = subprocess.run([sys.executable, str(warm)], capture_output=True, text=True)
+        if out.returncode:
+            raise DriverError(f"tools/warm_numba.py failed: {out.stderr[-2000:]}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--config', default='ros_ws/config/default.yaml', help='ROS parameter YAML')
@@ -390,6 +405,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         cfg = load_config(args.config, args.name, args.set)
+        warm_numba()
         run(cfg, args.fresh, args.results_dir)
     except (ValueError, FileNotFoundError) as e:
         print(f"experiment: {e}", file=sys.stderr)
