@@ -1,4 +1,4 @@
-# ros_ws/config/paper.yaml with --set ceps.optimizer=gradient experiment.name=paper_gradient experiment.seeds=1 experiment.ceps_seeds=1 ceps.leak=0.1 ceps.protect_tol=1000000.0
+# ros_ws/config/paper.yaml with --set ceps.optimizer=gradient experiment.name=paper_gradient experiment.seeds=1 experiment.ceps_seeds=1
 experiment:
   ros__parameters:
     name: paper_gradient
@@ -44,5 +44,3 @@ experiment:
     seed: 0
     targets: test
     timeout_s: 600.0
-    leak: 0.1
-    protect_tol: 1000000.0
