@@ -2,9 +2,6 @@
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
@@ -17,12 +14,14 @@ os.environ.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
 
 
 def pytest_sessionstart(session):
-    """Every numba kernel compiled into the cache first (tools/warm_numba.py): a process
-    that compiles a kernel itself computes ~1e-14 differently from one that loads it."""
-    warm = Path(__file__).resolve().parent / 'tools' / 'warm_numba.py'
-    out = subprocess.run([sys.executable, str(warm)], capture_output=True, text=True)
-    if out.returncode:
-        raise pytest.UsageError(f"tools/warm_numba.py failed:\n{out.stdout}{out.stderr}")
+    """Every numba kernel compiled into the cache first, as an experiment does
+    (ceps_node.experiment.warm_numba)."""
+    from ceps_node.driver import DriverError
+    from ceps_node.experiment import warm_numba
+    try:
+        warm_numba()
+    except DriverError as e:
+        raise pytest.UsageError(str(e)) from e
 
 
 @pytest.fixture

@@ -27,8 +27,9 @@ Step rules:
   normalised direction of the last iteration (common random numbers: every variant meets
   the same noise). The best variant by J becomes mu, and its own gradient the next
   direction; s becomes the winning a (2a when the longest step won), or s / 4 when mu
-  itself won, never below step_min. s starts at step0 [weight-space norm]. 5 M episodes per iteration (M in the
-  first), in one batch per worker: the lock-step cost per step is paid once.
+  itself won, never below step_min. s starts at step0 [weight-space norm]. 5 M episodes
+  per iteration (M in the first), in one batch per worker: the lock-step cost per step is
+  paid once.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
   episodes per iteration. Adam's per-coordinate scaling turns the few large components of

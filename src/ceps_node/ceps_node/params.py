@@ -1,6 +1,7 @@
 """Parameters of the ceps node: one table (default, range, meaning) and a pure validator."""
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 
 from arm_sim_node.param_table import Spec, check_value, declare_table
@@ -94,16 +95,9 @@ def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:
 
 
 def search_config(p: dict) -> CEPSConfig:
-    """CEPSConfig of validated parameter values (raises ValueError)."""
-    return CEPSConfig(optimizer=p['optimizer'], T=p['T'], N=p['N'], M=p['M'], rho=p['rho'],
-                      sigma0_sq=p['sigma0_sq'], sigma_bar_sq=p['sigma_bar_sq'], H=p['H'],
-                      noise_std=p['noise_std'], seed=p['seed'], elite_spread=p['elite_spread'],
-                      eval_mean=p['eval_mean'], common_noise=p['common_noise'],
-                      final=p['final'], step_rule=p['step_rule'],
-                      step0=p['step0'], step_min=p['step_min'], lr=p['lr'], w_dist=p['w_dist'], decay=p['decay'],
-                      leak=p['leak'],
-                      criterion=p['criterion'], accept=p['accept'],
-                      protect_tol=p['protect_tol'])
+    """CEPSConfig of validated parameter values (raises ValueError): every field of
+    CEPSConfig is the parameter of its name."""
+    return CEPSConfig(**{f.name: p[f.name] for f in fields(CEPSConfig)})
 
 
 def worker_list(p: dict) -> list[str]:

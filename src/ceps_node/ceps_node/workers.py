@@ -107,18 +107,20 @@ class WorkerLink:
         self.cancel = node.create_client(Trigger, ns_join(ns, 'arm_sim/cancel_batch'),
                                          callback_group=group)
 
+    def _sim_readers(self) -> list:
+        """The request topic's readers that are the worker's sim (the policy node reads the
+        requests too, for gradients)."""
+        return [e for e in self.node.get_subscriptions_info_by_topic(self.request_topic)
+                if e.node_name == 'arm_sim']
+
     def alive(self) -> bool:
-        """Both processes on the graph: the sim listens for requests (the policy node reads
-        them too, for gradients: the reader must be the sim's), the policy is ready."""
-        return self.sub_ready.get_publisher_count() > 0 and self.pub.get_subscription_count() > 0 \
-            and any(e.node_name == 'arm_sim' for e in
-                    self.node.get_subscriptions_info_by_topic(self.request_topic))
+        """Both processes on the graph: the sim listens for requests, the policy is ready."""
+        return self.sub_ready.get_publisher_count() > 0 and bool(self._sim_readers())
 
     def incarnation(self) -> tuple:
         """Endpoint ids of the worker's sim (request reader) and policy (ready writer): a
         restarted process has new ones, even before the graph forgets the dead one."""
-        sim = [bytes(e.endpoint_gid) for e in self.node.get_subscriptions_info_by_topic(
-            self.request_topic) if e.node_name == 'arm_sim']
+        sim = [bytes(e.endpoint_gid) for e in self._sim_readers()]
         pol = [bytes(e.endpoint_gid) for e in self.node.get_publishers_info_by_topic(
             self.ready_topic) if e.node_name == 'xcsf_policy']
         return tuple(sorted(sim)), tuple(sorted(pol))
