@@ -1,4 +1,5 @@
-"""The correction stage (DAgger) through the node processes, tiny: one round, its baseline."""
+"""The correction stage (DAgger) through the node processes, tiny: one round, the search from
+its policy, its baseline."""
 import json
 import subprocess
 import sys
@@ -27,6 +28,7 @@ experiment:
     dagger_iterations: 1000
     dagger_val_targets: 3
     dagger_seed: 3
+    dagger_tune: true        # the ceps node's search (here the gradient) from the DAgger policy
 /**/arm_sim:
   ros__parameters:
     mode: lockstep
@@ -44,6 +46,12 @@ experiment:
     train_iterations: 2000
     train_max_size: 200
     progress_every: 1000
+/**/ceps:
+  ros__parameters:
+    optimizer: gradient
+    T: 2
+    M: 30
+    H: 300
 """
 
 
@@ -78,10 +86,18 @@ def test_one_correction_round_through_the_processes(tmp_path):
     out = tmp_path / 'tiny_dagger'
     rep = json.loads((out / 'report.json').read_text())
     report.validate_report(rep)
-    for row in ('dagger', 'wide_demos'):
+    for row in ('dagger', 'wide_demos', 'dagger_tuned'):
         assert set(rep['table1'][row]) == {'full', 'reduced'}
         assert len(rep['per_target'][row]) == 121
         assert rep['noise_averaged'][row]['draws'] == 2
+    tuned = rep['noise_averaged']['dagger_tuned']['full']
+    assert set(tuned) >= {'diff_vs_xcsf', 'diff_vs_dagger'}
+    (search,) = (out / 'cache').glob('ceps-*')       # one search: from the DAgger policy
+    summary = json.loads((search / 'summary_best.json').read_text())
+    assert summary['optimizer'] == 'gradient' and summary['iterations'] == 2
+    assert len(rep['dagger_tune']['history']) == 2
+    assert rep['dagger_tune']['seconds'] > 0 and rep['timings_s']['ceps_total'] is None
+    assert 'XCSF + DAgger + gradient vs XCSF + DAgger' in (out / 'table1.md').read_text()
     r0, r1 = rep['dagger_rounds']
     assert (r0['round'], r0['states'], r1['round']) == (0, 0, 1)
     assert 0 < r1['states'] <= 10 and r1['labelled_total'] > r1['states']    # + plan steps

@@ -1,7 +1,8 @@
-# DAgger (issue 19): the paper's XCSF settings plus the correction stage, then the
-# wide_demos baseline at the same number of QOPS plans (no CEPS).
+# DAgger (issue 19): the paper's XCSF settings plus the correction stage, the gradient
+# search from its policy (issue 20), then the wide_demos baseline at the same number of QOPS
+# plans (no search from the paper's XCSF policy).
 # `make experiment CONFIG=ros_ws/config/dagger.yaml` -> results/dagger/report.json with
-# table1.dagger, table1.wide_demos, noise_averaged, dagger_rounds.
+# table1.dagger, table1.dagger_tuned, table1.wide_demos, noise_averaged, dagger_rounds.
 # ROS 2 parameter file: each node reads its own section; `experiment` is the pipeline's.
 experiment:
   ros__parameters:
@@ -22,6 +23,7 @@ experiment:
     dagger_val_targets: 100  # per round: val J on 100 workspace targets (never the test grid)
     dagger_seed: 0
     wide_demos: true         # the baseline: demonstrations of 100 + (plans used) targets
+    dagger_tune: true        # the ceps section's search, from the DAgger policy: dagger_tuned
 /**/arm_sim:
   ros__parameters:
     mode: lockstep
@@ -45,3 +47,17 @@ experiment:
     train_candidates: 0      # corrections are what this config measures)
     support_radii: [0.0]
     progress_every: 10000
+/**/ceps:
+  ros__parameters:
+    optimizer: gradient      # the ceps section of results/paper_gradient (paper.yaml's)
+    T: 40
+    N: 100
+    M: 121
+    rho: 0.01
+    sigma0_sq: 1.0e-5
+    sigma_bar_sq: 1.0e-5
+    H: 1000
+    noise_std: 0.02
+    seed: 0
+    targets: test
+    timeout_s: 600.0

@@ -252,11 +252,22 @@ class Correction:
 
 
 def correction_rows(pipeline, pop: Path, demo_path: Path) -> tuple[dict, dict]:
-    """Run the correction stage and its baseline: (per_target rows 'dagger' and
-    'wide_demos' (Pipeline.evaluate results), report extras {'dagger_rounds': [...]})."""
+    """Run the correction stage, the search from its policy (experiment.dagger_tune) and its
+    baseline: (per_target rows 'dagger', 'dagger_tuned', 'wide_demos' (Pipeline.evaluate
+    results), report extras {'dagger_rounds': [...], 'dagger_tune': {seconds, history,
+    faults}})."""
     c = Correction(pipeline)
     final, rounds = c.run(pop, demo_path)
     rows = {'dagger': pipeline.evaluate('dagger', final)}
+    extra: dict = {'dagger_rounds': rounds}
+    if pipeline.cfg.experiment.dagger_tune:   # the search from the DAgger policy
+        before, faults = dict(pipeline.timings), pipeline.faults   # the +CEPS row's stay
+        tuned, history = pipeline.run_ceps(final)
+        extra['dagger_tune'] = {'seconds': pipeline.timings.get('ceps_total'),
+                                'history': history, 'faults': pipeline.faults}
+        pipeline.timings = {**before, 'dagger_tune_s': extra['dagger_tune']['seconds']}
+        pipeline.faults = faults
+        rows['dagger_tuned'] = pipeline.evaluate('dagger_tuned', tuned)
     if pipeline.cfg.experiment.wide_demos:
         rows['wide_demos'] = pipeline.evaluate('wide_demos', c.wide_demos(rounds[-1]['plans']))
-    return rows, {'dagger_rounds': rounds}
+    return rows, extra

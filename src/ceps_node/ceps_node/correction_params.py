@@ -26,6 +26,8 @@ DAGGER_PARAMS: dict[str, Spec] = {
     'wide_demos': Spec(True, 'also the baseline row wide_demos: XCSF on QOPS demonstrations of '
                        'the learning targets plus as many targets uniform over the joint box as '
                        'the correction stage made QOPS plans, trained for the same iterations'),
+    'dagger_tune': Spec(False, "also the row dagger_tuned: the ceps node's search (its optimizer "
+                        'and settings, as for the +CEPS row) started from the DAgger policy'),
 }
 
 

@@ -251,7 +251,8 @@ class Pipeline:
         c = self.cfg.node('ceps')
         chosen = c.get('final', 'best')
         search = {k: v for k, v in c.items() if k != 'final'}   # final changes no sample
-        out = self.cache / self.cfg.key('ceps', search, population.name, self.e.workers)
+        out = self.cache / self.cfg.key('ceps', search, str(population.relative_to(self.cache)),
+                                        self.e.workers)
         final = out / f'population_ceps_{chosen}.npz'    # one search, either policy: a
         summary_file = out / f'summary_{chosen}.json'      # finished one is read back
         if not self.recall(final):

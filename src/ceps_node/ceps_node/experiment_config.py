@@ -94,6 +94,7 @@ class ExperimentConfig:
     dagger_val_targets: int = 100
     dagger_seed: int = 0
     wide_demos: bool = True
+    dagger_tune: bool = False
 
     def validate(self) -> None:
         if not self.name or '/' in self.name or self.name.startswith('.'):

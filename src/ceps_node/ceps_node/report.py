@@ -24,10 +24,12 @@ PAPER_TIMINGS = {'qops_plan_per_trajectory': '~600 s (~10 min)', 'xcsf_per_traje
                  'xcsf_train': 'not reported',
                  'ceps_total': '~11 days (484,000 trajectories x ~2 s)'}
 ROWS = ('qops', 'xcsf', 'ceps')
-OPTIONAL_ROWS = ('dagger', 'wide_demos')
+OPTIONAL_ROWS = ('dagger', 'wide_demos', 'dagger_tuned')
 """Rows beyond the paper's, in the report only when their stage ran (correction.py)."""
 ROW_NAMES = {'qops': 'QOPS', 'xcsf': 'XCSF', 'ceps': '+CEPS', 'dagger': 'XCSF + DAgger',
-             'wide_demos': 'XCSF, wide demos'}
+             'wide_demos': 'XCSF, wide demos', 'dagger_tuned': 'XCSF + DAgger + search'}
+PAIRED = {'dagger_tuned': 'dagger'}
+"""Rows also compared with the policy they started from (noise_averaged's diff_vs_<row>)."""
 TIMING_KEYS = ('qops_plan_per_trajectory', 'xcsf_train', 'xcsf_per_trajectory', 'ceps_total')
 
 
@@ -47,7 +49,8 @@ def optimizer_label(report: dict) -> str:
 
 def row_names(report: dict) -> dict:
     """Display names of the rows; the policy-search row names the optimiser that ran."""
-    return {**ROW_NAMES, 'ceps': f'+{optimizer_label(report)}'}
+    name = optimizer_label(report)
+    return {**ROW_NAMES, 'ceps': f'+{name}', 'dagger_tuned': f'XCSF + DAgger + {name}'}
 
 
 def set_stats(J: np.ndarray, reached: np.ndarray) -> dict:
@@ -114,7 +117,8 @@ def noise_averaged(repeats: dict, reduced: list[int], baseline: str = 'xcsf') ->
     repeats: row -> {'J': (K, n), 'reached': (K, n)}, draw k of every row on the same
     episode noise. Per row and set: 'mean' (over draws and targets), 'se' (standard error
     over the K draws' means), 'per_draw' (K,) and 'reached'; per other row and set,
-    'diff_vs_<baseline>': the paired difference of the draws' means, mean and se."""
+    'diff_vs_<baseline>': the paired difference of the draws' means, mean and se (and
+    'diff_vs_<start>' for the rows of PAIRED, vs the policy they started from)."""
     red = [int(i) for i in reduced]
     out: dict = {}
     means = {}                                        # (row, set) -> (K,) means of the draws
@@ -129,11 +133,12 @@ def noise_averaged(repeats: dict, reduced: list[int], baseline: str = 'xcsf') ->
                               'reached': float(np.mean(reached[:, cols]))}
         out[row]['draws'] = K
     for row in out:
-        if row == baseline or baseline not in out:
-            continue
-        for name in ('full', 'reduced'):
-            d = means[row, name] - means[baseline, name]
-            out[row][name][f'diff_vs_{baseline}'] = {'mean': float(d.mean()), 'se': _se(d)}
+        for base in (baseline, PAIRED.get(row)):
+            if row == base or base not in out:
+                continue
+            for name in ('full', 'reduced'):
+                d = means[row, name] - means[base, name]
+                out[row][name][f'diff_vs_{base}'] = {'mean': float(d.mean()), 'se': _se(d)}
     return out
 
 
@@ -277,6 +282,11 @@ def _noise_averaged_markdown(na: dict, names: dict = ROW_NAMES) -> list[str]:
         lines.append(f"| {names.get(row, row)} | {_pm(f)} | {100 * f['reached']:.0f}% | "
                      f"{_pm(f.get('diff_vs_xcsf'), True)} | {_pm(r)} | {100 * r['reached']:.0f}% | "
                      f"{_pm(r.get('diff_vs_xcsf'), True)} |")
+    for row, start in PAIRED.items():
+        if row in na and f'diff_vs_{start}' in na[row]['full']:
+            d = {s: _pm(na[row][s][f'diff_vs_{start}'], True) for s in ('full', 'reduced')}
+            lines += ['', f"{names.get(row, row)} vs {names.get(start, start)}, the policy it "
+                      f"started from (paired): full set {d['full']}, reduced set {d['reduced']}."]
     return lines
 
 

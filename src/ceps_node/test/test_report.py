@@ -81,6 +81,21 @@ def test_noise_averaged_pairs_the_draws():
     assert any(line.startswith('| +CEPS |') and '+2.00 ± 0.58' in line for line in md)
 
 
+def test_a_tuned_dagger_policy_is_paired_with_the_policy_it_started_from():
+    J = np.array([[1.0, 3.0, 5.0], [2.0, 2.0, 2.0]])                       # (K=2 draws, n=3)
+    ok = np.ones((2, 3), bool)
+    na = report.noise_averaged({'xcsf': {'J': J, 'reached': ok},
+                                'dagger': {'J': J + 1.0, 'reached': ok},
+                                'dagger_tuned': {'J': J + 1.5, 'reached': ok}}, [0])
+    assert na['dagger_tuned']['full']['diff_vs_xcsf']['mean'] == pytest.approx(1.5)
+    assert na['dagger_tuned']['reduced']['diff_vs_dagger']['mean'] == pytest.approx(0.5)
+    assert 'diff_vs_dagger' not in na['dagger']['full']
+    names = report.row_names({'config': {'nodes': {'ceps': {'optimizer': 'gradient'}}}})
+    md = report._noise_averaged_markdown(na, names)
+    assert md[-1] == ('XCSF + DAgger + gradient vs XCSF + DAgger, the policy it started from '
+                      '(paired): full set +0.50 ± 0.00, reduced set +0.50 ± 0.00.')
+
+
 def test_the_search_row_names_its_optimizer(sample_report, tmp_path):
     assert report.row_names(sample_report)['ceps'] == '+CEPS'
     rep = {**sample_report, 'config': {'nodes': {'ceps': {'optimizer': 'sep_cma'}}}}
