@@ -48,9 +48,12 @@ def optimizer_label(report: dict) -> str:
 
 
 def row_names(report: dict) -> dict:
-    """Display names of the rows; the policy-search row names the optimiser that ran."""
+    """Display names of the rows; the policy-search rows name the optimiser that ran (the
+    paper's '+CEPS' where no search started from the XCSF policy)."""
     name = optimizer_label(report)
-    return {**ROW_NAMES, 'ceps': f'+{name}', 'dagger_tuned': f'XCSF + DAgger + {name}'}
+    ran = bool(report.get('table1', {}).get('ceps', True))
+    return {**ROW_NAMES, 'ceps': f'+{name}' if ran else '+CEPS',
+            'dagger_tuned': f'XCSF + DAgger + {name}'}
 
 
 def set_stats(J: np.ndarray, reached: np.ndarray) -> dict:

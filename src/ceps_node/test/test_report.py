@@ -98,9 +98,13 @@ def test_a_tuned_dagger_policy_is_paired_with_the_policy_it_started_from():
 
 def test_the_search_row_names_its_optimizer(sample_report, tmp_path):
     assert report.row_names(sample_report)['ceps'] == '+CEPS'
-    rep = {**sample_report, 'config': {'nodes': {'ceps': {'optimizer': 'sep_cma'}}}}
+    t = sample_report['table1']
+    rep = {**sample_report, 'config': {'nodes': {'ceps': {'optimizer': 'sep_cma'}}},
+           'table1': {**t, 'ceps': t['xcsf']}}
     assert report.optimizer_label(rep) == 'sep-CMA-ES'
     assert '| +sep-CMA-ES |' in report.table1_markdown(rep)
+    rep['table1'] = {**t, 'ceps': {}}                 # no search from the XCSF policy
+    assert '| +CEPS | n/a |' in report.table1_markdown(rep)
 
 
 def test_over_seeds_summarises_the_seeds_noise_averaged_means(sample_report, tmp_path):
