@@ -23,7 +23,8 @@ COMMON = ['experiment.dagger_tune=false']
 VARIANTS: dict[str, list[str]] = {
     'paper': [],                                              # dagger.yaml: 4 rounds, N 6,400
     'rounds12': ['experiment.dagger_rounds=12', 'experiment.wide_demos=false'],
-    'n25k': ['experiment.dagger_rounds=6', 'xcsf_policy.train_max_size=25600'],
+    'n25k': ['experiment.dagger_rounds=6', 'xcsf_policy.train_max_size=25600',
+             'experiment.wide_demos=false'],
     'n25k_it2': ['experiment.dagger_rounds=6', 'xcsf_policy.train_max_size=25600',
                  'xcsf_policy.train_iterations=200000', 'experiment.dagger_iterations=80000',
                  'experiment.wide_demos=false'],
