@@ -4,7 +4,7 @@ pipeline (`ros_ws/config/dagger.yaml` with the variant's --set lines, no search 
 DAgger policy), so its numbers are those `make experiment` gives.
 
     python studies/dagger_scale.py [--variants paper n25k ...] [--seeds 0 1 2]
-                                   [--out results/dagger_study/scale]
+                                   [--out results/dagger_study/scale] [--table]
 
 Writes OUT/table.md and OUT/study.json; the runs (results directories with their caches)
 go to OUT/runs/<variant>_s<seed>/, not committed; a rerun finds their stages cached.
@@ -17,6 +17,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 CONFIG = 'ros_ws/config/dagger.yaml'
 COMMON = ['experiment.dagger_tune=false']
@@ -82,6 +84,14 @@ def write_table(study: dict, path: Path) -> None:
         lines.append(f"| {v} | {seed} | {cell(s, 'xcsf')} | {cell(s, 'dagger')} | "
                      f"{cell(s, 'wide_demos')} | 100 + {s['plans']} | {s['labelled']} | "
                      f"{s['stage_s']:.0f} | {', '.join(f'{j:.1f}' for j in s['val_J'])} |")
+    for v in VARIANTS:                      # the mean over a variant's seeds
+        runs = [study[k] for k in sorted(study) if k.rsplit('_s', 1)[0] == v]
+        if len(runs) > 1:
+            mean = {'rows': {row: {s: {q: float(np.mean([r['rows'][row][s][q] for r in runs]))
+                                       for q in ('J', 'pct')} for s in ('full', 'reduced')}
+                             for row in runs[0]['rows']}}
+            lines.append(f"| **{v}** | mean of {len(runs)} | {cell(mean, 'xcsf')} | "
+                         f"{cell(mean, 'dagger')} | {cell(mean, 'wide_demos')} | | | | |")
     m = next(iter(study.values()))['machine'] if study else {}
     lines += ['', f"Machine: {m.get('cpu')} ({m.get('simd')}, {m.get('cores')} cores)."]
     path.write_text('\n'.join(lines) + '\n')
@@ -93,10 +103,14 @@ def main(argv=None) -> int:
     ap.add_argument('--variants', nargs='+', default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument('--seeds', type=int, nargs='+', default=[0])
     ap.add_argument('--out', type=Path, default=Path('results/dagger_study/scale'))
+    ap.add_argument('--table', action='store_true', help='only rewrite OUT/table.md')
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     f = a.out / 'study.json'
     study = json.loads(f.read_text()) if f.exists() else {}
+    if a.table:
+        write_table(study, a.out / 'table.md')
+        return 0
     for v in a.variants:
         for seed in a.seeds:
             study[f'{v}_s{seed}'] = summary(run(v, seed, a.out))
