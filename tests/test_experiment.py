@@ -179,6 +179,7 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
     rep2 = json.loads((out / 'report.json').read_text())
     os_ = rep2['over_seeds']
     assert os_['seeds'] == [0, 2] and os_['per_seed'][0] == rep2['table1'] == rep['table1']
+    assert os_['search_s'] == [rep2['timings_s']['ceps_total'], None]   # seed 2: no search
     assert os_['per_seed_noise_averaged'][0] == rep2['noise_averaged']
     assert os_['per_seed'][1]['xcsf'] != os_['per_seed'][0]['xcsf'] and not os_['per_seed'][1]['ceps']
     for name in ('full', 'reduced'):
@@ -192,7 +193,9 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
         assert ceps['diff_vs_xcsf']['mean'] == pytest.approx(
             rep2['noise_averaged']['ceps'][name]['mean'] - means[0])
         assert os_['qops'][name]['mean'] == rep2['table1']['qops'][name]['mean']
-    assert os_['ceps']['seeds'] == [0] and 'Over XCSF training seeds [0, 2]' in (out / 'table1.md').read_text()
+    md = (out / 'table1.md').read_text()
+    assert os_['ceps']['seeds'] == [0] and 'Over XCSF training seeds [0, 2]' in md
+    assert 'Policy search wall time per seed: seed 0 ' in md and 'seed 2' not in md.split('wall time')[1]
     assert rep2['provenance']['machine']['cores'] >= 1 and 'sha' in rep2['provenance']['commit']
     assert not rep2['config']['file'].startswith('/')
 

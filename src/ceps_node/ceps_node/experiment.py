@@ -343,14 +343,17 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
             from .correction import correction_rows
             rows, dagger_extra = correction_rows(p, pop, learn_path)
             per_target.update(rows)
-        runs = [seed_run(seeds[0], per_target, p.test)]
+        runs = [seed_run(seeds[0], per_target, p.test,
+                         p.timings.get('ceps_total') if cfg.experiment.run_ceps else None)]
         main_timings, main_faults = dict(p.timings), p.faults   # the report's are the first run's
         n_ceps = cfg.experiment.ceps_seeds or len(seeds)
         for i, seed in enumerate(seeds[1:], start=1):
             path_i = p.demonstrations('learning', cfg.experiment.demo_seed + i)[0] \
                 if cfg.experiment.seeds_demos else learn_path
-            res, _, _ = p.learn_and_tune(path_i, seed, cfg.experiment.run_ceps and i < n_ceps)
-            runs.append(seed_run(seed, {**res, 'qops': qops}, p.test))
+            tune = cfg.experiment.run_ceps and i < n_ceps
+            res, _, _ = p.learn_and_tune(path_i, seed, tune)
+            runs.append(seed_run(seed, {**res, 'qops': qops}, p.test,
+                                 p.timings.get('ceps_total') if tune else None))
         p.timings, p.faults = main_timings, main_faults
     ids = p.figure_ids()
     extra = {'over_seeds': report.over_seeds(runs)} if len(runs) > 1 else {}

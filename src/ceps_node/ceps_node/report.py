@@ -148,8 +148,8 @@ def noise_averaged(repeats: dict, reduced: list[int], baseline: str = 'xcsf') ->
 def over_seeds(runs: list[dict]) -> dict:
     """Table 1 over XCSF training seeds.
 
-    runs: one {'seed', 'table1', 'noise_averaged'} per seed (the first is the report's own
-    run). Per row and set, 'mean', 'sd' (over seeds, ddof 1; None for one seed), 'min',
+    runs: one {'seed', 'table1', 'noise_averaged', 'search_s'} per seed (the first is the
+    report's own run; 'search_s': its policy search's wall time, listed as is). Per row and set, 'mean', 'sd' (over seeds, ddof 1; None for one seed), 'min',
     'max', 'n' and 'pct_qops' of the seeds' noise-averaged mean J (QOPS: its Table 1 mean,
     the same for every seed); per tuned row, 'diff_vs_xcsf' of the paired seeds. Rows a seed
     did not run (e.g. +CEPS on fewer seeds) are left out of its statistics."""
@@ -159,6 +159,7 @@ def over_seeds(runs: list[dict]) -> dict:
                 'min': float(a.min()), 'max': float(a.max()), 'n': len(a)}
 
     out: dict = {'seeds': [int(r['seed']) for r in runs],
+                 'search_s': [r.get('search_s') for r in runs],
                  'per_seed': [r['table1'] for r in runs],
                  'per_seed_noise_averaged': [r['noise_averaged'] for r in runs]}
     qops = runs[0]['table1'].get('qops') or {}
@@ -312,6 +313,10 @@ def _over_seeds_markdown(os_: dict, names: dict = ROW_NAMES) -> list[str]:
         f, r = st['full'], st['reduced']
         lines.append(f"| {names.get(row, row)} | {len(st['seeds'])} | {cell(f)} | "
                      f"{cell(f.get('diff_vs_xcsf'))} | {cell(r)} | {cell(r.get('diff_vs_xcsf'))} |")
+    timed = [(s, t) for s, t in zip(os_['seeds'], os_.get('search_s', [])) if t is not None]
+    if timed:
+        lines += ['', 'Policy search wall time per seed: ' +
+                  ', '.join(f'seed {s} {t:,.0f} s' for s, t in timed) + '.']
     return lines
 
 

@@ -26,10 +26,11 @@ def training_seeds(cfg: Config) -> list[int]:
     return seeds
 
 
-def seed_run(seed: int, per_target: dict, test) -> dict:
-    """One seed's {'seed', 'table1', 'noise_averaged'} (report.over_seeds's input)."""
+def seed_run(seed: int, per_target: dict, test, search_s: float | None = None) -> dict:
+    """One seed's {'seed', 'table1', 'noise_averaged', 'search_s'} (report.over_seeds's
+    input; search_s: wall time of its policy search [s], None where none ran)."""
     red = reduced_indices(test)
-    return {'seed': int(seed), 'table1': report.table1_of(per_target, red),
+    return {'seed': int(seed), 'search_s': search_s, 'table1': report.table1_of(per_target, red),
             'noise_averaged': report.noise_averaged(
                 {row: {'J': per_target[row]['J_draws'], 'reached': per_target[row]['reached_draws']}
                  for row in ('xcsf', 'ceps', *report.OPTIONAL_ROWS) if row in per_target}, red)}
