@@ -195,7 +195,8 @@ def test_tiny_pipeline_writes_a_valid_report(tmp_path):
         assert os_['qops'][name]['mean'] == rep2['table1']['qops'][name]['mean']
     md = (out / 'table1.md').read_text()
     assert os_['ceps']['seeds'] == [0] and 'Over XCSF training seeds [0, 2]' in md
-    assert 'Policy search wall time per seed: seed 0 ' in md and 'seed 2' not in md.split('wall time')[1]
+    assert 'Policy search wall time per seed: seed 0 ' in md
+    assert 'seed 2' not in md.split('wall time')[1]                 # seed 2 ran no search
     assert rep2['provenance']['machine']['cores'] >= 1 and 'sha' in rep2['provenance']['commit']
     assert not rep2['config']['file'].startswith('/')
 

@@ -149,7 +149,8 @@ def over_seeds(runs: list[dict]) -> dict:
     """Table 1 over XCSF training seeds.
 
     runs: one {'seed', 'table1', 'noise_averaged', 'search_s'} per seed (the first is the
-    report's own run; 'search_s': its policy search's wall time, listed as is). Per row and set, 'mean', 'sd' (over seeds, ddof 1; None for one seed), 'min',
+    report's own run; 'search_s': its policy search's wall time, listed as is). Per row and
+    set, 'mean', 'sd' (over seeds, ddof 1; None for one seed), 'min',
     'max', 'n' and 'pct_qops' of the seeds' noise-averaged mean J (QOPS: its Table 1 mean,
     the same for every seed); per tuned row, 'diff_vs_xcsf' of the paired seeds. Rows a seed
     did not run (e.g. +CEPS on fewer seeds) are left out of its statistics."""
