@@ -261,13 +261,11 @@ def correction_rows(pipeline, pop: Path, demo_path: Path) -> tuple[dict, dict]:
     rows = {'dagger': pipeline.evaluate('dagger', final)}
     extra: dict = {'dagger_rounds': rounds}
     if pipeline.cfg.experiment.dagger_tune:   # the search from the DAgger policy
-        before, faults = dict(pipeline.timings), pipeline.faults   # the +CEPS row's stay
-        tuned, history = pipeline.run_ceps(final)
-        extra['dagger_tune'] = {'seconds': pipeline.timings.get('ceps_total'),
-                                'history': history, 'faults': pipeline.faults}
-        pipeline.timings = {**before, 'dagger_tune_s': extra['dagger_tune']['seconds']}
-        pipeline.faults = faults
-        rows['dagger_tuned'] = pipeline.evaluate('dagger_tuned', tuned)
+        search = pipeline.run_ceps(final)
+        extra['dagger_tune'] = {'seconds': search.seconds, 'history': search.history,
+                                'faults': search.faults}
+        pipeline.timings['dagger_tune_s'] = search.seconds
+        rows['dagger_tuned'] = pipeline.evaluate('dagger_tuned', search.population)
     if pipeline.cfg.experiment.wide_demos:
         rows['wide_demos'] = pipeline.evaluate('wide_demos', c.wide_demos(rounds[-1]['plans']))
     return rows, extra

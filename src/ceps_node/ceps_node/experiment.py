@@ -22,6 +22,7 @@ import shutil
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -81,6 +82,19 @@ class Stage:
             print(f"[experiment] {self.name}: done in {self.elapsed:.1f} s", flush=True)
 
 
+@dataclass
+class SearchRun:
+    """A finished search of the ceps node (Pipeline.run_ceps), cached or just run."""
+    population: Path                   # the policy it returns, population_ceps_<final>.npz
+    history: list = field(default_factory=list)    # [{best_J, mean_J}] per iteration
+    timings: dict = field(default_factory=dict)    # {ceps_total [s], ceps_total_estimated}
+    faults: dict = field(default_factory=dict)     # fault counts (faults.json)
+
+    @property
+    def seconds(self) -> float | None:
+        return self.timings.get('ceps_total')
+
+
 class Pipeline:
     def __init__(self, cfg: Config, out: Path, launch: Launcher, drv: SystemDriver):
         self.cfg, self.out, self.launch, self.drv = cfg, out, launch, drv
@@ -90,21 +104,24 @@ class Pipeline:
         self.timeout = self.e.stage_timeout_s
         self.timings: dict[str, float] = {}
         self.cached: list[str] = []       # stage outputs recalled from the cache
-        self.faults: dict = {}           # of the CEPS stage (results/<name>/report.json)
         self.test = test_targets()
         self.learning = learning_targets(self.e.learning_seed)
 
-    def remember(self, output: Path, timings: dict) -> None:
-        """Mark a stage output complete, with its timings (sidecar JSON)."""
-        self.timings.update(timings)
+    def remember(self, output: Path, timings: dict, keep: bool = True) -> None:
+        """Mark a stage output complete, with its timings (sidecar JSON; keep: also into
+        self.timings)."""
+        if keep:
+            self.timings.update(timings)
         output.with_suffix('.json').write_text(json.dumps(timings))
 
-    def recall(self, output: Path) -> bool:
-        """True (and its timings restored) if a stage output is cached and complete."""
+    def recall(self, output: Path, keep: bool = True) -> bool:
+        """True if a stage output is cached and complete (keep: its timings restored into
+        self.timings)."""
         side = output.with_suffix('.json')
         if not (output.exists() and side.exists()):
             return False
-        self.timings.update(json.loads(side.read_text()))
+        if keep:
+            self.timings.update(json.loads(side.read_text()))
         self.cached.append(output.name)
         print(f"[experiment] cached: {output.name}", flush=True)
         return True
@@ -247,7 +264,9 @@ class Pipeline:
         return {'J': J[0], 'reached': reached[0], 'J_draws': J, 'reached_draws': reached,
                 'traj': {int(i): z[f'traj_{i}'] for i in z['traj_ids']}}
 
-    def run_ceps(self, population: Path) -> tuple[Path, list]:
+    def run_ceps(self, population: Path) -> SearchRun:
+        """The ceps section's search from population through every worker (cached by its
+        settings and the population's path in the cache); self.timings is left as it is."""
         c = self.cfg.node('ceps')
         chosen = c.get('final', 'best')
         search = {k: v for k, v in c.items() if k != 'final'}   # final changes no sample
@@ -255,7 +274,7 @@ class Pipeline:
                                         self.e.workers)
         final = out / f'population_ceps_{chosen}.npz'    # one search, either policy: a
         summary_file = out / f'summary_{chosen}.json'      # finished one is read back
-        if not self.recall(final):
+        if not self.recall(final, keep=False):
             with Stage(report.optimizer_name(c.get('optimizer', 'ceps')), self.launch) as st:
                 self.control('xcsf_policy')
                 for k in range(self.e.workers):   # every worker plays sample variants of pop
@@ -289,26 +308,27 @@ class Pipeline:
                 summary = json.loads(summary_file.read_text())
                 self.remember(final, {'ceps_total': summary.get('seconds', st.elapsed),
                                       'ceps_total_estimated': summary.get('seconds_estimated',
-                                                                          False)})
+                                                                          False)}, keep=False)
         summary = json.loads(summary_file.read_text())
         fl = out / 'faults.json'
-        self.faults = json.loads(fl.read_text()) if fl.exists() else {}
         curve = summary.get('curve', {})
-        history = [{'best_J': b, 'mean_J': m} for b, m in zip(curve.get('best_J', []),
-                                                              curve.get('mean_J', []))]
-        return final, history
+        return SearchRun(final, [{'best_J': b, 'mean_J': m} for b, m in zip(
+            curve.get('best_J', []), curve.get('mean_J', []))],
+            json.loads(final.with_suffix('.json').read_text()),
+            json.loads(fl.read_text()) if fl.exists() else {})
 
     def learn_and_tune(self, demo_path: Path, seed: int | None,
-                       tune: bool) -> tuple[dict, list, Path]:
+                       tune: bool) -> tuple[dict, SearchRun | None, Path]:
         """The training-dependent stages for one XCSF training seed: train, evaluate and (if
         tune) search and evaluate the tuned policy. Returns (per_target rows 'xcsf' and
-        'ceps' as evaluate() gives them, the search's history, the XCSF population file)."""
+        'ceps' as evaluate() gives them, the search (None if not tune), the XCSF population
+        file)."""
         pop = self.train_xcsf(demo_path, seed)
-        per_target, history = {'xcsf': self.evaluate('xcsf', pop)}, []
+        per_target, search = {'xcsf': self.evaluate('xcsf', pop)}, None
         if tune:
-            final, history = self.run_ceps(pop)
-            per_target['ceps'] = self.evaluate('ceps', final)
-        return per_target, history, pop
+            search = self.run_ceps(pop)
+            per_target['ceps'] = self.evaluate('ceps', search.population)
+        return per_target, search, pop
 
     def figure_ids(self) -> list[int]:
         """Test targets drawn in Fig. 5: a sub-grid spread over the 11 x 11 joint grid."""
@@ -336,25 +356,26 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
         learn_path, learn_ds = p.demonstrations('learning')
         _, test_ds = p.demonstrations('test')
         qops = {'J': test_ds.J, 'reached': test_ds.reached}
-        per_target, history, pop = p.learn_and_tune(learn_path, None, cfg.experiment.run_ceps)
+        per_target, search, pop = p.learn_and_tune(learn_path, None, cfg.experiment.run_ceps)
+        if search is not None:   # the report's search is the first training seed's
+            p.timings.update(search.timings)
         per_target['qops'] = qops
         dagger_extra = {}
         if cfg.experiment.dagger_rounds:   # the correction stage (DAgger) and its baseline
             from .correction import correction_rows
             rows, dagger_extra = correction_rows(p, pop, learn_path)
             per_target.update(rows)
-        runs = [seed_run(seeds[0], per_target, p.test,
-                         p.timings.get('ceps_total') if cfg.experiment.run_ceps else None)]
-        main_timings, main_faults = dict(p.timings), p.faults   # the report's are the first run's
+        runs = [seed_run(seeds[0], per_target, p.test, search.seconds if search else None)]
+        main_timings = dict(p.timings)   # the report's are the first run's
         n_ceps = cfg.experiment.ceps_seeds or len(seeds)
         for i, seed in enumerate(seeds[1:], start=1):
             path_i = p.demonstrations('learning', cfg.experiment.demo_seed + i)[0] \
                 if cfg.experiment.seeds_demos else learn_path
             tune = cfg.experiment.run_ceps and i < n_ceps
-            res, _, _ = p.learn_and_tune(path_i, seed, tune)
+            res, search_i, _ = p.learn_and_tune(path_i, seed, tune)
             runs.append(seed_run(seed, {**res, 'qops': qops}, p.test,
-                                 p.timings.get('ceps_total') if tune else None))
-        p.timings, p.faults = main_timings, main_faults
+                                 search_i.seconds if search_i else None))
+        p.timings = main_timings
     ids = p.figure_ids()
     extra = {'over_seeds': report.over_seeds(runs)} if len(runs) > 1 else {}
     rep = report.build_report(
@@ -372,7 +393,8 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
             'qops_test': trajectories(test_ds, ids),
             **{f'{row}_test': policy_trajectories(per_target[row], p.test.xy, ids)
                for row in ('xcsf', 'ceps') if row in per_target}},
-            'ceps_history': history, 'faults': p.faults, **extra,
+            'ceps_history': search.history if search else [],
+            'faults': search.faults if search else {}, **extra,
             'provenance': {'machine': machine(), 'commit': commit()},
             'noise_averaged': runs[0]['noise_averaged'], **dagger_extra,
             'timings_extra_s': {**p.timings, **wall_timings(time.monotonic() - t_start, p.cached)}})
