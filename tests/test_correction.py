@@ -29,6 +29,7 @@ experiment:
     dagger_val_targets: 3
     dagger_seed: 3
     dagger_tune: true        # the ceps node's search (here the gradient) from the DAgger policy
+    wide_tune: true          # ... and from the wide_demos policy
 /**/arm_sim:
   ros__parameters:
     mode: lockstep
@@ -62,7 +63,8 @@ def test_dagger_settings_are_checked(tmp_path):
     for item, why in (('experiment.dagger_rounds=-1', r'dagger_rounds must be in \[0'),
                       ('experiment.dagger_states=0', 'dagger_states must be in'),
                       ('experiment.dagger_budget=0.5', 'dagger_budget must be a int'),
-                      ('experiment.wide_demos=maybe', 'wide_demos must be a bool')):
+                      ('experiment.wide_demos=maybe', 'wide_demos must be a bool'),
+                      ('experiment.wide_demos=false', 'wide_tune needs experiment.wide_demos')):
         with pytest.raises(ValueError, match=why):
             load_config(f, overrides=[item])
 
@@ -86,18 +88,25 @@ def test_one_correction_round_through_the_processes(tmp_path):
     out = tmp_path / 'tiny_dagger'
     rep = json.loads((out / 'report.json').read_text())
     report.validate_report(rep)
-    for row in ('dagger', 'wide_demos', 'dagger_tuned'):
+    for row in ('dagger', 'wide_demos', 'dagger_tuned', 'wide_tuned'):
         assert set(rep['table1'][row]) == {'full', 'reduced'}
         assert len(rep['per_target'][row]) == 121
         assert rep['noise_averaged'][row]['draws'] == 2
     tuned = rep['noise_averaged']['dagger_tuned']['full']
     assert set(tuned) >= {'diff_vs_xcsf', 'diff_vs_dagger'}
-    (search,) = (out / 'cache').glob('ceps-*')       # one search: from the DAgger policy
-    summary = json.loads((search / 'summary_best.json').read_text())
-    assert summary['optimizer'] == 'gradient' and summary['iterations'] == 2
-    assert len(rep['dagger_tune']['history']) == 2
-    assert rep['dagger_tune']['seconds'] > 0 and rep['timings_s']['ceps_total'] is None
-    assert 'XCSF + DAgger + gradient vs XCSF + DAgger' in (out / 'table1.md').read_text()
+    assert set(rep['noise_averaged']['wide_tuned']['full']) >= {'diff_vs_xcsf',
+                                                                'diff_vs_wide_demos'}
+    searches = list((out / 'cache').glob('ceps-*'))  # two: from the DAgger and wide policies
+    assert len(searches) == 2
+    for search in searches:
+        summary = json.loads((search / 'summary_best.json').read_text())
+        assert summary['optimizer'] == 'gradient' and summary['iterations'] == 2
+    for extra in ('dagger_tune', 'wide_tune'):
+        assert len(rep[extra]['history']) == 2 and rep[extra]['seconds'] > 0
+    assert rep['timings_s']['ceps_total'] is None
+    table = (out / 'table1.md').read_text()
+    assert 'XCSF + DAgger + gradient vs XCSF + DAgger' in table
+    assert 'XCSF, wide demos + gradient vs XCSF, wide demos' in table
     r0, r1 = rep['dagger_rounds']
     assert (r0['round'], r0['states'], r1['round']) == (0, 0, 1)
     assert 0 < r1['states'] <= 10 and r1['labelled_total'] > r1['states']    # + plan steps

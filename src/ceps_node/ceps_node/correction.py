@@ -252,20 +252,26 @@ class Correction:
 
 
 def correction_rows(pipeline, pop: Path, demo_path: Path) -> tuple[dict, dict]:
-    """Run the correction stage, the search from its policy (experiment.dagger_tune) and its
-    baseline: (per_target rows 'dagger', 'dagger_tuned', 'wide_demos' (Pipeline.evaluate
-    results), report extras {'dagger_rounds': [...], 'dagger_tune': {seconds, history,
-    faults}})."""
-    c = Correction(pipeline)
+    """Run the correction stage, its baseline and the searches from their policies
+    (experiment.dagger_tune, wide_tune): (per_target rows 'dagger', 'dagger_tuned',
+    'wide_demos', 'wide_tuned' (Pipeline.evaluate results), report extras {'dagger_rounds':
+    [...], 'dagger_tune' and 'wide_tune': {seconds, history, faults}})."""
+    c, e = Correction(pipeline), pipeline.cfg.experiment
     final, rounds = c.run(pop, demo_path)
     rows = {'dagger': pipeline.evaluate('dagger', final)}
     extra: dict = {'dagger_rounds': rounds}
-    if pipeline.cfg.experiment.dagger_tune:   # the search from the DAgger policy
-        search = pipeline.run_ceps(final)
-        extra['dagger_tune'] = {'seconds': search.seconds, 'history': search.history,
-                                'faults': search.faults}
-        pipeline.timings['dagger_tune_s'] = search.seconds
-        rows['dagger_tuned'] = pipeline.evaluate('dagger_tuned', search.population)
-    if pipeline.cfg.experiment.wide_demos:
-        rows['wide_demos'] = pipeline.evaluate('wide_demos', c.wide_demos(rounds[-1]['plans']))
+
+    def tuned(flag: str, row: str, start: Path) -> None:   # the ceps section's search
+        search = pipeline.run_ceps(start)
+        extra[flag] = {'seconds': search.seconds, 'history': search.history,
+                       'faults': search.faults}
+        pipeline.timings[f'{flag}_s'] = search.seconds
+        rows[row] = pipeline.evaluate(row, search.population)
+    if e.dagger_tune:
+        tuned('dagger_tune', 'dagger_tuned', final)
+    if e.wide_demos:
+        wide = c.wide_demos(rounds[-1]['plans'])
+        rows['wide_demos'] = pipeline.evaluate('wide_demos', wide)
+        if e.wide_tune:
+            tuned('wide_tune', 'wide_tuned', wide)
     return rows, extra

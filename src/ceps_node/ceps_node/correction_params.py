@@ -28,6 +28,8 @@ DAGGER_PARAMS: dict[str, Spec] = {
                        'the correction stage made QOPS plans, trained for the same iterations'),
     'dagger_tune': Spec(False, "also the row dagger_tuned: the ceps node's search (its optimizer "
                         'and settings, as for the +CEPS row) started from the DAgger policy'),
+    'wide_tune': Spec(False, "also the row wide_tuned: the same search started from the "
+                      'wide_demos policy (needs wide_demos)'),
 }
 
 
@@ -37,3 +39,6 @@ def check_dagger(values: dict) -> None:
         why = check_value(spec, values[name])
         if why:
             raise ValueError(f"experiment.{name} {why}")
+    if values['wide_tune'] is True and values['wide_demos'] is not True:
+        raise ValueError("experiment.wide_tune needs experiment.wide_demos: true (the search "
+                         "starts from the wide_demos policy)")

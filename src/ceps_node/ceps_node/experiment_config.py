@@ -95,6 +95,7 @@ class ExperimentConfig:
     dagger_seed: int = 0
     wide_demos: bool = True
     dagger_tune: bool = False
+    wide_tune: bool = False
 
     def validate(self) -> None:
         if not self.name or '/' in self.name or self.name.startswith('.'):

@@ -103,7 +103,7 @@ def fig6_performance(report: dict, path: Path) -> Path:
     e = np.max(np.linalg.norm(test[tri.triangles] - test[np.roll(tri.triangles, 1, 1)], axis=2), axis=1)
     tri.set_mask(e > 0.25)
     titles = {**TITLES, 'ceps': f"XCSF policy + {report_mod.optimizer_label(report)}",
-              'dagger_tuned': report_mod.row_names(report)['dagger_tuned']}
+              **{r: report_mod.row_names(report)[r] for r in ('dagger_tuned', 'wide_tuned')}}
     cs = None
     for ax, r in zip(axes[0], rows):
         cs = ax.tricontourf(tri, np.clip(values[r], lo, hi), levels=np.linspace(lo, hi, 21), cmap='viridis')

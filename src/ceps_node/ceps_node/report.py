@@ -24,11 +24,12 @@ PAPER_TIMINGS = {'qops_plan_per_trajectory': '~600 s (~10 min)', 'xcsf_per_traje
                  'xcsf_train': 'not reported',
                  'ceps_total': '~11 days (484,000 trajectories x ~2 s)'}
 ROWS = ('qops', 'xcsf', 'ceps')
-OPTIONAL_ROWS = ('dagger', 'wide_demos', 'dagger_tuned')
+OPTIONAL_ROWS = ('dagger', 'wide_demos', 'dagger_tuned', 'wide_tuned')
 """Rows beyond the paper's, in the report only when their stage ran (correction.py)."""
 ROW_NAMES = {'qops': 'QOPS', 'xcsf': 'XCSF', 'ceps': '+CEPS', 'dagger': 'XCSF + DAgger',
-             'wide_demos': 'XCSF, wide demos', 'dagger_tuned': 'XCSF + DAgger + search'}
-PAIRED = {'dagger_tuned': 'dagger'}
+             'wide_demos': 'XCSF, wide demos', 'dagger_tuned': 'XCSF + DAgger + search',
+             'wide_tuned': 'XCSF, wide demos + search'}
+PAIRED = {'dagger_tuned': 'dagger', 'wide_tuned': 'wide_demos'}
 """Rows also compared with the policy they started from (noise_averaged's diff_vs_<row>)."""
 TIMING_KEYS = ('qops_plan_per_trajectory', 'xcsf_train', 'xcsf_per_trajectory', 'ceps_total')
 
@@ -53,7 +54,7 @@ def row_names(report: dict) -> dict:
     name = optimizer_label(report)
     ran = bool(report.get('table1', {}).get('ceps', True))
     return {**ROW_NAMES, 'ceps': f'+{name}' if ran else '+CEPS',
-            'dagger_tuned': f'XCSF + DAgger + {name}'}
+            'dagger_tuned': f'XCSF + DAgger + {name}', 'wide_tuned': f'XCSF, wide demos + {name}'}
 
 
 def set_stats(J: np.ndarray, reached: np.ndarray) -> dict:
