@@ -1,8 +1,9 @@
 # DAgger (issue 19): the paper's XCSF settings plus the correction stage, the gradient
 # search from its policy (issue 20), then the wide_demos baseline at the same number of QOPS
-# plans (no search from the paper's XCSF policy).
+# plans and the same search from its policy (no search from the paper's XCSF policy).
 # `make experiment CONFIG=ros_ws/config/dagger.yaml` -> results/dagger/report.json with
-# table1.dagger, table1.dagger_tuned, table1.wide_demos, noise_averaged, dagger_rounds.
+# table1.dagger, table1.dagger_tuned, table1.wide_demos, table1.wide_tuned, noise_averaged,
+# dagger_rounds.
 # ROS 2 parameter file: each node reads its own section; `experiment` is the pipeline's.
 experiment:
   ros__parameters:
@@ -24,6 +25,7 @@ experiment:
     dagger_seed: 0
     wide_demos: true         # the baseline: demonstrations of 100 + (plans used) targets
     dagger_tune: true        # the ceps section's search, from the DAgger policy: dagger_tuned
+    wide_tune: true          # ... and from the wide_demos policy: wide_tuned
 /**/arm_sim:
   ros__parameters:
     mode: lockstep
