@@ -22,7 +22,8 @@ sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the popul
 'hosts' plays one iteration (N = CEPS_BENCH_HOSTS_N, default 32, M = 121, H = CEPS_BENCH_H)
 on one worker pair in one network-namespace host, then on two pairs in two hosts (each
 host pinned to its own core, the ceps node in a third; tests/netns.py); it needs root and
-`ip netns`, and says why where they are missing.
+`ip netns`, and says why where they are missing. Its baseline (`core_ceiling`) plays the
+same episodes in process on one core, then half on each of the two cores at once.
 """
 from __future__ import annotations
 
@@ -358,7 +359,10 @@ def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
 def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
     """Throughput (episodes/s and plant steps/s of one iteration, N = n, M = 121, H = h)
     with one worker pair on one namespace-host, and with two pairs on two, each host pinned
-    to its own core; the ratio 2 hosts over 1 (best of 2 runs each: the machine is shared)."""
+    to its own core; the ratio 2 hosts over 1 (best of 2 runs each: the machine is shared).
+    Its baseline, `core_ceiling` (bench/core_ceiling.py): what the same two cores give the
+    same episodes in process, with no messaging; `of_ceiling` = ratio / that."""
+    from bench.core_ceiling import ceiling
     from tests import netns
     why = netns.unavailable()
     if why:
@@ -391,7 +395,10 @@ def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
                        'episodes_per_s': best['episodes'] / t,
                        'plant_steps_per_s': best['workers']['plant_steps'] / t,
                        'worker_cpu_s': best['worker_cpu_s'][:len(names)]}
-    return {'ratio': runs['1']['seconds'] / runs['2']['seconds'], 'runs': runs,
+    ratio = runs['1']['seconds'] / runs['2']['seconds']
+    top = ceiling(population, n, h, pin) if len(cores) > 1 else None
+    return {'ratio': ratio, 'runs': runs,
+            'core_ceiling': top, 'of_ceiling': ratio / top['ratio'] if top else None,
             'episodes_per_s_per_host': {k: r['episodes_per_s'] / int(k) for k, r in runs.items()},
             'iteration': f'N={n}, M=121, H={h}, eval_mean false', 'ceps_core': ceps_core,
             'dds': 'Fast DDS UDPv4 only (XCSF_ARM_DDS_PROFILE=udp), SUBNET discovery + '

@@ -1,6 +1,8 @@
 """`make bench`: run every benchmark section, each with its baseline measured in the same
 run, and write bench/results.json (keys of DESIGN.md section 5; `_machine`: the machine
-and commit of the latest run, `_sections`: when and at which commit each section last ran).
+and commit of the latest run, `_sections`: when and at which commit each section last ran,
+and the keys that run wrote: a partial run, e.g. CEPS_BENCH_PARTS=hosts, leaves the others'
+figures as an earlier run measured them).
 The file is committed: the README's speed table quotes it.
 
 A section is a module bench/<name>.py with `run() -> dict` (its keys merge into the
@@ -50,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f'   {k}: {json.dumps(v)}{tgt}', flush=True)
         results.setdefault('_sections', {})[name] = {   # when each section last ran
             'date': time.strftime('%Y-%m-%d %H:%M:%S'), 'commit': results['_machine']['commit'],
-            'seconds': round(time.perf_counter() - t0, 1)}
+            'seconds': round(time.perf_counter() - t0, 1), 'keys': sorted(res)}
         print(f'   [{time.perf_counter() - t0:.1f} s]', flush=True)
         OUT.write_text(json.dumps(results, indent=2, sort_keys=True) + '\n')
     return 0

@@ -1,0 +1,150 @@
+"""How far plain imitation of QOPS takes the XCSF policy (issue 19): more demonstrated
+targets, a larger population, and the oracle that is shown the test targets themselves.
+
+    python studies/imitation_ceiling.py [--seeds 0 1 2] [--rows learning wide480 ...]
+                                        [--out results/dagger_study/ceiling] [--table]
+
+No ROS: the cores the nodes wrap (qops_node.dataset, xcsf_policy_node.xcsf,
+arm_sim_node.episodes), the experiments' settings (aim radius 0, noise 0.02, the paper's
+XCSF preset). Each row trains XCSF (training seed s) on QOPS demonstrations of a target set
+(ROWS: targets, population size N, iterations) and plays the 121 test targets on 3 noise
+draws (seeds 7, 8, 9); J is their mean, %QOPS against QOPS's demonstrations of the test
+targets (one draw). The wide target sets are the 100 learning targets plus P targets uniform
+over the joint box (seeded, the same for every training seed; never the test grid), like
+the pipeline's wide_demos row (other draws). `oracle` is trained on demonstrations of the 121 test targets
+(noise seed 1, not the evaluation's): what XCSF makes of the very episodes it is scored on.
+Writes OUT/table.md and OUT/study.json; demonstrations are cached in OUT/cache (not
+committed).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from arm_sim_node.episodes import run_episodes
+from arm_sim_node.plant import DEFAULT, forward_kinematics
+from arm_sim_node.task import TargetSet, learning_targets, reduced_indices, test_targets
+from qops_node import dataset as demos
+from qops_node.planner import PlannerSettings
+from xcsf_policy_node.params import train_config
+from xcsf_policy_node.policy import XCSFPolicy, normalise_states
+from xcsf_policy_node.run_selection import workspace_targets
+from xcsf_policy_node.xcsf import XCSF
+
+SETTINGS = PlannerSettings(aim_radius=0.0)   # the experiments' qops.aim_radius
+NOISE = 0.02
+EVAL_SEEDS = (7, 8, 9)
+ROWS: dict[str, tuple[str, int, int]] = {     # name -> (target set, N, iterations)
+    'learning': ('learning', 6400, 100_000),        # the paper's XCSF
+    'wide480': ('wide480', 6400, 260_000),          # results/dagger's wide_demos budget
+    'wide1900': ('wide1900', 6400, 260_000),
+    'wide1900_n25k': ('wide1900', 25600, 520_000),
+    'oracle': ('test', 6400, 100_000),
+    'oracle_n25k': ('test', 25600, 400_000),
+}
+
+
+def log(*a) -> None:
+    print(time.strftime('%H:%M:%S'), *a, flush=True)
+
+
+def target_set(name: str) -> TargetSet:
+    """'learning', 'test' or 'wide<P>' (the learning targets + P uniform over the box)."""
+    if name == 'learning':
+        return learning_targets(0)
+    if name == 'test':
+        return test_targets()
+    p = int(name[4:])
+    q = np.concatenate([learning_targets(0).q, workspace_targets(p, 5000)])
+    return TargetSet(name, q, forward_kinematics(q, DEFAULT))
+
+
+def demonstrations(name: str, cache: Path, seed: int = 0) -> demos.Dataset:
+    """QOPS demonstrations of target_set(name), noise seed `seed` (cached)."""
+    path = cache / f'{name}_{seed}.npz'
+    if path.exists():
+        return demos.load(path)
+    t0 = time.perf_counter()
+    ds = demos.generate_demonstrations(target_set(name), seed=seed, noise_std=NOISE,
+                                       settings=SETTINGS)
+    demos.save(path, ds)
+    log(f"QOPS demonstrations {name}: {len(ds.J)} plans in {time.perf_counter() - t0:.0f} s")
+    return ds
+
+
+def score(model: XCSF, test: TargetSet) -> tuple[np.ndarray, np.ndarray]:
+    """J and reached (draws, 121) on the test targets."""
+    res = [run_episodes(XCSFPolicy(model), test.q, seed=s, noise_std=NOISE) for s in EVAL_SEEDS]
+    return np.stack([r.J for r in res]), np.stack([r.reached for r in res])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2])
+    ap.add_argument('--rows', nargs='+', default=list(ROWS), choices=list(ROWS))
+    ap.add_argument('--out', type=Path, default=Path('results/dagger_study/ceiling'))
+    ap.add_argument('--table', action='store_true', help='only rewrite OUT/table.md')
+    a = ap.parse_args(argv)
+    out_file = a.out / 'study.json'
+    study = json.loads(out_file.read_text()) if out_file.exists() else {}
+    if a.table:
+        write_table(study, a.out / 'table.md')
+        return 0
+    (a.out / 'cache').mkdir(parents=True, exist_ok=True)
+    test, red = test_targets(), reduced_indices(test_targets())
+    qops = demonstrations('test', a.out / 'cache', seed=0)   # the reference (as demos_test)
+    study['qops'] = {'full': float(qops.J.mean()), 'reduced': float(qops.J[red].mean())}
+    for name in a.rows:
+        tset, n, iters = ROWS[name]
+        ds = demonstrations(tset, a.out / 'cache', seed=1 if tset == 'test' else 0)
+        X, Y = normalise_states(ds.states), ds.actions
+        for seed in a.seeds:
+            t0 = time.perf_counter()
+            cfg = train_config({'train_iterations': iters, 'train_max_size': n,
+                                'train_beta': 1.0})
+            model = XCSF(6, 6, cfg).fit(X, Y, rng=seed)
+            learn_s = time.perf_counter() - t0
+            J, reached = score(model, test)
+            row = {'targets': len(ds.J), 'N': n, 'iterations': iters, 'samples': len(X),
+                   'size': int(model.pop.size), 'learn_s': round(learn_s, 1),
+                   'full': float(J.mean()), 'reduced': float(J[:, red].mean()),
+                   'reached': float(reached.mean())}
+            row['full_pct'] = 100 * row['full'] / study['qops']['full']
+            row['reduced_pct'] = 100 * row['reduced'] / study['qops']['reduced']
+            study.setdefault(name, {})[str(seed)] = row
+            log(f"{name} seed {seed}: {row}")
+            a.out.mkdir(parents=True, exist_ok=True)
+            out_file.write_text(json.dumps(study, indent=1))
+            write_table(study, a.out / 'table.md')
+    return 0
+
+
+def write_table(study: dict, path: Path) -> None:
+    """Markdown: per row its settings, the mean %QOPS over the seeds and each seed's."""
+    q = study['qops']
+    lines = [f"QOPS on the 121 test targets: full {q['full']:.2f} J, reduced {q['reduced']:.2f} J "
+             f"(one draw). XCSF rows: J averaged over 3 noise draws (seeds {EVAL_SEEDS}); "
+             "`python studies/imitation_ceiling.py`.", '',
+             '| row | demonstrated targets | N | iterations | full %QOPS, mean (per seed) | '
+             'reduced %QOPS, mean (per seed) | reached | learn s |',
+             '|---|---|---|---|---|---|---|---|']
+    for name in [k for k in ROWS if k in study]:
+        runs = study[name]
+        r0 = next(iter(runs.values()))
+        per = lambda k: ' / '.join(f"{runs[s][k]:.0f}" for s in sorted(runs))  # noqa: E731
+        mean = lambda k: np.mean([runs[s][k] for s in runs])  # noqa: E731
+        lines.append(f"| {name} | {r0['targets']} | {r0['N']:,} | {r0['iterations']:,} | "
+                     f"**{mean('full_pct'):.0f}%** ({per('full_pct')}) | "
+                     f"**{mean('reduced_pct'):.0f}%** ({per('reduced_pct')}) | "
+                     f"{100 * mean('reached'):.0f}% | {mean('learn_s'):.0f} |")
+    path.write_text('\n'.join(lines) + '\n')
+
+
+if __name__ == '__main__':
+    sys.exit(main())
