@@ -1,7 +1,7 @@
 """Share bookkeeping of one iteration across workers (ROS-free, thread-safe).
 
 The request table of an iteration (E rows: episode id, noise seed, q*) is split into
-shares; a worker holds at most one share at a time (its sim plays it as one batch). A
+shares (the initial split: whole targets per worker, `by_target`); a worker holds at most one share at a time (its sim plays it as one batch). A
 worker that fails (dies, or does not answer within `timeout_s` of the send) gets its
 unanswered rows put back; the next idle worker takes them. Results are keyed by episode
 id, and an episode's result does not depend on who played it (noise keys come from the
@@ -24,6 +24,14 @@ class AllWorkersFailed(RuntimeError):
     once that has lasted its no-worker timeout)."""
 
 
+def by_target(rows: np.ndarray) -> np.ndarray:
+    """Row positions ordered by target (q*, columns 2-3), request order within a target.
+    The initial split cuts this order, so a share holds whole targets: the policy's match
+    test screens each target's states in chunks (sliced_match, pass 1), at a cost per chunk,
+    and a share of every target with half their states would pay it twice over two workers."""
+    return np.lexsort((np.arange(len(rows)), rows[:, 3], rows[:, 2]))
+
+
 class Dispatcher:
     """Rows (E, 4) of one iteration -> shares for workers -> results (E, 5) by episode id."""
 
@@ -43,7 +51,7 @@ class Dispatcher:
             raise ValueError("no worker to dispatch to")
         self.live_index = {w: k for k, w in enumerate(self.live)}
         self.owner = np.zeros(len(self.rows), dtype=np.int64)  # initial split; -1: anyone
-        for k, part in enumerate(np.array_split(np.arange(len(self.rows)), len(self.live))):
+        for k, part in enumerate(np.array_split(by_target(self.rows), len(self.live))):
             self.owner[part] = k
         self.failed: dict[str, str] = {}
         self.held: dict[str, tuple[np.ndarray, float]] = {}  # worker -> (row positions, sent at)
