@@ -49,6 +49,8 @@ def test_initial_split_keeps_targets_whole():
     shares = dict(d.assign())
     targets = [{tuple(r) for r in shares[w][:, 2:4]} for w in ('/w0', '/w1')]
     assert [len(t) for t in targets] == [2, 2] and not targets[0] & targets[1]
+    few = Dispatcher(rows[rows[:, 2] == rows[0, 2]], ['/w0', '/w1', '/w2'], timeout_s=10)
+    assert sorted(len(s) for _, s in few.assign()) == [2, 2, 2]   # one target: it is cut
     assert sorted(np.concatenate([s[:, 0] for s in shares.values()])) == list(range(24))
     for w, share in shares.items():
         d.on_result(w, ev.play(share, gen))
