@@ -4,7 +4,7 @@ processes pinned to two cores at once (the baseline of `ceps_two_hosts_throughpu
 
     python -m bench.core_ceiling --population P --n 32 --h 300 --part 0 --of 2
 
-plays part `part` of `of` (the dispatcher's initial split: whole targets, dispatch.by_target) of
+plays part `part` of `of` (the distributed evaluator's split: search.by_trial, then equal parts) of
 one CEPS iteration (N = n samples, M = 121 test targets, H = h, eval_mean off, the ceps
 node's default sigma) in this process, after a tiny warm-up play, and prints
 {"wall": seconds, "episodes": E, "cpu": seconds} as JSON. `ceiling()` runs it under taskset.
@@ -27,15 +27,15 @@ ROOT = Path(__file__).resolve().parent.parent
 def play_part(population: str, n: int, h: int, part: int, of: int) -> dict:
     from ceps_node.optimizers import CEPS, CEPSConfig
     from ceps_node.policies import XCSFVariantPolicy, load_population
-    from ceps_node.dispatch import by_target
-    from ceps_node.search import InProcessEvaluator, request_table, target_set, trial_targets
+    from ceps_node.search import (InProcessEvaluator, by_trial, request_table, target_set,
+                                  trial_targets)
     model, theta0 = load_population(population)
     opt = CEPS(CEPSConfig(T=1, N=n, M=121, H=h, seed=0, eval_mean=False), theta0)
     ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(121, target_set('test')),
                             horizon=h)
     gen = opt.ask()
-    rows = request_table(gen, ev.q_trials, opt.noise_seed)
-    rows = rows[np.sort(np.array_split(by_target(rows, of), of)[part])]
+    rows = np.array_split(by_trial(request_table(gen, ev.q_trials, opt.noise_seed), 121),
+                          of)[part]
     ev.play(rows[:2], gen)   # kernels loaded, population ready
     t0, c0 = time.perf_counter(), time.process_time()
     ev.play(rows, gen)

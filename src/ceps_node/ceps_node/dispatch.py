@@ -1,10 +1,9 @@
 """Share bookkeeping of one iteration across workers (ROS-free, thread-safe).
 
 The request table of an iteration (E rows: episode id, noise seed, q*) is split into
-shares (the initial split: whole targets per worker, `by_target`); a worker holds at most
-one share at a time (its sim plays it as one batch). A worker that fails (dies, or does
-not answer within `timeout_s` of the send) gets its unanswered rows put back; the next idle
-worker takes them. Results are keyed by episode
+shares; a worker holds at most one share at a time (its sim plays it as one batch). A
+worker that fails (dies, or does not answer within `timeout_s` of the send) gets its
+unanswered rows put back; the next idle worker takes them. Results are keyed by episode
 id, and an episode's result does not depend on who played it (noise keys come from the
 noise seed and the id), so re-queuing never changes the outcome; a late answer of a
 failed worker for a row still missing is accepted (it is the same value). A worker may
@@ -23,18 +22,6 @@ import numpy as np
 class AllWorkersFailed(RuntimeError):
     """No live worker is left while episodes are still unplayed (raised by the evaluator
     once that has lasted its no-worker timeout)."""
-
-
-def by_target(rows: np.ndarray, k: int) -> np.ndarray:
-    """Row positions in the order the initial split cuts into k equal parts: the targets
-    (q*, columns 2-3) dealt round-robin to the k parts, each target's rows together (request
-    order). So a share holds whole targets (the policy's match test screens each target's
-    states in chunks, sliced_match pass 1, at a cost per chunk: a share of every target
-    with half its states pays it twice over two workers), and neighbouring targets, of
-    similar cost, go to different workers; with fewer targets than parts they are cut."""
-    _, g = np.unique(rows[:, 2:4], axis=0, return_inverse=True)
-    g = g.ravel()
-    return np.lexsort((np.arange(len(rows)), g, g % max(1, k)))
 
 
 class Dispatcher:
@@ -56,9 +43,8 @@ class Dispatcher:
             raise ValueError("no worker to dispatch to")
         self.live_index = {w: k for k, w in enumerate(self.live)}
         self.owner = np.zeros(len(self.rows), dtype=np.int64)  # initial split; -1: anyone
-        k = len(self.live)
-        for i, part in enumerate(np.array_split(by_target(self.rows, k), k)):
-            self.owner[part] = i
+        for k, part in enumerate(np.array_split(np.arange(len(self.rows)), len(self.live))):
+            self.owner[part] = k
         self.failed: dict[str, str] = {}
         self.held: dict[str, tuple[np.ndarray, float]] = {}  # worker -> (row positions, sent at)
         self.requeued = 0                 # rows put back in the queue (failures)

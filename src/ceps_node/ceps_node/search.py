@@ -65,6 +65,15 @@ def request_table(gen: Generation, q_trials: np.ndarray, noise_seed: int,
                             e % M if common_noise else e])
 
 
+def by_trial(rows: np.ndarray, M: int) -> np.ndarray:
+    """Request rows (E, k) reordered by trial j = e mod M (stable: every variant of a target
+    together, the targets in grid order), the order the distributed evaluator splits into
+    shares: a worker gets whole targets of one region of the grid. A policy's cost per step
+    grows with the targets in its batch (its match test screens each target's states in
+    chunks, xcsf_policy_node.sliced_match), and nearby targets use the same classifiers."""
+    return rows[np.argsort(rows[:, 0].astype(np.int64) % M, kind='stable')]
+
+
 def sample_means(ids: np.ndarray, J: np.ndarray, N: int, M: int) -> np.ndarray:
     """J_i = mean over the M trials of sample i, from result rows (ids (E,), J (E,)) -> (N,).
 

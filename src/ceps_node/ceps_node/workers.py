@@ -35,7 +35,7 @@ from std_msgs.msg import Float64MultiArray, Int64
 from std_srvs.srv import Trigger
 
 from .dispatch import AllWorkersFailed, Dispatcher
-from .search import Cancelled, request_table, sample_means
+from .search import Cancelled, by_trial, request_table, sample_means
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
@@ -336,12 +336,9 @@ class DistributedEvaluator:
         """Result rows (N M, 5) of a generation's episodes (request order)."""
         live = self._usable()
         self.stats['workers'] = [lk.ns for lk in live]
-        rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
-        # shares by target (trial j = e mod M, every variant of it in one share): a policy's
-        # cost per step grows with the targets in its batch (per-target sliced matching:
-        # 8 variants x 15 targets cost half of 1 variant x 121), so 2 workers with half the
-        # targets each do less than 2 with every target; results are keyed by episode id
-        rows = rows[np.argsort(rows[:, 0].astype(np.int64) % gen.M, kind='stable')]
+        # shares by target (8 variants x 15 targets cost half of 1 variant x 121): 2 workers
+        # with half the targets each do less than 2 with every target; results by episode id
+        rows = by_trial(request_table(gen, self.q_trials, noise_seed, self.common_noise), gen.M)
         disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s)
         with self.cv:
             self.disp = disp

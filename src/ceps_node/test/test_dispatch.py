@@ -43,21 +43,6 @@ def test_shares_cover_all_rows_once():
     assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
 
 
-def test_initial_split_keeps_targets_whole():
-    gen, ev, rows, J = setup(N=6, M=4)          # rows in sample order: e = i M + j
-    d = Dispatcher(rows, ['/w0', '/w1'], timeout_s=10)
-    shares = dict(d.assign())
-    targets = [{tuple(r) for r in shares[w][:, 2:4]} for w in ('/w0', '/w1')]
-    assert [len(t) for t in targets] == [2, 2] and not targets[0] & targets[1]
-    few = Dispatcher(rows[rows[:, 2] == rows[0, 2]], ['/w0', '/w1', '/w2'], timeout_s=10)
-    assert sorted(len(s) for _, s in few.assign()) == [2, 2, 2]   # one target: it is cut
-    assert sorted(np.concatenate([s[:, 0] for s in shares.values()])) == list(range(24))
-    for w, share in shares.items():
-        d.on_result(w, ev.play(share, gen))
-    res = d.table()
-    assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
-
-
 def test_dead_worker_share_requeued_same_result():
     gen, ev, rows, J = setup()
     clock = Clock()
