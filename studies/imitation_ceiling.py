@@ -27,17 +27,13 @@ from pathlib import Path
 import numpy as np
 
 from arm_sim_node.episodes import run_episodes
-from arm_sim_node.plant import DEFAULT, forward_kinematics
 from arm_sim_node.task import TargetSet, learning_targets, reduced_indices, test_targets
+from dagger import NOISE, cached_demos, log, wide_targets   # studies/dagger.py
 from qops_node import dataset as demos
-from qops_node.planner import PlannerSettings
 from xcsf_policy_node.params import train_config
 from xcsf_policy_node.policy import XCSFPolicy, normalise_states
-from xcsf_policy_node.run_selection import workspace_targets
 from xcsf_policy_node.xcsf import XCSF
 
-SETTINGS = PlannerSettings(aim_radius=0.0)   # the experiments' qops.aim_radius
-NOISE = 0.02
 EVAL_SEEDS = (7, 8, 9)
 ROWS: dict[str, tuple[str, int, int]] = {     # name -> (target set, N, iterations)
     'learning': ('learning', 6400, 100_000),        # the paper's XCSF
@@ -49,31 +45,22 @@ ROWS: dict[str, tuple[str, int, int]] = {     # name -> (target set, N, iteratio
 }
 
 
-def log(*a) -> None:
-    print(time.strftime('%H:%M:%S'), *a, flush=True)
-
-
 def target_set(name: str) -> TargetSet:
     """'learning', 'test' or 'wide<P>' (the learning targets + P uniform over the box)."""
     if name == 'learning':
         return learning_targets(0)
     if name == 'test':
         return test_targets()
-    p = int(name[4:])
-    q = np.concatenate([learning_targets(0).q, workspace_targets(p, 5000)])
-    return TargetSet(name, q, forward_kinematics(q, DEFAULT))
+    return wide_targets(int(name[4:]), 0)
 
 
 def demonstrations(name: str, cache: Path, seed: int = 0) -> demos.Dataset:
     """QOPS demonstrations of target_set(name), noise seed `seed` (cached)."""
     path = cache / f'{name}_{seed}.npz'
-    if path.exists():
-        return demos.load(path)
-    t0 = time.perf_counter()
-    ds = demos.generate_demonstrations(target_set(name), seed=seed, noise_std=NOISE,
-                                       settings=SETTINGS)
-    demos.save(path, ds)
-    log(f"QOPS demonstrations {name}: {len(ds.J)} plans in {time.perf_counter() - t0:.0f} s")
+    t0, new = time.perf_counter(), not path.exists()
+    ds = cached_demos(path, target_set(name), seed)
+    if new:
+        log(f"QOPS demonstrations {name}: {len(ds.J)} plans in {time.perf_counter() - t0:.0f} s")
     return ds
 
 
