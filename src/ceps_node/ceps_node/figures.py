@@ -102,8 +102,9 @@ def fig6_performance(report: dict, path: Path) -> Path:
     # drop slivers spanning the non-convex workspace (long edges)
     e = np.max(np.linalg.norm(test[tri.triangles] - test[np.roll(tri.triangles, 1, 1)], axis=2), axis=1)
     tri.set_mask(e > 0.25)
+    names = report_mod.row_names(report)
     titles = {**TITLES, 'ceps': f"XCSF policy + {report_mod.optimizer_label(report)}",
-              **{r: report_mod.row_names(report)[r] for r in ('dagger_tuned', 'wide_tuned')}}
+              **{r: names[r] for r in ('dagger_tuned', 'wide_tuned')}}
     cs = None
     for ax, r in zip(axes[0], rows):
         cs = ax.tricontourf(tri, np.clip(values[r], lo, hi), levels=np.linspace(lo, hi, 21), cmap='viridis')
