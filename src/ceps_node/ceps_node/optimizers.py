@@ -337,21 +337,21 @@ class _SampleSearch(_SearchBase):
         J = np.asarray(J, dtype=np.float64).ravel()
         if J.shape != (gen.N,) or not np.all(np.isfinite(J)):
             raise ValueError(f"tell needs {gen.N} finite values, got shape {J.shape}")
-        X = sample_matrix(gen)
         N = self.width
-        self._update(gen, X[:N], J[:N])
         b = int(np.argmax(J))
         if J[b] > self.best_J:
-            self.best_J, self.best_theta = float(J[b]), X[b].copy()
+            self.best_J, self.best_theta = float(J[b]), gen.theta(b)
             self.best_iteration = gen.iteration
+        self._update(gen, J[:N])
         self.history_J = np.vstack([self.history_J, J[None, :N]])
         self.history_mean_J = np.append(self.history_mean_J, J[N] if gen.N > N else np.nan)
         self.iteration += 1
         self._pending = None
 
     @abstractmethod
-    def _update(self, gen: Generation, X: np.ndarray, J: np.ndarray) -> None:
-        """Update the distribution from the N samples X (N, D) and their J (N,)."""
+    def _update(self, gen: Generation, J: np.ndarray) -> None:
+        """Update the distribution from the J (N,) of the generation's N samples (rebuilt
+        from it as needed: gen.thetas(indices) (K, D))."""
 
 
 class CEPS(_SampleSearch):
@@ -368,8 +368,10 @@ class CEPS(_SampleSearch):
     def _mean_sigma(self):
         return self.mu, self.sigma
 
-    def _update(self, gen, X, J):
-        elite = X[np.argsort(-J, kind='stable')[:self.cfg.n_elite]]
+    def _update(self, gen, J):
+        # only the elites are rebuilt (the paper's 1 of 100: at D = 222k, 0.4 s less per
+        # iteration in the ceps node, which the workers wait for)
+        elite = gen.thetas(np.argsort(-J, kind='stable')[:self.cfg.n_elite])
         self.mu = elite.mean(axis=0)
         if len(elite) == 1:  # std of one sample is 0: sigma^2 = sigma_bar^2, kept scalar
             self.sigma = np.array([np.sqrt(self.cfg.sigma_bar_sq)])
@@ -415,8 +417,9 @@ class SepCMA(_SampleSearch):
     def _mean_sigma(self):
         return np.array(self.es.mean, dtype=np.float64), np.asarray(self.es.stds, dtype=np.float64)
 
-    def _update(self, gen, X, J):
-        """X (N, D) the samples, J (N,) their performance."""
+    def _update(self, gen, J):
+        """J (N,): the performance of the samples X = sample_matrix(gen) (N, D)."""
+        X = sample_matrix(gen)[:len(J)]
         state = np.random.get_state()  # cma's ask() draws from numpy's global RNG: restore it
         try:
             self.es.ask(1)
