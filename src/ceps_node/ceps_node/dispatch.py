@@ -9,6 +9,11 @@ noise seed and the id), so re-queuing never changes the outcome; a late answer o
 failed worker for a row still missing is accepted (it is the same value). A worker may
 join mid-iteration (`join`: a restarted one, or a new one): it takes orphaned rows. With no
 live worker left the rows wait (`live` is empty); the evaluator decides how long.
+
+Balance. The initial split is contiguous (the rows come sorted by target) and, given
+per-row weights (seconds, `TrialCosts`: what each target's rows cost in the last
+iteration), cut at equal weight sums instead of equal row counts: a costly region of
+the targets, or a slow host, gets fewer rows, and the workers finish together.
 """
 from __future__ import annotations
 
@@ -24,11 +29,45 @@ class AllWorkersFailed(RuntimeError):
     once that has lasted its no-worker timeout)."""
 
 
+def balanced_owner(weights: np.ndarray, k: int) -> np.ndarray:
+    """Part (E,) in 0..k-1 of each row: k contiguous runs of rows with about equal sums of
+    weights (E,) > 0 (a row goes to the part its weight's midpoint falls in)."""
+    w = np.asarray(weights, dtype=np.float64)
+    mid = np.cumsum(w) - 0.5 * w
+    return np.minimum((mid * (k / w.sum())).astype(np.int64), k - 1)
+
+
+class TrialCosts:
+    """Seconds per row of each target j (M,), learned from the wall time of the shares the
+    workers played (a share of R rows in s seconds: s / R for each of its targets), for the
+    next iteration's split (`weights`). A host's speed is part of what it measures, so a
+    slower host's region gets fewer rows next time; the split converges to equal times."""
+
+    def __init__(self, M: int):
+        self.cost = np.full(int(M), np.nan)
+
+    def weights(self, ids: np.ndarray) -> np.ndarray | None:
+        """Weights (E,) of the rows with episode ids (E,), or None until every target of
+        them has a measured cost."""
+        w = self.cost[np.asarray(ids, dtype=np.int64) % self.cost.size]
+        return w if w.size and np.all(np.isfinite(w) & (w > 0)) else None
+
+    def update(self, ids: np.ndarray, seconds: float) -> None:
+        """A share with episode ids (R,) was played in `seconds`."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if ids.size and seconds > 0:
+            self.cost[np.unique(ids % self.cost.size)] = seconds / ids.size
+
+
 class Dispatcher:
-    """Rows (E, 4) of one iteration -> shares for workers -> results (E, 5) by episode id."""
+    """Rows (E, 4) of one iteration -> shares for workers -> results (E, 5) by episode id.
+
+    weights (E,) > 0, optional: the initial split's cut at equal weight sums (see Balance
+    above); without them, at equal row counts."""
 
     def __init__(self, rows: np.ndarray, workers: list[str], timeout_s: float,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 weights: np.ndarray | None = None):
         self.rows = np.asarray(rows, dtype=np.float64)
         self.ids = self.rows[:, 0].astype(np.int64)
         self._pos = {int(e): k for k, e in enumerate(self.ids)}
@@ -43,8 +82,15 @@ class Dispatcher:
             raise ValueError("no worker to dispatch to")
         self.live_index = {w: k for k, w in enumerate(self.live)}
         self.owner = np.zeros(len(self.rows), dtype=np.int64)  # initial split; -1: anyone
-        for k, part in enumerate(np.array_split(np.arange(len(self.rows)), len(self.live))):
-            self.owner[part] = k
+        if weights is not None and len(self.rows):
+            if np.shape(weights) != (len(self.rows),) or not np.all(np.asarray(weights) > 0):
+                raise ValueError(f"weights must be {len(self.rows)} positive numbers")
+            self.owner = balanced_owner(weights, len(self.live))
+        else:
+            for k, part in enumerate(np.array_split(np.arange(len(self.rows)), len(self.live))):
+                self.owner[part] = k
+        self.played: list[tuple[str, np.ndarray, float]] = []  # (worker, ids, seconds) of
+        # the shares answered in full, for TrialCosts
         self.failed: dict[str, str] = {}
         self.held: dict[str, tuple[np.ndarray, float]] = {}  # worker -> (row positions, sent at)
         self.requeued = 0                 # rows put back in the queue (failures)
@@ -98,7 +144,8 @@ class Dispatcher:
             self.results[pos[fresh]] = table[fresh]
             self.done[pos[fresh]] = True
             if worker in self.held and self.done[self.held[worker][0]].all():
-                del self.held[worker]
+                held, sent = self.held.pop(worker)
+                self.played.append((worker, self.ids[held], self.clock() - sent))
             return int(fresh.sum())
 
     def fail(self, worker: str, reason: str) -> int:

@@ -34,7 +34,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, Int64
 from std_srvs.srv import Trigger
 
-from .dispatch import AllWorkersFailed, Dispatcher
+from .dispatch import AllWorkersFailed, Dispatcher, TrialCosts
 from .search import Cancelled, by_trial, request_table, sample_means
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -173,6 +173,7 @@ class DistributedEvaluator:
         self.disp: Dispatcher | None = None
         self.grad_iteration: int | None = None   # set while a gradient generation plays
         self.grad_parts: list[tuple] = []   # (episode ids, EpisodeGradients) per message
+        self.costs = TrialCosts(len(self.q_trials))   # for the split of the next iteration
         self.stats = fresh_stats()
         self.log = node.get_logger()
 
@@ -185,7 +186,10 @@ class DistributedEvaluator:
         gets its first share of the run, also on a worker that joins mid-run."""
         self.sim_params = dict(sim_params or {})
         self.configured: dict[str, dict] = {}
-        self.q_trials = np.asarray(q_trials, dtype=np.float64)
+        q_trials = np.asarray(q_trials, dtype=np.float64)
+        if not np.array_equal(q_trials, self.q_trials):   # other targets: other costs
+            self.costs = TrialCosts(len(q_trials))
+        self.q_trials = q_trials
         self.common_noise = bool(common_noise)
         self.fixed = list(workers) if workers else None
         self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
@@ -339,7 +343,10 @@ class DistributedEvaluator:
         # shares by target (8 variants x 15 targets cost half of 1 variant x 121): 2 workers
         # with half the targets each do less than 2 with every target; results by episode id
         rows = by_trial(request_table(gen, self.q_trials, noise_seed, self.common_noise), gen.M)
-        disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s)
+        if self.costs.cost.size != gen.M:
+            self.costs = TrialCosts(gen.M)
+        disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s,
+                          weights=self.costs.weights(rows[:, 0]))
         with self.cv:
             self.disp = disp
             for lk in self.links.values():  # only a ready sent after this generation counts
@@ -355,6 +362,10 @@ class DistributedEvaluator:
             for ns in list(disp.held):  # stopped or failed mid-iteration: free the sims
                 self.links[ns].cancel_batch()
         res = disp.table()
+        for _, ids, seconds in disp.played:
+            self.costs.update(ids, seconds)
+        self.stats['shares'] = [{'worker': w, 'episodes': int(ids.size), 'seconds': s}
+                                for w, ids, s in disp.played]   # of the last iteration
         self.stats['plant_steps'] = self.stats.get('plant_steps', 0) + int(res[:, 3].sum())
         self.stats['episodes'] = self.stats.get('episodes', 0) + len(res)
         return res

@@ -4,10 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ceps_node.dispatch import Dispatcher
+from ceps_node.dispatch import Dispatcher, TrialCosts, balanced_owner
 from ceps_node.optimizers import CEPS, CEPSConfig
 from ceps_node.policies import LinearPolicy
-from ceps_node.search import InProcessEvaluator, request_table, sample_means, trial_targets
+from ceps_node.search import (InProcessEvaluator, by_trial, request_table, sample_means,
+                              trial_targets)
 
 
 class Clock:
@@ -129,3 +130,62 @@ def test_retry_of_a_single_worker_that_lost_its_share():
     d.on_result(w2, ev.play(s2, gen))
     res = d.table()
     assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
+
+
+def test_balanced_owner_cuts_contiguous_parts_of_equal_weight():
+    even = balanced_owner(np.ones(20), 3)
+    assert np.all(np.diff(even) >= 0) and sorted(np.bincount(even)) == [6, 7, 7]
+    w = np.r_[np.full(50, 3.0), np.ones(50)]        # the first half costs 3x per row
+    own = balanced_owner(w, 2)
+    assert np.all(np.diff(own) >= 0) and np.bincount(own)[0] == 33
+    sums = np.bincount(own, weights=w)
+    assert abs(sums[0] - sums[1]) <= w.max()
+
+
+def test_weighted_split_records_share_times_and_keeps_the_result():
+    gen, ev, rows, J = setup()
+    rows = by_trial(rows, gen.M)                      # shares of whole targets
+    clock = Clock()
+    costs = TrialCosts(gen.M)
+    assert costs.weights(rows[:, 0]) is None          # nothing measured yet: even split
+    d = Dispatcher(rows, ['/w0', '/w1'], timeout_s=10, clock=clock)
+    (w0, s0), (w1, s1) = d.assign()
+    clock.t = 2.0
+    d.on_result(w0, ev.play(s0, gen))
+    clock.t = 6.0
+    d.on_result(w1, ev.play(s1, gen))
+    assert [(w, len(i), s) for w, i, s in d.played] == [('/w0', 10, 2.0), ('/w1', 10, 6.0)]
+    for _, ids, s in d.played:
+        costs.update(ids, s)
+    weights = costs.weights(rows[:, 0])
+    assert weights is not None and set(np.round(weights, 6)) == {0.2, 0.6}
+    d2 = Dispatcher(rows, ['/w0', '/w1'], timeout_s=10, weights=weights)
+    shares = dict(d2.assign())
+    assert len(shares['/w0']) > len(shares['/w1'])    # the slow share's rows move to /w0
+    for w, share in shares.items():
+        d2.on_result(w, ev.play(share, gen))
+    res = d2.table()
+    assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
+    with pytest.raises(ValueError, match='positive'):
+        Dispatcher(rows, ['/w0'], timeout_s=10, weights=np.zeros(len(rows)))
+
+
+@pytest.mark.parametrize('speed', [(1.0, 1.0), (1.0, 0.5)])
+def test_trial_costs_converge_to_equal_share_times(speed):
+    """Targets whose rows cost 1..4 (a ramp), N = 8 variants each, on two hosts (the second
+    possibly half as fast): the learned split evens the times out in a few iterations."""
+    M, N = 121, 8
+    true = np.linspace(1.0, 4.0, M)
+    e = np.arange(N * M)
+    ids = e[np.argsort(e % M, kind='stable')]      # by trial, as search.by_trial orders rows
+    rows = np.c_[ids, np.zeros((ids.size, 3))]
+    costs, spread = TrialCosts(M), []
+    for _ in range(6):
+        d = Dispatcher(rows, ['/w0', '/w1'], timeout_s=10, weights=costs.weights(ids))
+        times = []
+        for k, (w, share) in enumerate(d.assign()):
+            e_share = share[:, 0].astype(int)
+            times.append(true[e_share % M].sum() / speed[k])
+            costs.update(e_share, times[-1])
+        spread.append(max(times) / min(times))
+    assert spread[0] > 1.5 and spread[-1] < 1.05
