@@ -19,11 +19,13 @@ same iteration in this process (play and backward pass timed apart).
 CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma,hosts,
 gradient); the
 sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the population.
-'hosts' plays one iteration (N = CEPS_BENCH_HOSTS_N, default 32, M = 121, H = CEPS_BENCH_H)
-on one worker pair in one network-namespace host, then on two pairs in two hosts (each
-host pinned to its own core, the ceps node in a third; tests/netns.py); it needs root and
-`ip netns`, and says why where they are missing. Its baseline (`core_ceiling`) plays the
-same episodes in process on one core, then half on each of the two cores at once.
+'hosts' runs a search of HOSTS_T iterations (N = CEPS_BENCH_HOSTS_N, default 32, M = 121,
+H = CEPS_BENCH_H; the iterations after the first HOSTS_SETTLE timed) on one worker pair in
+one network-namespace host, then on two pairs in two hosts (each host pinned to its own
+core, the ceps node in a third; tests/netns.py); it needs root and `ip netns`, and says
+why where they are missing. Its baseline (`core_ceiling`) plays the first generation's
+episodes in process on one core, then split as the 2-host search split its last
+iteration, a part on each of the two cores at once.
 """
 from __future__ import annotations
 
@@ -136,18 +138,26 @@ def paper_sigma_sq() -> float:
     return float(load_config(ROOT / 'ros_ws' / 'config' / 'paper.yaml').node('ceps')['sigma0_sq'])
 
 
-def _in_process(population: str, N: int, M: int, H: int, seed: int = 0,
-                sigma_sq: float = 0.01) -> dict:
+def first_generation(population: str, **cfg):
+    """(evaluator, generation, optimiser): CEPS's first generation on a population file
+    (CEPSConfig(T=1, **cfg)) and an InProcessEvaluator of its M trials of the test targets,
+    warmed up (one episode played: the kernels loaded)."""
     from ceps_node.optimizers import CEPS, CEPSConfig
     from ceps_node.policies import XCSFVariantPolicy, load_population
     from ceps_node.search import InProcessEvaluator, request_table, target_set, trial_targets
     model, theta0 = load_population(population)
-    opt = CEPS(CEPSConfig(T=1, N=N, M=M, H=H, seed=seed, sigma0_sq=sigma_sq,
-                          sigma_bar_sq=sigma_sq), theta0)
-    ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(M, target_set('test')),
-                            horizon=H)
+    opt = CEPS(CEPSConfig(T=1, **cfg), theta0)
+    ev = InProcessEvaluator(XCSFVariantPolicy(model),
+                            trial_targets(opt.cfg.M, target_set('test')), horizon=opt.cfg.H)
     gen = opt.ask()
-    ev.play(request_table(gen, ev.q_trials, opt.noise_seed)[:1], gen)  # compile the kernels
+    ev.play(request_table(gen, ev.q_trials, opt.noise_seed)[:1], gen)
+    return ev, gen, opt
+
+
+def _in_process(population: str, N: int, M: int, H: int, seed: int = 0,
+                sigma_sq: float = 0.01) -> dict:
+    ev, gen, opt = first_generation(population, N=N, M=M, H=H, seed=seed,
+                                    sigma0_sq=sigma_sq, sigma_bar_sq=sigma_sq)
     ev.timings = {'simulation': 0.0, 'policy': 0.0, 'steps': 0}
     t0 = time.perf_counter()
     J = ev(gen, opt.noise_seed)
@@ -356,10 +366,16 @@ def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
         'iteration': f'the second: mu + 4 line steps, M=121, H={h}', 'D': int(theta0.size)}
 
 
+HOSTS_T, HOSTS_SETTLE = 6, 3
+"""Iterations of each two-hosts search, and how many of them are not timed."""
+
+
 def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
-    """Throughput (episodes/s and plant steps/s of one iteration, N = n, M = 121, H = h)
-    with one worker pair on one namespace-host, and with two pairs on two, each host pinned
-    to its own core; the ratio 2 hosts over 1 (best of 2 runs each: the machine is shared).
+    """Throughput (episodes/s of a search's iterations after its first HOSTS_SETTLE, N = n,
+    M = 121, H = h, T = HOSTS_T: the split has learned what each host's targets cost, and
+    the sum of 3 iterations evens out the machine's scatter; plant steps/s and worker CPU
+    over all T) with one worker pair on one namespace-host, and with two pairs on two, each
+    host pinned to its own core; the ratio 2 hosts over 1 (the same generations).
     Its baseline, `core_ceiling` (bench/core_ceiling.py): what the same two cores give the
     same episodes in process, with no messaging; `of_ceiling` = ratio / that."""
     from bench.core_ceiling import ceiling
@@ -379,28 +395,33 @@ def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
         cl.add_worker('h2', '/w1', pin[1])
         cl.wait_for(['/w0', '/w1'], timeout=120)
         cl.search(dict(T=1, N=2, M=4, H=20, eval_mean=False), ['/w0', '/w1'])  # JIT, population
-        it = dict(T=1, N=n, M=121, H=h, eval_mean=False)
+        it = dict(T=HOSTS_T, N=n, M=121, H=h, eval_mean=False)
         runs = {}
         hosts = ['h1', 'h2']
-
-        def timed(names):
+        for k, names in (('1', ['/w0']), ('2', ['/w0', '/w1'])):
             cpu0 = [lab.cpu_seconds(h) for h in hosts]
             s = cl.search(it, names)
-            s['worker_cpu_s'] = [lab.cpu_seconds(h) - c for h, c in zip(hosts, cpu0)]
-            return s
-        for k, names in (('1', ['/w0']), ('2', ['/w0', '/w1'])):
-            best = min((timed(names) for _ in range(2)), key=lambda s: s['iteration_total_s'])
-            t = best['iteration_total_s']
+            its = s['iteration_s']
+            t = float(sum(its[HOSTS_SETTLE:]))
+            shares = {x['worker']: x for x in s['workers']['shares']}   # the last iteration's
             runs[k] = {'hosts': names, 'cores': pin[:len(names)], 'seconds': t,
-                       'episodes_per_s': best['episodes'] / t,
-                       'plant_steps_per_s': best['workers']['plant_steps'] / t,
-                       'worker_cpu_s': best['worker_cpu_s'][:len(names)]}
+                       'iteration_s': its,
+                       'episodes_per_s': (len(its) - HOSTS_SETTLE) * n * 121 / t,
+                       'plant_steps_per_s': s['workers']['plant_steps'] / sum(its),
+                       'worker_cpu_s': [lab.cpu_seconds(h) - c
+                                        for h, c in zip(hosts, cpu0)][:len(names)],
+                       'last_shares': [{'episodes': shares[w]['episodes'],
+                                        'seconds': shares[w]['seconds']} for w in names],
+                       'share_history': s['workers'].get('share_history')}
     ratio = runs['1']['seconds'] / runs['2']['seconds']
-    top = ceiling(population, n, h, pin) if len(cores) > 1 else None
+    cut = runs['2']['last_shares'][0]['episodes']
+    top = ceiling(population, n, h, pin, cut=cut) if len(cores) > 1 else None
     return {'ratio': ratio, 'runs': runs,
             'core_ceiling': top, 'of_ceiling': ratio / top['ratio'] if top else None,
             'episodes_per_s_per_host': {k: r['episodes_per_s'] / int(k) for k, r in runs.items()},
-            'iteration': f'N={n}, M=121, H={h}, eval_mean false', 'ceps_core': ceps_core,
+            'iteration': f'N={n}, M=121, H={h}, eval_mean false; T={HOSTS_T}, timed: iterations '
+                         f'{HOSTS_SETTLE + 1}-{HOSTS_T} (the ceiling: the first generation)',
+            'ceps_core': ceps_core,
             'dds': 'Fast DDS UDPv4 only (XCSF_ARM_DDS_PROFILE=udp), SUBNET discovery + '
                    'ROS_STATIC_PEERS, a veth cable per host to a bridge',
             'cores': len(cores),

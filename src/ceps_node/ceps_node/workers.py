@@ -366,6 +366,8 @@ class DistributedEvaluator:
             self.costs.update(ids, seconds)
         self.stats['shares'] = [{'worker': w, 'episodes': int(ids.size), 'seconds': s}
                                 for w, ids, s in disp.played]   # of the last iteration
+        self.stats.setdefault('share_history', []).append(   # [episodes, seconds] per worker
+            {w: [int(ids.size), round(s, 3)] for w, ids, s in disp.played})
         self.stats['plant_steps'] = self.stats.get('plant_steps', 0) + int(res[:, 3].sum())
         self.stats['episodes'] = self.stats.get('episodes', 0) + len(res)
         return res
