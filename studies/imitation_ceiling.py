@@ -13,6 +13,7 @@ targets (one draw). The wide target sets are the 100 learning targets plus P tar
 over the joint box (seeded, the same for every training seed; never the test grid), like
 the pipeline's wide_demos row (other draws). `oracle` is trained on demonstrations of the 121 test targets
 (noise seed 1, not the evaluation's): what XCSF makes of the very episodes it is scored on.
+The `_rel` rows see the target relative to the arm (RELATIVE).
 Writes OUT/table.md and OUT/study.json; demonstrations are cached in OUT/cache (not
 committed).
 """
@@ -42,7 +43,13 @@ ROWS: dict[str, tuple[str, int, int]] = {     # name -> (target set, N, iteratio
     'wide1900_n25k': ('wide1900', 25600, 520_000),
     'oracle': ('test', 6400, 100_000),
     'oracle_n25k': ('test', 25600, 400_000),
+    'learning_rel': ('learning', 6400, 100_000),    # target-relative inputs (RELATIVE)
+    'wide480_rel': ('wide480', 6400, 260_000),
 }
+RELATIVE = {'learning_rel', 'wide480_rel'}
+"""Rows whose XCSF sees the target relative to the arm: inputs (q* - q) / 2 (normalised),
+q, qdot instead of q*, q, qdot; matched without the per-target slicing (q* is no longer a
+leading input constant over an episode)."""
 
 
 def target_set(name: str) -> TargetSet:
@@ -64,9 +71,29 @@ def demonstrations(name: str, cache: Path, seed: int = 0) -> demos.Dataset:
     return ds
 
 
-def score(model: XCSF, test: TargetSet) -> tuple[np.ndarray, np.ndarray]:
+def relative(Z: np.ndarray) -> np.ndarray:
+    """XCSF inputs (B, 6) [q*, q, qdot] (normalised) -> [(q* - q) / 2, q, qdot], in [-1, 1]."""
+    R = np.array(Z, dtype=np.float64)
+    R[:, 0:2] = (Z[:, 0:2] - Z[:, 2:4]) / 2.0
+    return R
+
+
+class RelativePolicy:
+    """policy(states (A, 6), episode_indices) -> activations (A, 6) of a model trained on
+    relative(normalise_states(.)) inputs."""
+
+    def __init__(self, model: XCSF):
+        self.model = model
+
+    def __call__(self, states: np.ndarray, episode_indices: np.ndarray) -> np.ndarray:
+        Y, _ = self.model.predict(relative(normalise_states(states)))
+        return np.clip(Y, 0.0, 1.0)
+
+
+def score(model: XCSF, test: TargetSet, rel: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """J and reached (draws, 121) on the test targets."""
-    res = [run_episodes(XCSFPolicy(model), test.q, seed=s, noise_std=NOISE) for s in EVAL_SEEDS]
+    policy = RelativePolicy(model) if rel else XCSFPolicy(model)
+    res = [run_episodes(policy, test.q, seed=s, noise_std=NOISE) for s in EVAL_SEEDS]
     return np.stack([r.J for r in res]), np.stack([r.reached for r in res])
 
 
@@ -91,13 +118,15 @@ def main(argv=None) -> int:
         tset, n, iters = ROWS[name]
         ds = demonstrations(tset, a.out / 'cache', seed=1 if tset == 'test' else 0)
         X, Y = normalise_states(ds.states), ds.actions
+        if name in RELATIVE:
+            X = relative(X)
         for seed in a.seeds:
             t0 = time.perf_counter()
             cfg = train_config({'train_iterations': iters, 'train_max_size': n,
                                 'train_beta': 1.0})
             model = XCSF(6, 6, cfg).fit(X, Y, rng=seed)
             learn_s = time.perf_counter() - t0
-            J, reached = score(model, test)
+            J, reached = score(model, test, rel=name in RELATIVE)
             row = {'targets': len(ds.J), 'N': n, 'iterations': iters, 'samples': len(X),
                    'size': int(model.pop.size), 'learn_s': round(learn_s, 1),
                    'full': float(J.mean()), 'reduced': float(J[:, red].mean()),
