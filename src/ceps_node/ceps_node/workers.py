@@ -59,6 +59,8 @@ def discover_workers(node: Node) -> list[str]:
     return sorted(ns for ns, names in by_ns.items() if {'arm_sim', 'xcsf_policy'} <= names)
 
 
+SHARE_HISTORY = 100
+"""Iterations whose shares (episodes, seconds per worker) stats['share_history'] keeps."""
 SHARE_RETRIES = 2
 """A worker still on the graph whose share times out gets it again this often before it is
 declared failed (a lost message must not end a run with one worker)."""
@@ -366,8 +368,9 @@ class DistributedEvaluator:
             self.costs.update(ids, seconds)
         self.stats['shares'] = [{'worker': w, 'episodes': int(ids.size), 'seconds': s}
                                 for w, ids, s in disp.played]   # of the last iteration
-        self.stats.setdefault('share_history', []).append(   # [episodes, seconds] per worker
-            {w: [int(ids.size), round(s, 3)] for w, ids, s in disp.played})
+        history = self.stats.setdefault('share_history', [])   # [episodes, seconds] per
+        history.append({w: [int(ids.size), round(s, 3)] for w, ids, s in disp.played})
+        del history[:-SHARE_HISTORY]                             # worker, recent iterations
         self.stats['plant_steps'] = self.stats.get('plant_steps', 0) + int(res[:, 3].sum())
         self.stats['episodes'] = self.stats.get('episodes', 0) + len(res)
         return res
