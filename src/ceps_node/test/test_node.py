@@ -240,7 +240,7 @@ def test_stop_and_resume_through_the_node(start_node, client, population, tmp_pa
 @needs_policy_node
 def test_no_worker_left_stops_the_run_with_the_reason(start_node, client, population, tmp_path):
     sim, pol = start_worker(start_node, '/w0', population)
-    kw = dict(T=3, N=4, M=3, H=400)
+    kw = dict(T=30, N=4, M=3, H=400)   # far more iterations than the test lets it play
     start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0'], timeout_s=30.0,
                                                no_worker_timeout_s=2.0, **kw))
     ready = []
@@ -248,7 +248,9 @@ def test_no_worker_left_stops_the_run_with_the_reason(start_node, client, popula
                                lambda m: ready.append(m.data), LATCHED)
     assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request(),
                                  idempotent=False).success, 30, period=1.0)
-    assert wait_for(lambda: 1 in ready, 60, spin=lambda t: rclpy.spin_once(client, timeout_sec=t))
+    # the reader keeps the last announcement only: iteration 1 may be gone when it spins
+    assert wait_for(lambda: any(r >= 1 for r in ready), 60,
+                    spin=lambda t: rclpy.spin_once(client, timeout_sec=t))
     sim.kill()
     pol.kill()
     st = wait_done(client, timeout=90)
