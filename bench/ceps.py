@@ -403,18 +403,15 @@ def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
             s = cl.search(it, names)
             its = s['iteration_s']
             t = float(sum(its[HOSTS_SETTLE:]))
-            shares = {x['worker']: x for x in s['workers']['shares']}   # the last iteration's
             runs[k] = {'hosts': names, 'cores': pin[:len(names)], 'seconds': t,
                        'iteration_s': its,
                        'episodes_per_s': (len(its) - HOSTS_SETTLE) * n * 121 / t,
                        'plant_steps_per_s': s['workers']['plant_steps'] / sum(its),
                        'worker_cpu_s': [lab.cpu_seconds(h) - c
                                         for h, c in zip(hosts, cpu0)][:len(names)],
-                       'last_shares': [{'episodes': shares[w]['episodes'],
-                                        'seconds': shares[w]['seconds']} for w in names],
-                       'share_history': s['workers'].get('share_history')}
+                       'share_history': s['workers']['share_history']}
     ratio = runs['1']['seconds'] / runs['2']['seconds']
-    cut = runs['2']['last_shares'][0]['episodes']
+    cut = runs['2']['share_history'][-1]['/w0'][0]   # rows of /w0 in the last iteration
     top = ceiling(population, n, h, pin, cut=cut) if len(cores) > 1 else None
     return {'ratio': ratio, 'runs': runs,
             'core_ceiling': top, 'of_ceiling': ratio / top['ratio'] if top else None,

@@ -175,7 +175,7 @@ class DistributedEvaluator:
         self.disp: Dispatcher | None = None
         self.grad_iteration: int | None = None   # set while a gradient generation plays
         self.grad_parts: list[tuple] = []   # (episode ids, EpisodeGradients) per message
-        self.costs = TrialCosts(len(self.q_trials))   # for the split of the next iteration
+        self._costs: tuple[bytes, TrialCosts] | None = None   # (targets, their costs)
         self.stats = fresh_stats()
         self.log = node.get_logger()
 
@@ -188,10 +188,7 @@ class DistributedEvaluator:
         gets its first share of the run, also on a worker that joins mid-run."""
         self.sim_params = dict(sim_params or {})
         self.configured: dict[str, dict] = {}
-        q_trials = np.asarray(q_trials, dtype=np.float64)
-        if not np.array_equal(q_trials, self.q_trials):   # other targets: other costs
-            self.costs = TrialCosts(len(q_trials))
-        self.q_trials = q_trials
+        self.q_trials = np.asarray(q_trials, dtype=np.float64)
         self.common_noise = bool(common_noise)
         self.fixed = list(workers) if workers else None
         self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
@@ -338,6 +335,14 @@ class DistributedEvaluator:
         first = {int(e): k for k, e in reversed(list(enumerate(ids)))}   # a retried share: once
         return res, grads.subset(np.array([first[int(e)] for e in res[:, 0]], np.int64))
 
+    def _trial_costs(self, M: int) -> TrialCosts:
+        """What the current targets' rows cost (for the split): kept while the targets stay
+        the same, new when they change."""
+        key = self.q_trials.tobytes()
+        if self._costs is None or self._costs[0] != key:
+            self._costs = (key, TrialCosts(M))
+        return self._costs[1]
+
     def _play(self, gen: Generation, noise_seed: int) -> np.ndarray:
         """Result rows (N M, 5) of a generation's episodes (request order)."""
         live = self._usable()
@@ -345,10 +350,9 @@ class DistributedEvaluator:
         # shares by target (8 variants x 15 targets cost half of 1 variant x 121): 2 workers
         # with half the targets each do less than 2 with every target; results by episode id
         rows = by_trial(request_table(gen, self.q_trials, noise_seed, self.common_noise), gen.M)
-        if self.costs.cost.size != gen.M:
-            self.costs = TrialCosts(gen.M)
+        costs = self._trial_costs(gen.M)
         disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s,
-                          weights=self.costs.weights(rows[:, 0]))
+                          weights=costs.weights(rows[:, 0]))
         with self.cv:
             self.disp = disp
             for lk in self.links.values():  # only a ready sent after this generation counts
@@ -365,9 +369,7 @@ class DistributedEvaluator:
                 self.links[ns].cancel_batch()
         res = disp.table()
         for _, ids, seconds in disp.played:
-            self.costs.update(ids, seconds)
-        self.stats['shares'] = [{'worker': w, 'episodes': int(ids.size), 'seconds': s}
-                                for w, ids, s in disp.played]   # of the last iteration
+            costs.update(ids, seconds)
         history = self.stats.setdefault('share_history', [])   # [episodes, seconds] per
         history.append({w: [int(ids.size), round(s, 3)] for w, ids, s in disp.played})
         del history[:-SHARE_HISTORY]                             # worker, recent iterations
