@@ -203,11 +203,13 @@ class Qops(Node):
             return
         m = Float64MultiArray()
         m.data = array.array('d', u.tobytes())
+        # counted before it is sent: the state it causes may reach on_state (executor
+        # thread) before this thread (a plan's pool thread) gets the GIL back
+        self.count['commands'] += 1
         t_pub = time.perf_counter()
         self.pub_u.publish(m)
         t_out = time.perf_counter()
         self.u_last, self.t_cmd = u, time.monotonic()
-        self.count['commands'] += 1
         if t_in is not None:
             self.latency.append(t_out - t_in[0])
             self.latency_cpu.append(time.thread_time() - t_in[1])
