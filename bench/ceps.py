@@ -19,10 +19,10 @@ same iteration in this process (play and backward pass timed apart).
 CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma,hosts,
 gradient); the
 sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the population.
-'hosts' runs a search of HOSTS_T iterations (N = CEPS_BENCH_HOSTS_N, default 32, M = 121,
+'hosts' runs searches of HOSTS_T iterations (N = CEPS_BENCH_HOSTS_N, default 32, M = 121,
 H = CEPS_BENCH_H; the iterations after the first HOSTS_SETTLE timed) on one worker pair in
-one network-namespace host, then on two pairs in two hosts (each host pinned to its own
-core, the ceps node in a third; tests/netns.py); it needs root and `ip netns`, and says
+one network-namespace host and on two pairs in two hosts, in the order 1, 2, 2, 1 (each
+host pinned to its own core, the ceps node in a third; tests/netns.py); it needs root and `ip netns`, and says
 why where they are missing. Its baseline (`core_ceiling`) plays the first generation's
 episodes in process on one core, then split as the 2-host search split its last
 iteration, a part on each of the two cores at once.
@@ -368,14 +368,19 @@ def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
 
 HOSTS_T, HOSTS_SETTLE = 6, 3
 """Iterations of each two-hosts search, and how many of them are not timed."""
+HOSTS_ORDER = ('1', '2', '2', '1')
+"""Hosts of the two-hosts searches, in turn: ABBA, so that a steady drift of the machine's
+speed over the runs (it changes by 1.5x within minutes here) weighs on both alike."""
 
 
 def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
     """Throughput (episodes/s of a search's iterations after its first HOSTS_SETTLE, N = n,
     M = 121, H = h, T = HOSTS_T: the split has learned what each host's targets cost, and
-    the sum of 3 iterations evens out the machine's scatter; plant steps/s and worker CPU
+    the sum of 3 iterations evens out the machine's scatter; plant steps/s and CPU time
     over all T) with one worker pair on one namespace-host, and with two pairs on two, each
-    host pinned to its own core; the ratio 2 hosts over 1 (the same generations).
+    host pinned to its own core, in the order HOSTS_ORDER; the ratio 2 hosts over 1 is the
+    1-host searches' time over the 2-host searches' (the same generations), with each
+    adjacent pair's ratio beside it (`ratio_by_pair`, the scatter).
     Its baseline, `core_ceiling` (bench/core_ceiling.py): what the same two cores give the
     same episodes in process, with no messaging; `of_ceiling` = ratio / that."""
     from bench.core_ceiling import ceiling
@@ -396,26 +401,35 @@ def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
         cl.wait_for(['/w0', '/w1'], timeout=120)
         cl.search(dict(T=1, N=2, M=4, H=20, eval_mean=False), ['/w0', '/w1'])  # JIT, population
         it = dict(T=HOSTS_T, N=n, M=121, H=h, eval_mean=False)
-        runs = {}
+        runs: dict[str, list] = {'1': [], '2': []}
         hosts = ['h1', 'h2']
-        for k, names in (('1', ['/w0']), ('2', ['/w0', '/w1'])):
+        for k in HOSTS_ORDER:
+            names = ['/w0', '/w1'][:int(k)]
             cpu0 = [lab.cpu_seconds(h) for h in hosts]
+            ceps0, own0 = lab.cpu_seconds('c'), time.process_time()
             s = cl.search(it, names)
             its = s['iteration_s']
             t = float(sum(its[HOSTS_SETTLE:]))
-            runs[k] = {'hosts': names, 'cores': pin[:len(names)], 'seconds': t,
-                       'iteration_s': its,
-                       'episodes_per_s': (len(its) - HOSTS_SETTLE) * n * 121 / t,
-                       'plant_steps_per_s': s['workers']['plant_steps'] / sum(its),
-                       'worker_cpu_s': [lab.cpu_seconds(h) - c
-                                        for h, c in zip(hosts, cpu0)][:len(names)],
-                       'share_history': s['workers']['share_history']}
-    ratio = runs['1']['seconds'] / runs['2']['seconds']
-    cut = runs['2']['share_history'][-1]['/w0'][0]   # rows of /w0 in the last iteration
+            runs[k].append({
+                'hosts': names, 'cores': pin[:len(names)], 'seconds': t, 'iteration_s': its,
+                'episodes_per_s': (len(its) - HOSTS_SETTLE) * n * 121 / t,
+                'plant_steps_per_s': s['workers']['plant_steps'] / sum(its),
+                'worker_cpu_s': [lab.cpu_seconds(h) - c
+                                 for h, c in zip(hosts, cpu0)][:len(names)],
+                'ceps_cpu_s': lab.cpu_seconds('c') - ceps0,
+                'client_cpu_s': time.process_time() - own0,
+                'share_history': s['workers']['share_history']})
+    seconds = {k: sum(r['seconds'] for r in rs) for k, rs in runs.items()}
+    ratio = seconds['1'] / seconds['2']
+    cut = runs['2'][-1]['share_history'][-1]['/w0'][0]   # rows of /w0 in the last iteration
     top = ceiling(population, n, h, pin, cut=cut) if len(cores) > 1 else None
-    return {'ratio': ratio, 'runs': runs,
+    eps = {k: len(rs) * (HOSTS_T - HOSTS_SETTLE) * n * 121 / seconds[k] for k, rs in runs.items()}
+    return {'ratio': ratio, 'runs': runs, 'order': list(HOSTS_ORDER),
+            'ratio_by_pair': [a['seconds'] / b['seconds']
+                              for a, b in zip(runs['1'], runs['2'])],
+            'episodes_per_s': eps,
             'core_ceiling': top, 'of_ceiling': ratio / top['ratio'] if top else None,
-            'episodes_per_s_per_host': {k: r['episodes_per_s'] / int(k) for k, r in runs.items()},
+            'episodes_per_s_per_host': {k: e / int(k) for k, e in eps.items()},
             'iteration': f'N={n}, M=121, H={h}, eval_mean false; T={HOSTS_T}, timed: iterations '
                          f'{HOSTS_SETTLE + 1}-{HOSTS_T} (the ceiling: the first generation)',
             'ceps_core': ceps_core,
