@@ -13,7 +13,8 @@ targets (one draw). The wide target sets are the 100 learning targets plus P tar
 over the joint box (seeded, the same for every training seed; never the test grid), like
 the pipeline's wide_demos row (other draws). `oracle` is trained on demonstrations of the 121 test targets
 (noise seed 1, not the evaluation's): what XCSF makes of the very episodes it is scored on.
-The `_rel` rows see the target relative to the arm (RELATIVE).
+The `_rel` rows see the target relative to the arm (RELATIVE); the `_regions` rows train one
+population per cell of the joint box (REGIONS).
 Writes OUT/table.md and OUT/study.json; demonstrations are cached in OUT/cache (not
 committed).
 """
@@ -28,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from arm_sim_node.episodes import run_episodes
+from arm_sim_node.plant import DEFAULT
 from arm_sim_node.task import TargetSet, learning_targets, reduced_indices, test_targets
 from dagger import NOISE, cached_demos, log, wide_targets   # studies/dagger.py
 from qops_node import dataset as demos
@@ -45,11 +47,48 @@ ROWS: dict[str, tuple[str, int, int]] = {     # name -> (target set, N, iteratio
     'oracle_n25k': ('test', 25600, 400_000),
     'learning_rel': ('learning', 6400, 100_000),    # target-relative inputs (RELATIVE)
     'wide480_rel': ('wide480', 6400, 260_000),
+    'wide1900_regions4': ('wide1900', 6400, 130_000),   # per cell: 4 x wide1900_n25k's / 4
 }
 RELATIVE = {'learning_rel', 'wide480_rel'}
 """Rows whose XCSF sees the target relative to the arm: inputs (q* - q) / 2 (normalised),
 q, qdot instead of q*, q, qdot; matched without the per-target slicing (q* is no longer a
 leading input constant over an episode)."""
+
+
+REGIONS = {'wide1900_regions4': (2, 0.25)}
+"""Rows with one population per region: name -> (k, margin). The joint box is cut into
+k x k cells; a cell's population (N and iterations of ROWS) learns the demonstrations whose
+target lies in the cell widened by `margin` of its width on every side, and answers the
+states whose target lies in the cell."""
+
+
+def cell_of(q: np.ndarray, k: int) -> np.ndarray:
+    """Cell index (B,) in [0, k^2) of joint targets q (B, 2) [rad]."""
+    lo, hi = np.asarray(DEFAULT.q_min), np.asarray(DEFAULT.q_max)
+    c = np.clip(((np.asarray(q) - lo) / (hi - lo) * k).astype(np.int64), 0, k - 1)
+    return c[:, 0] * k + c[:, 1]
+
+
+def in_cell(q: np.ndarray, cell: int, k: int, margin: float) -> np.ndarray:
+    """Mask (B,) of joint targets q (B, 2) inside the cell widened by margin x its width."""
+    lo, hi = np.asarray(DEFAULT.q_min), np.asarray(DEFAULT.q_max)
+    w = (hi - lo) / k
+    a = lo + w * np.array([cell // k, cell % k]) - margin * w
+    return np.all((q >= a) & (q <= a + (1 + 2 * margin) * w), axis=1)
+
+
+class RegionPolicy:
+    """policy(states (A, 6), episode_indices) -> activations (A, 6): each state answered
+    by the population of its target's cell (models[c], c = cell_of(q*, k))."""
+
+    def __init__(self, models: list[XCSF], k: int):
+        self.policies, self.k = [XCSFPolicy(m) for m in models], k
+
+    def __call__(self, states: np.ndarray, episode_indices: np.ndarray) -> np.ndarray:
+        c, U = cell_of(states[:, :2], self.k), np.empty((len(states), 6))
+        for r in np.unique(c):
+            U[c == r] = self.policies[r].actions(states[c == r])
+        return U
 
 
 def target_set(name: str) -> TargetSet:
@@ -90,9 +129,10 @@ class RelativePolicy:
         return np.clip(Y, 0.0, 1.0)
 
 
-def score(model: XCSF, test: TargetSet, rel: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """J and reached (draws, 121) on the test targets."""
-    policy = RelativePolicy(model) if rel else XCSFPolicy(model)
+def score(model, test: TargetSet, rel: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """J and reached (draws, 121) on the test targets (model: an XCSF, or a RegionPolicy)."""
+    policy = model if isinstance(model, RegionPolicy) else \
+        RelativePolicy(model) if rel else XCSFPolicy(model)
     res = [run_episodes(policy, test.q, seed=s, noise_std=NOISE) for s in EVAL_SEEDS]
     return np.stack([r.J for r in res]), np.stack([r.reached for r in res])
 
@@ -124,11 +164,22 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             cfg = train_config({'train_iterations': iters, 'train_max_size': n,
                                 'train_beta': 1.0})
-            model = XCSF(6, 6, cfg).fit(X, Y, rng=seed)
+            if name in REGIONS:
+                k, margin = REGIONS[name]
+                q_demo = ds.states[:, :2]
+                masks = [in_cell(q_demo, c, k, margin) for c in range(k * k)]
+                models = [XCSF(6, 6, cfg).fit(X[m], Y[m], rng=1000 * seed + c)
+                          for c, m in enumerate(masks)]
+                model, size = RegionPolicy(models, k), sum(int(m.pop.size) for m in models)
+                samples = int(sum(m.sum() for m in masks))
+            else:
+                model = XCSF(6, 6, cfg).fit(X, Y, rng=seed)
+                size, samples = int(model.pop.size), len(X)
             learn_s = time.perf_counter() - t0
             J, reached = score(model, test, rel=name in RELATIVE)
-            row = {'targets': len(ds.J), 'N': n, 'iterations': iters, 'samples': len(X),
-                   'size': int(model.pop.size), 'learn_s': round(learn_s, 1),
+            row = {'targets': len(ds.J), 'N': n, 'iterations': iters, 'samples': samples,
+                   'size': size, 'learn_s': round(learn_s, 1),
+                   **({'cells': REGIONS[name][0] ** 2} if name in REGIONS else {}),
                    'full': float(J.mean()), 'reduced': float(J[:, red].mean()),
                    'reached': float(reached.mean())}
             row['full_pct'] = 100 * row['full'] / study['qops']['full']
@@ -155,7 +206,9 @@ def write_table(study: dict, path: Path) -> None:
         r0 = next(iter(runs.values()))
         per = lambda k: ' / '.join(f"{runs[s][k]:.0f}" for s in sorted(runs))  # noqa: E731
         mean = lambda k: np.mean([runs[s][k] for s in runs])  # noqa: E731
-        lines.append(f"| {name} | {r0['targets']} | {r0['N']:,} | {r0['iterations']:,} | "
+        per_cell = f"{r0['cells']} x " if 'cells' in r0 else ''
+        lines.append(f"| {name} | {r0['targets']} | {per_cell}{r0['N']:,} | "
+                     f"{per_cell}{r0['iterations']:,} | "
                      f"**{mean('full_pct'):.0f}%** ({per('full_pct')}) | "
                      f"**{mean('reduced_pct'):.0f}%** ({per('reduced_pct')}) | "
                      f"{100 * mean('reached'):.0f}% | {mean('learn_s'):.0f} |")
