@@ -48,6 +48,7 @@ ROWS: dict[str, tuple[str, int, int]] = {     # name -> (target set, N, iteratio
     'learning_rel': ('learning', 6400, 100_000),    # target-relative inputs (RELATIVE)
     'wide480_rel': ('wide480', 6400, 260_000),
     'wide1900_regions4': ('wide1900', 6400, 130_000),   # per cell: 4 x wide1900_n25k's / 4
+    'wide1900_regions9': ('wide1900', 6400, 130_000),   # per cell: the population grows
 }
 RELATIVE = {'learning_rel', 'wide480_rel'}
 """Rows whose XCSF sees the target relative to the arm: inputs (q* - q) / 2 (normalised),
@@ -55,7 +56,7 @@ q, qdot instead of q*, q, qdot; matched without the per-target slicing (q* is no
 leading input constant over an episode)."""
 
 
-REGIONS = {'wide1900_regions4': (2, 0.25)}
+REGIONS = {'wide1900_regions4': (2, 0.25), 'wide1900_regions9': (3, 0.25)}
 """Rows with one population per region: name -> (k, margin). The joint box is cut into
 k x k cells; a cell's population (N and iterations of ROWS) learns the demonstrations whose
 target lies in the cell widened by `margin` of its width on every side, and answers the
