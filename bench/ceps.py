@@ -22,8 +22,8 @@ sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the popul
 'hosts' runs searches of HOSTS_T iterations (N = CEPS_BENCH_HOSTS_N, default 32, M = 121,
 H = CEPS_BENCH_H; the iterations after the first HOSTS_SETTLE timed) on one worker pair in
 one network-namespace host and on two pairs in two hosts, in the order 1, 2, 2, 1 (each
-host pinned to its own core, the ceps node in a third; tests/netns.py); it needs root and `ip netns`, and says
-why where they are missing. Its baseline (`core_ceiling`) plays the first generation's
+host pinned to its own core, the ceps node in a third; tests/netns.py); it needs root and
+`ip netns`, and says why where they are missing. Its baseline (`core_ceiling`) plays the first generation's
 episodes in process on one core, then split as the 2-host search split its last
 iteration, a part on each of the two cores at once.
 """

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -138,7 +139,7 @@ def main() -> None:
             subprocess.run(me + ['--role', 'a', '--rows', str(rows)], env=env, cwd=ROOT,
                            check=True, timeout=120)
         finally:
-            os.killpg(b.pid, 2)
+            os.killpg(b.pid, signal.SIGINT)
             b.wait(10)
 
 
