@@ -6,10 +6,14 @@ needs as theta_i = mu + sigma * eps(seed_i) with noise.gaussian_vector (the seed
 of Salimans et al. 2017). The policy variant of batch episode id e is v = e // M; a seed
 of -1 means eps = 0 (theta = mu, to evaluate the mean itself). A line generation (the
 gradient optimiser's line search) has step sizes instead: theta_v = mu + steps_v sigma,
-sigma the search direction (D,); it is played on common noise (noise id = trial).
+sigma the search direction (D,); it is played on common noise (noise id = trial). A trial
+line generation (the gradient optimiser's distill rule) has one direction per trial instead,
+sparse over weight blocks: theta_(v, j) = mu + steps_v dir_j for the episodes of trial j.
 
 Flat layout, labelled dims: 'header' (HEADER_FIELDS), 'seeds' (N), 'mu' (D), 'sigma' (D or 1),
-and 'steps' (N) for a line generation.
+'steps' (N) for a line generation, and for a trial line 'doff' (M+1), 'dcls' (K), 'dval'
+(K B): trial j's direction is dval's blocks doff[j]:doff[j+1], at weight blocks dcls (of B
+weights each: theta[c B:(c+1) B]).
 """
 from __future__ import annotations
 
@@ -23,6 +27,25 @@ from .noise import gaussian_vector
 VERSION = 3
 HEADER_FIELDS = ('version', 'iteration', 'M', 'N', 'D', 'sigma_size', 'gradient',
                  'w_dist', 'noise_std', 'decay', 'leak')
+
+
+LABELS = ['header', 'seeds', 'mu', 'sigma', 'steps', 'doff', 'dcls', 'dval']
+
+
+def _check_dirs(off, cls, val, M: int, D: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    off = np.asarray(off, np.int64).ravel()
+    cls = np.asarray(cls, np.int64).ravel()
+    val = np.asarray(val, np.float64)
+    val = val.reshape(len(cls), -1) if len(cls) else np.zeros((0, max(val.shape[-1:] or [1])))
+    B = val.shape[1]
+    if off.size != M + 1 or off[0] != 0 or off[-1] != len(cls) or np.any(np.diff(off) < 0):
+        raise ValueError(f"trial directions need M+1 = {M + 1} increasing offsets over "
+                         f"{len(cls)} blocks")
+    if B < 1 or D % B or (len(cls) and (cls.min() < 0 or cls.max() >= D // B)):
+        raise ValueError(f"trial direction blocks must index D / B = {D // max(B, 1)} blocks")
+    if not np.all(np.isfinite(val)):
+        raise ValueError("trial directions must be finite")
+    return off, cls, val
 
 
 @dataclass
@@ -45,6 +68,8 @@ class Generation:
     decay: float = 1.0
     leak: float = 0.0
     steps: np.ndarray | None = None
+    trial_dirs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    """(off (M+1,), blocks (K,), values (K, B)) of a trial line generation, else None."""
 
     def __post_init__(self):
         self.seeds = np.asarray(self.seeds, dtype=np.int64).ravel()
@@ -62,6 +87,10 @@ class Generation:
             self.steps = np.asarray(self.steps, dtype=np.float64).ravel()
             if self.steps.size != self.seeds.size or not np.all(np.isfinite(self.steps)):
                 raise ValueError(f"a line generation needs {self.seeds.size} finite steps")
+        if self.trial_dirs is not None:
+            self.trial_dirs = _check_dirs(*self.trial_dirs, self.M, self.D)
+            if self.steps is None:
+                raise ValueError("a trial line generation needs steps")
 
     @property
     def N(self) -> int:
@@ -78,8 +107,18 @@ class Generation:
             raise ValueError(f"episode ids map to variants outside [0, {self.N})")
         return v
 
+    def trial_direction(self, j: int) -> np.ndarray:
+        """Trial j's direction (D,) of a trial line generation."""
+        off, cls, val = self.trial_dirs
+        B = val.shape[1]
+        d = np.zeros((self.D // B, B))
+        d[cls[off[j]:off[j + 1]]] = val[off[j]:off[j + 1]]
+        return d.ravel()
+
     def theta(self, v: int) -> np.ndarray:
         """theta_v = mu + sigma * eps(seed_v) (line generation: mu + steps_v sigma), (D,)."""
+        if self.trial_dirs is not None:
+            raise ValueError("a trial line generation has one theta per variant and trial")
         if self.steps is not None:
             return self.mu + self.steps[v] * self.sigma
         s = int(self.seeds[v])
@@ -99,6 +138,10 @@ class Generation:
                          self.decay, self.leak], float)
         parts = [('header', head), ('seeds', self.seeds.astype(float)), ('mu', self.mu),
                  ('sigma', self.sigma)] + ([] if self.steps is None else [('steps', self.steps)])
+        if self.trial_dirs is not None:
+            off, cls, val = self.trial_dirs
+            parts += [('doff', off.astype(float)), ('dcls', cls.astype(float)),
+                      ('dval', val.ravel())]
         dims = [(name, a.size, a.size) for name, a in parts]
         return dims, array.array('d', np.concatenate([a for _, a in parts]).tobytes())
 
@@ -107,8 +150,7 @@ class Generation:
         buf = np.frombuffer(data, dtype=np.float64) if not isinstance(data, np.ndarray) \
             else np.asarray(data, dtype=np.float64)
         labels = [d[0] for d in dims]
-        if labels not in (['header', 'seeds', 'mu', 'sigma'],
-                          ['header', 'seeds', 'mu', 'sigma', 'steps']):
+        if labels not in (LABELS[:4], LABELS[:5], LABELS):
             raise ValueError(f"not a CEPS generation (dims {labels})")
         sizes = [int(d[1]) for d in dims]
         if sum(sizes) != buf.size or sizes[0] != len(HEADER_FIELDS):
@@ -120,9 +162,16 @@ class Generation:
         if (N, D, ss) != tuple(sizes[1:4]) or (len(sizes) > 4 and sizes[4] != N):
             raise ValueError("generation header disagrees with its layout")
         o = np.cumsum([0] + sizes)
+        dirs = None
+        if len(sizes) > 5:
+            K = sizes[6]
+            if sizes[5] != M + 1 or (K and sizes[7] % K) or (not K and sizes[7]):
+                raise ValueError("trial directions disagree with their layout")
+            dirs = (buf[o[5]:o[6]].astype(np.int64), buf[o[6]:o[7]].astype(np.int64),
+                    buf[o[7]:o[8]].reshape(K, -1) if K else np.zeros((0, 1)))
         return cls(it, M, buf[o[1]:o[2]].astype(np.int64), buf[o[2]:o[3]].copy(),
                    buf[o[3]:o[4]].copy(), bool(grad), *(float(v) for v in head[-4:]),
-                   steps=buf[o[4]:o[5]].copy() if len(sizes) > 4 else None)
+                   steps=buf[o[4]:o[5]].copy() if len(sizes) > 4 else None, trial_dirs=dirs)
 
     def to_msg(self, msg_type):
         from std_msgs.msg import MultiArrayDimension

@@ -30,6 +30,17 @@ Step rules:
   itself won, never below step_min. s starts at step0 [weight-space norm]. 5 M episodes
   per iteration (M in the first), in one batch per worker: the lock-step cost per step is
   paid once.
+- 'distill': per-target steps distilled into one population (xcsf_policy_node.distill).
+  Each iteration plays two generations on one noise draw. (1) mu + c Delta for c in (0,
+  DISTILL_SCALES), Delta the last iteration's shared step (mu alone in the first),
+  differentiated; the best by mean J becomes mu, and each trial's own gradient there,
+  normalised, its direction dir_j. (2) A trial line: every trial j plays mu + a dir_j for
+  a in step0 (0, LINE_STEPS), its own line search, and its states come back; trial j keeps
+  its best a_j, by J if one of its variants reached the target, else by J minus the
+  surrogate's distance cost (J cannot tell two misses apart). Delta = the one change that
+  reproduces, at the states each trial visited under its own step, that step's outputs
+  (least squares; a trial with a_j = 0 asks to keep its outputs: the local criterion).
+  9 M episodes per iteration.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
   episodes per iteration. Adam's per-coordinate scaling turns the few large components of
@@ -46,6 +57,8 @@ from arm_sim_node.generation import Generation
 from .optimizers import LINE_STEPS, CEPSConfig, _SearchBase, iteration_seeds
 
 BETA1, BETA2, EPS = 0.9, 0.999, 1e-8
+DISTILL_SCALES = (0.5, 1.0, 2.0)
+"""Factors of the distilled step Delta tried at the next iteration (with 0: mu itself)."""
 PASSES = 3
 """Projection passes of the 'protect' criterion."""
 
@@ -104,8 +117,12 @@ class GradientAscent(_SearchBase):
     def width(self) -> int:
         return 1
 
-    def __init__(self, cfg: CEPSConfig, theta0: np.ndarray):
+    def __init__(self, cfg: CEPSConfig, theta0: np.ndarray, model=None):
         super().__init__(cfg, theta0)
+        if cfg.step_rule == 'distill' and model is None:
+            raise ValueError("the distill rule needs the population (model)")
+        self.model = model
+        self._trial: dict | None = None   # distill: the iteration's trial line, when asked
         self.mu = self.theta0.copy()
         self.m = np.zeros_like(self.mu)
         self.v = np.zeros_like(self.mu)
@@ -124,8 +141,18 @@ class GradientAscent(_SearchBase):
             raise RuntimeError("the search is finished (iteration == T)")
         if self._pending is None:
             _, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, 1)
+            if self._trial is not None:   # distill, second generation: each trial's line
+                self._pending = Generation(
+                    self.iteration, self.cfg.M, np.zeros(1 + len(LINE_STEPS), np.int64),
+                    self.mu, np.zeros(1), gradient=True, w_dist=self.cfg.w_dist,
+                    noise_std=self.cfg.noise_std, steps=self.cfg.step0 * np.r_[0.0, LINE_STEPS],
+                    trial_dirs=self._trial['dirs'])
+                return self._pending
             if self.direction is None:   # mu alone
                 seeds, sigma, steps = np.array([-1]), np.zeros(1), None
+            elif self.cfg.step_rule == 'distill':   # mu and scales of the distilled step
+                steps = np.array((0.0,) + DISTILL_SCALES)
+                seeds, sigma = np.zeros(len(steps), np.int64), self.direction
             else:                        # mu and the line along the last direction
                 steps = self.s * np.array((0.0,) + LINE_STEPS)
                 seeds, sigma = np.zeros(len(steps), np.int64), self.direction
@@ -143,6 +170,8 @@ class GradientAscent(_SearchBase):
         results = np.asarray(results, dtype=np.float64)
         if results.shape != (gen.N * M, 5) or grads.episodes != gen.N * M:
             raise ValueError(f"need results and gradients of {gen.N * M} episodes")
+        if gen.trial_dirs is not None:
+            return self._tell_trials(gen, results, grads)
         J_trials = results[:, 1].reshape(gen.N, M)
         J = J_trials.mean(axis=1)
         self._episodes += gen.N * M
@@ -150,7 +179,7 @@ class GradientAscent(_SearchBase):
         if gen.steps is not None and self.cfg.accept == 'protect':
             ok = admissible(J_trials, results[:, 2].reshape(gen.N, M) > 0.5,
                             self.cfg.protect_tol)
-        k = int(np.argmax(np.where(ok, J, -np.inf))) if self.cfg.step_rule == 'line' else 0
+        k = int(np.argmax(np.where(ok, J, -np.inf))) if self.cfg.step_rule != 'adam' else 0
         mine = np.arange(k * M, (k + 1) * M)
         res, grads = results[mine], grads.subset(mine)
         protect = res[:, 2] > 0.5 if self.cfg.criterion == 'protect' else None
@@ -163,6 +192,12 @@ class GradientAscent(_SearchBase):
                      'reached': float(np.mean(res[:, 2])),
                      'grad_norm': float(np.linalg.norm(g) / M), **info}
         self._pending = None
+        if self.cfg.step_rule == 'distill':
+            if gen.steps is not None:
+                self.mu = gen.theta(k)
+            self._episodes_ask_trials(grads, res, float(0.0 if gen.steps is None
+                                                        else gen.steps[k]))
+            return
         if self.cfg.step_rule == 'adam':
             self._adam(g / M)
             self._finish(self.last['lr'])
@@ -177,6 +212,54 @@ class GradientAscent(_SearchBase):
         n = float(np.linalg.norm(g))
         self.direction = g / n if n > 0 else np.zeros_like(g)
         self._finish(step)
+
+    # -- distill rule
+    def _episodes_ask_trials(self, grads, res: np.ndarray, scale: float) -> None:
+        """After the first generation: each trial's normalised gradient at mu (sparse) for
+        the trial line, asked next."""
+        off, cls, val = grads.off, grads.cls, grads.grad.reshape(len(grads.cls), -1)
+        norm = np.sqrt(np.add.reduceat(np.sum(val * val, axis=1), off[:-1])
+                       if len(cls) else np.zeros(len(off) - 1))
+        norm = np.where(np.diff(off) > 0, norm, 0.0)
+        per_row = np.repeat(np.where(norm > 0, norm, 1.0), np.diff(off))
+        self._trial = {'dirs': (off.copy(), cls.copy(), val / per_row[:, None]),
+                       'scale': scale, 'reached': res[:, 2] > 0.5}
+        self.last['scale'] = scale
+
+    def _tell_trials(self, gen: Generation, results: np.ndarray, grads) -> None:
+        """After the trial line: each trial's step, distilled into the next Delta."""
+        from arm_sim_node.plant import forward_kinematics
+        from arm_sim_node.task import TASK
+        from xcsf_policy_node.distill import distill
+        if grads.states is None:
+            raise ValueError("a trial line's answer needs the episodes' states")
+        N, M = gen.N, self.cfg.M
+        self._episodes += N * M
+        J = results[:, 1].reshape(N, M)
+        reached = results[:, 2].reshape(N, M) > 0.5
+        S, soff = grads.states, grads.soff
+        E = N * M
+        T = np.diff(soff) - 1
+        step_of = np.concatenate([np.arange(t + 1) for t in T])
+        d = np.linalg.norm(forward_kinematics(S[:, 2:4]) - forward_kinematics(S[:, :2]), axis=1)
+        first = np.zeros(len(S), bool)
+        first[soff[:-1]] = True    # x_0: the cost counts d(x_{t+1}), t < T
+        dist = np.bincount(np.repeat(np.arange(E), T + 1)[~first],
+                           TASK.gamma ** (step_of[~first] - 1) * d[~first], minlength=E)
+        score = np.where(reached.any(axis=0), J, J - self.cfg.w_dist * dist.reshape(N, M))
+        best = np.argmax(score, axis=0)                       # each trial's own line search
+        ids = best * M + np.arange(M)
+        rows = [np.arange(soff[e], soff[e + 1] - 1) for e in ids]   # decision states
+        trial = np.concatenate([np.full(len(r), j) for j, r in enumerate(rows)])
+        delta, info = distill(self.model, S[np.concatenate(rows)], trial,
+                              self._trial['dirs'], gen.steps[best])
+        self.direction = delta
+        self.last.update({'trials_moved': int(np.sum(best > 0)),
+                          'trial_gain': float(np.mean(score[best, np.arange(M)] - score[0])),
+                          'distill_rows': info['rows'], 'distill_misfit': info['misfit'],
+                          'delta_norm': float(np.linalg.norm(delta))})
+        scale, self._trial, self._pending = self._trial['scale'], None, None
+        self._finish(scale)
 
     def tell(self, J: np.ndarray) -> None:
         raise RuntimeError("the gradient search is told with tell_gradient(results, grads)")

@@ -210,7 +210,7 @@ class CepsNode(Node):
         try:
             opt = run_search(cfg, job['theta0'], self.evaluator, checkpoint=job['checkpoint'],
                              resume=job['resume'], on_progress=self.progress,
-                             should_stop=self.stop_event.is_set)
+                             should_stop=self.stop_event.is_set, model=job['model'])
             out = job['out']
             out.mkdir(parents=True, exist_ok=True)
             pop = save_population(job['model'], opt.result_theta, out / 'population_ceps.npz')

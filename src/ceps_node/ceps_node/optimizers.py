@@ -60,7 +60,7 @@ from arm_sim_node.noise import gaussian_vector
 OPTIMIZERS = ('ceps', 'sep_cma', 'gradient')
 CRITERIA = ('protect', 'sum')
 ACCEPTS = ('mean', 'protect')
-STEP_RULES = ('line', 'adam')
+STEP_RULES = ('line', 'adam', 'distill')
 LINE_STEPS = (0.25, 0.5, 1.0, 2.0)
 """Step multipliers of the gradient optimiser's line search (gradient_search.py)."""
 FINALS = ('best', 'mean')
@@ -188,8 +188,10 @@ class CEPSConfig:
     def variants(self) -> int:
         """Policies evaluated per iteration: N samples (+ the mean if eval_mean); the
         gradient search plays its mean (and the line search's steps)."""
-        if self.optimizer == 'gradient':
-            return 1 + (len(LINE_STEPS) if self.step_rule == 'line' else 0)   # after the first
+        if self.optimizer == 'gradient':   # after the first iteration
+            if self.step_rule == 'distill':  # 4 scales of Delta, the trial line's 5 steps
+                return 4 + 1 + len(LINE_STEPS)
+            return 1 + (len(LINE_STEPS) if self.step_rule == 'line' else 0)
         return self.N + int(self.eval_mean)
 
     @property
@@ -435,10 +437,11 @@ class SepCMA(_SampleSearch):
         super().load_state(state)
 
 
-def make_optimizer(cfg: CEPSConfig, theta0: np.ndarray) -> _SearchBase:
-    """The optimiser named by cfg.optimizer, starting from theta0 (D,)."""
+def make_optimizer(cfg: CEPSConfig, theta0: np.ndarray, model=None) -> _SearchBase:
+    """The optimiser named by cfg.optimizer, starting from theta0 (D,); model: the XCSF
+    population theta0 belongs to (the gradient optimiser's distill rule needs it)."""
     cfg.validate()
     if cfg.optimizer == 'gradient':
         from .gradient_search import GradientAscent
-        return GradientAscent(cfg, theta0)
+        return GradientAscent(cfg, theta0, model)
     return {'ceps': CEPS, 'sep_cma': SepCMA}[cfg.optimizer](cfg, theta0)

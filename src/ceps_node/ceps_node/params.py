@@ -32,8 +32,10 @@ PARAMS: dict[str, Spec] = {
     'final': Spec('best', "policy saved at the end: 'best' (best evaluated so far, the "
                   "paper's) or 'mean' (the final sampling distribution's mean)", choices=FINALS),
     'step_rule': Spec('line', "gradient: 'line' (line search on J along the normalised "
-                      "gradient, 4 steps) or 'adam'", choices=STEP_RULES),
-    'step0': Spec(0.1, 'gradient, line: first step length [weight-space norm]', 1e-9, 1e6),
+                      "gradient, 4 steps), 'distill' (each target's own line search, the "
+                      "steps distilled into one population) or 'adam'", choices=STEP_RULES),
+    'step0': Spec(0.1, 'gradient, line: first step length; distill: each target\'s step '
+                  'along its own gradient, times 0.25-2 [weight-space norm]', 1e-9, 1e6),
     'step_min': Spec(0.0, 'gradient, line: floor of the step length (0: none; <= step0) '
                      '[weight-space norm]', 0.0, 1e6),
     'lr': Spec(1e-3, "gradient, adam: step size at iteration 0 (cosine decay to lr/10 at T)",

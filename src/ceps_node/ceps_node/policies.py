@@ -43,10 +43,11 @@ class XCSFVariantPolicy:
         self.dim = int(model.n_theta)
         self._policy = XCSFPolicy(model)
 
-    def __call__(self, states: np.ndarray, variants: np.ndarray, thetas: np.ndarray
-                 ) -> np.ndarray:
+    def __call__(self, states: np.ndarray, variants: np.ndarray, thetas: np.ndarray,
+                 scale: np.ndarray | None = None) -> np.ndarray:
+        """scale (A,): row a plays thetas[0] + scale_a thetas[variants_a] (a trial line)."""
         return self._policy.actions(states, np.asarray(variants, dtype=np.int64),
-                                    np.ascontiguousarray(thetas, dtype=np.float64))
+                                    np.ascontiguousarray(thetas, dtype=np.float64), scale)
 
 
 def load_population(path: str):

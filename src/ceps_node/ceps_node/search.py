@@ -104,15 +104,20 @@ class InProcessEvaluator:
         """Play request rows (E, 4 or 5); returns result rows (E, 5) = (id, J, reached,
         steps, dist). recorder (policy_gradient.EpisodeRecorder) gets every answered row."""
         ids = rows[:, 0].astype(np.int64)
-        variants = gen.variant_of(ids)
-        if thetas is None:
+        variants, scale = gen.variant_of(ids), None
+        if gen.trial_dirs is not None:   # mu + steps_v dir_j: row 0 mu, row 1 + j dir_j
+            thetas = np.stack([gen.mu] + [gen.trial_direction(j) for j in range(gen.M)])
+            variants, scale = 1 + ids % gen.M, gen.steps[variants]
+        elif thetas is None:
             thetas = gen.thetas(np.arange(gen.N))
         env = ArmBatch(noise_std=self.noise_std, horizon=self.horizon)
         s = env.reset(rows[:, 2:4], request_keys(rows))
         tm = self.timings
         while not env.done:
             t0 = time.perf_counter()
-            u = self.policy(s, variants[env.active], thetas)
+            a = env.active
+            u = self.policy(s, variants[a], thetas) if scale is None else \
+                self.policy(s, variants[a], thetas, scale[a])
             if recorder is not None:
                 recorder.add(ids[env.active], np.full(len(s), env.t), s, u)
             t1 = time.perf_counter()
@@ -138,7 +143,7 @@ class InProcessEvaluator:
         from xcsf_policy_node.policy_gradient import EpisodeRecorder, generation_gradients
         rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
         rec = EpisodeRecorder()
-        res = self.play(rows, gen, gen.thetas(np.arange(gen.N)), recorder=rec)
+        res = self.play(rows, gen, None, recorder=rec)
         grads = generation_gradients(self.policy.model, gen, rec, rows[:, 0], request_keys(rows))
         return res, grads
 
@@ -160,8 +165,8 @@ def save_checkpoint(path: str | os.PathLike, opt: CEPS | SepCMA) -> None:
         raise
 
 
-def load_checkpoint(path: str | os.PathLike, cfg: CEPSConfig, theta0: np.ndarray
-                    ) -> CEPS | SepCMA:
+def load_checkpoint(path: str | os.PathLike, cfg: CEPSConfig, theta0: np.ndarray,
+                    model=None) -> CEPS | SepCMA:
     """The optimiser of cfg/theta0 restored from a checkpoint; ValueError if it does not fit."""
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -170,7 +175,7 @@ def load_checkpoint(path: str | os.PathLike, cfg: CEPSConfig, theta0: np.ndarray
         raise ValueError(f"cannot read checkpoint {path}: {e}") from e
     if int(state.get('checkpoint_version', -1)) != CHECKPOINT_VERSION:
         raise ValueError(f"{path}: not a CEPS checkpoint of version {CHECKPOINT_VERSION}")
-    opt = make_optimizer(cfg, theta0)
+    opt = make_optimizer(cfg, theta0, model)
     try:
         opt.load_state(state)
     except KeyError as e:
@@ -201,25 +206,27 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
                checkpoint: str | os.PathLike | None = None, resume: bool = True,
                on_progress: Callable[[dict], None] | None = None,
                should_stop: Callable[[], bool] | None = None,
-               max_iterations: int | None = None) -> CEPS | SepCMA:
+               max_iterations: int | None = None, model=None) -> CEPS | SepCMA:
     """Run (or resume from `checkpoint`) a search to the end; checkpoint after every iteration.
 
     max_iterations stops early after that many iterations of this call (to simulate an
-    interruption); should_stop() is polled between iterations (raises Cancelled)."""
+    interruption); should_stop() is polled between iterations (raises Cancelled); model:
+    the XCSF population of theta0 (the gradient optimiser's distill rule needs it)."""
     if checkpoint is not None and resume and Path(checkpoint).exists():
-        opt = load_checkpoint(checkpoint, cfg, theta0)
+        opt = load_checkpoint(checkpoint, cfg, theta0, model)
     else:
-        opt = make_optimizer(cfg, theta0)
+        opt = make_optimizer(cfg, theta0, model)
     done = 0
     while not opt.stop() and (max_iterations is None or done < max_iterations):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before iteration {opt.iteration}")
-        t0 = time.perf_counter()
-        gen = opt.ask()
-        if gen.gradient:
-            opt.tell_gradient(*evaluate.gradient(gen, opt.noise_seed))
-        else:
-            opt.tell(evaluate(gen, opt.noise_seed))
+        t0, it, e0 = time.perf_counter(), opt.iteration, opt.episodes
+        while opt.iteration == it:   # the distill rule plays two generations an iteration
+            gen = opt.ask()
+            if gen.gradient:
+                opt.tell_gradient(*evaluate.gradient(gen, opt.noise_seed))
+            else:
+                opt.tell(evaluate(gen, opt.noise_seed))
         opt.iteration_s = np.append(opt.iteration_s, time.perf_counter() - t0)
         if checkpoint is not None:
             save_checkpoint(checkpoint, opt)
@@ -227,7 +234,7 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
         dt = opt.iteration_s[-1]
         if on_progress is not None:
             on_progress({**opt.progress(), 'seconds': dt,
-                         'episodes_per_s': gen.N * gen.M / dt if dt > 0 else None})
+                         'episodes_per_s': (opt.episodes - e0) / dt if dt > 0 else None})
     return opt
 
 

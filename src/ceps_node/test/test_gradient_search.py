@@ -59,21 +59,37 @@ def evaluator(population, cfg):
                               horizon=cfg.H, noise_std=cfg.noise_std), theta0
 
 
-@pytest.mark.parametrize('rule', ['line', 'adam'])
+@pytest.mark.parametrize('rule', ['line', 'adam', 'distill'])
 def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path, rule):
     cfg = CEPSConfig(**SMALL, step_rule=rule)
     ev, theta0 = evaluator(population, cfg)
-    ref = run_search(cfg, theta0, ev)
+    model = ev.policy.model
+    ref = run_search(cfg, theta0, ev, model=model)
     assert isinstance(ref, GradientAscent) and ref.history_J.shape == (4, 1)
     assert not np.array_equal(ref.mu, theta0)
     ck = tmp_path / 'ck.npz'
-    run_search(cfg, theta0, ev, checkpoint=ck, max_iterations=2)
-    opt = run_search(cfg, theta0, ev, checkpoint=ck)
+    run_search(cfg, theta0, ev, checkpoint=ck, max_iterations=2, model=model)
+    opt = run_search(cfg, theta0, ev, checkpoint=ck, model=model)
     assert np.array_equal(opt.mu, ref.mu) and np.array_equal(opt.history_J, ref.history_J)
     assert opt.best_J == ref.best_J and np.array_equal(opt.best_theta, ref.best_theta)
     assert ref.history_step.shape == (4,) and ref.history_step.any()
     with pytest.raises(RuntimeError, match='tell_gradient'):
-        GradientAscent(cfg, theta0).tell(np.zeros(5))
+        GradientAscent(cfg, theta0, model).tell(np.zeros(5))
+    if rule == 'distill':
+        with pytest.raises(ValueError, match='needs the population'):
+            GradientAscent(cfg, theta0)
+
+
+def test_distill_raises_J_on_the_closed_loop(population):
+    """Two distill iterations on the tiny population: every trial's own line search finds a
+    better step for some trials, and the distilled step beats mu on a later draw."""
+    cfg = CEPSConfig(**{**SMALL, 'M': 8, 'T': 3}, step_rule='distill', leak=0.1)
+    ev, theta0 = evaluator(population, cfg)
+    opt = run_search(cfg, theta0, ev, model=ev.policy.model)
+    assert opt.episodes == (1 + 5 + 2 * (4 + 5)) * 8
+    assert opt.last['trials_moved'] > 0 and opt.last['trial_gain'] > 0
+    assert opt.history_step[1:].any()            # a distilled step was taken
+    assert opt.best_J > opt.history_J[0, 0]
 
 
 def test_bad_gradient_settings_are_rejected():
@@ -108,6 +124,28 @@ def test_gradient_and_line_generations_on_the_wire():
     assert np.array_equal(line.theta(0), opt.mu)
     with pytest.raises(ValueError, match='steps'):
         Generation(0, 3, np.zeros(2, np.int64), np.zeros(4), np.ones(4), steps=[1.0])
+
+
+def test_trial_line_generation_on_the_wire():
+    """A trial line: trial j's episodes play mu + steps_v dir_j, dir_j sparse over blocks."""
+    from arm_sim_node.generation import Generation
+    mu = np.linspace(0, 1, 12)
+    dirs = (np.array([0, 1, 1, 3]), np.array([2, 0, 3]), np.arange(9.0).reshape(3, 3))
+    gen = Generation(4, 3, np.zeros(2, np.int64), mu, np.zeros(1), gradient=True,
+                     steps=[0.0, 0.5], trial_dirs=dirs)
+    back = Generation.from_fields(*gen.to_fields())
+    assert back.trial_dirs is not None and back.N == 2 and back.M == 3
+    assert np.array_equal(back.trial_direction(0), np.r_[np.zeros(6), 0, 1, 2, np.zeros(3)])
+    assert not back.trial_direction(1).any()
+    assert np.array_equal(back.trial_direction(2), np.r_[3, 4, 5, np.zeros(6), 6, 7, 8])
+    with pytest.raises(ValueError, match='one theta per variant and trial'):
+        back.theta(0)
+    for bad in [(np.array([0, 1, 3]), dirs[1], dirs[2]),           # M + 1 offsets
+                (dirs[0], np.array([2, 0, 4]), dirs[2]),           # block past D / B
+                (dirs[0], dirs[1], np.full((3, 3), np.nan))]:
+        with pytest.raises(ValueError, match='trial direction'):
+            Generation(0, 3, np.zeros(2, np.int64), mu, np.zeros(1), steps=[0.0, 1.0],
+                       trial_dirs=bad)
 
 
 def test_admissible_steps_keep_what_mu_reached():

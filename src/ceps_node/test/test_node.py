@@ -84,7 +84,7 @@ def expected(population, **kw):
     model, theta0 = load_population(population)
     ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(cfg.M, target_set('test')),
                             horizon=cfg.H, noise_std=cfg.noise_std)
-    return run_search(cfg, theta0, ev)
+    return run_search(cfg, theta0, ev, model=model)
 
 
 def wait_done(client, timeout=60.0, proc=None):
@@ -156,13 +156,15 @@ def test_small_run_through_processes_equals_in_process(start_node, client, popul
 
 
 @needs_policy_node
+@pytest.mark.parametrize('rule', ['line', 'distill'])
 def test_gradient_search_through_processes_equals_in_process(start_node, client, population,
-                                                             tmp_path):
+                                                             tmp_path, rule):
     """optimizer gradient: each worker's policy node backpropagates through its share and
-    publishes the gradients; the ceps node's steps equal the in-process search's."""
+    publishes the gradients (distill: also plays each trial's own line and sends its
+    states); the ceps node's steps equal the in-process search's."""
     for ns in ('/w0', '/w1'):
         start_worker(start_node, ns, population)
-    kw = dict(optimizer='gradient', step0=0.3, final='mean')
+    kw = dict(optimizer='gradient', step0=0.3, final='mean', step_rule=rule)
     ceps = start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0', '/w1'],
                                                       **kw))
     assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request(),
@@ -172,7 +174,8 @@ def test_gradient_search_through_processes_equals_in_process(start_node, client,
     ok, summ = trigger(client, '/ceps/summary')
     ref = expected(population, **kw)
     assert ok and summ['optimizer'] == 'gradient' and summ['iterations'] == 2
-    assert summ['episodes'] == SMALL['M'] + 5 * SMALL['M']   # mu alone, then mu + 4 steps
+    # line: mu alone, then mu + 4 steps; distill: each iteration also 5 steps per trial
+    assert summ['episodes'] == (6 if rule == 'line' else 1 + 5 + 4 + 5) * SMALL['M']
     assert np.allclose(summ['curve']['mean_J'], ref.history_J[:, 0], rtol=0, atol=1e-9)
     _, theta = load_population(summ['population_file'])
     assert np.allclose(theta, ref.mu, rtol=0, atol=1e-9) and not np.allclose(theta, ref.theta0)

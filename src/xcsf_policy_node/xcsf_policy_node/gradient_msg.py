@@ -3,8 +3,10 @@
 One std_msgs/Float64MultiArray per finished share, labelled dims:
 'header' (version, iteration, E, n+1, m), 'results' (E x 5: the sim's result rows, episode id
 first), 'surrogate' (E), 'off' (E+1), 'cls' (K), 'grad' (K (n+1) m): the EpisodeGradients of
-the E episodes in the order of the result rows. Integers travel as float64 (exact below
-2^53).
+the E episodes in the order of the result rows. The answer to a trial line generation
+(the distill rule) has no gradient rows (K = 0) and adds 'soff' (E+1) and 'states' (R x 6):
+each episode's rows (q*, x_t) for t = 0 .. T_e, the last one the state after its last step.
+Integers travel as float64 (exact below 2^53).
 """
 from __future__ import annotations
 
@@ -25,7 +27,11 @@ def to_fields(iteration: int, results: np.ndarray, grads: EpisodeGradients
     results = np.asarray(results, np.float64).reshape(E, 5)
     parts = [np.array([VERSION, iteration, E, n1, m], float), results.ravel(),
              grads.surrogate, grads.off.astype(float), grads.cls.astype(float), grads.grad.ravel()]
-    dims = [(lb, a.size, a.size) for lb, a in zip(LABELS, parts)]
+    labels = list(LABELS)
+    if grads.states is not None:
+        parts += [grads.soff.astype(float), grads.states.ravel()]
+        labels += ['soff', 'states']
+    dims = [(lb, a.size, a.size) for lb, a in zip(labels, parts)]
     return dims, array.array('d', np.concatenate(parts).tobytes())
 
 
@@ -34,7 +40,8 @@ def from_fields(dims: list[tuple[str, int, int]], data) -> tuple[int, np.ndarray
     """(iteration, results (E, 5), EpisodeGradients); ValueError on a malformed message."""
     buf = np.frombuffer(data, dtype=np.float64) if not isinstance(data, np.ndarray) \
         else np.asarray(data, dtype=np.float64)
-    if [d[0] for d in dims] != LABELS:
+    labels = [d[0] for d in dims]
+    if labels not in (LABELS, LABELS + ['soff', 'states']):
         raise ValueError(f"not an episode-gradient message (dims {[d[0] for d in dims]})")
     sizes = [int(d[1]) for d in dims]
     if sum(sizes) != buf.size or sizes[0] != 5:
@@ -50,8 +57,16 @@ def from_fields(dims: list[tuple[str, int, int]], data) -> tuple[int, np.ndarray
     off = part[3].astype(np.int64)
     if off[0] != 0 or off[-1] != K or np.any(np.diff(off) < 0):
         raise ValueError("gradient message offsets are not a CSR over its rows")
+    soff = states = None
+    if len(sizes) > 6:
+        soff = part[6].astype(np.int64)
+        if sizes[6] != E + 1 or sizes[7] % 6 or soff[0] != 0 or soff[-1] != sizes[7] // 6 \
+                or np.any(np.diff(soff) < 1):
+            raise ValueError("gradient message states are not a CSR over its episodes")
+        states = part[7].reshape(-1, 6).copy()
     return it, part[1].reshape(E, 5).copy(), EpisodeGradients(
-        part[2].copy(), off, part[4].astype(np.int64), part[5].reshape(K, n1, m).copy())
+        part[2].copy(), off, part[4].astype(np.int64), part[5].reshape(K, n1, m).copy(),
+        soff, states)
 
 
 def to_msg(msg_type, iteration: int, results: np.ndarray, grads: EpisodeGradients):

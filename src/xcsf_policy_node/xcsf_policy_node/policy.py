@@ -99,16 +99,22 @@ class XCSFPolicy:
         return (ids[inv.ravel()], *self._cand)
 
     def actions(self, states: np.ndarray, variant: np.ndarray | None = None,
-                thetas: np.ndarray | None = None) -> np.ndarray:
+                thetas: np.ndarray | None = None, scale: np.ndarray | None = None
+                ) -> np.ndarray:
         """Activations (A, 6) for policy states (A, 6); variant (A,) rows of thetas (K, D)
-        (default: the thetas given at construction), none: the population's own weights."""
+        (default: the thetas given at construction), none: the population's own weights.
+        With scale (A,): the weights of row a are thetas[0] + scale_a thetas[variant_a] (a
+        trial line, variants.VariantTable.lookup_line)."""
         Z = normalise_states(states, self.params)
         groups = self._groups(Z)
         if variant is None:
             Y, _ = self.model.predict(Z, groups)
         else:
-            Y = self.model.predict_variants(Z, variant, self.thetas if thetas is None else thetas,
-                                            groups)
+            tab = self.thetas if thetas is None else thetas
+            Y = self.model.predict_variants(Z, variant, tab, groups)
+            if scale is not None:   # linear in the weights: mu's prediction + scale dir's
+                Y = self.model.predict_variants(Z, np.zeros_like(variant), tab, groups) + \
+                    np.asarray(scale, np.float64)[:, None] * Y
         if self.model.support is not None:
             inside = self.model.support.inside(Z, (groups[0], *self._sup))
             if not inside.all():

@@ -55,12 +55,16 @@ class EpisodeGradients:
     """Per-episode surrogate and sparse gradient dS_e/dtheta.
 
     surrogate (E,) [J units]; off (E+1,) CSR over rows; cls (K,) classifier of each row;
-    grad (K, n+1, m) dS_e/dW_cls. theta is classifier-major (XCSF.get_theta)."""
+    grad (K, n+1, m) dS_e/dW_cls. theta is classifier-major (XCSF.get_theta). A trial line's
+    answer (the distill rule) has no rows but the episodes' states: soff (E+1,) CSR over
+    states (R, 6), episode e's rows (q*, x_t) for t = 0 .. T_e (`played_states`)."""
 
     surrogate: np.ndarray
     off: np.ndarray
     cls: np.ndarray
     grad: np.ndarray
+    soff: np.ndarray | None = None
+    states: np.ndarray | None = None
 
     @property
     def episodes(self) -> int:
@@ -81,20 +85,31 @@ class EpisodeGradients:
         episodes = np.asarray(episodes, np.int64)
         parts = [np.arange(self.off[e], self.off[e + 1]) for e in episodes]
         rows = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+        soff = states = None
+        if self.states is not None:
+            sp = [np.arange(self.soff[e], self.soff[e + 1]) for e in episodes]
+            soff = np.r_[0, np.cumsum([len(p) for p in sp])].astype(np.int64)
+            states = self.states[np.concatenate(sp) if sp else np.zeros(0, np.int64)]
         return EpisodeGradients(self.surrogate[episodes].copy(),
                                 np.r_[0, np.cumsum([len(p) for p in parts])].astype(np.int64),
-                                self.cls[rows].copy(), self.grad[rows].copy())
+                                self.cls[rows].copy(), self.grad[rows].copy(), soff, states)
 
     @classmethod
     def concatenate(cls, parts: list['EpisodeGradients']) -> 'EpisodeGradients':
         if not parts:
             raise ValueError("nothing to concatenate")
-        offs = [parts[0].off]
-        for p in parts[1:]:
-            offs.append(p.off[1:] + offs[-1][-1])
-        return cls(np.concatenate([p.surrogate for p in parts]), np.concatenate(offs),
+        def joined(offsets):
+            out = [offsets[0]]
+            for o in offsets[1:]:
+                out.append(o[1:] + out[-1][-1])
+            return np.concatenate(out)
+        soff = states = None
+        if all(p.states is not None for p in parts):
+            soff, states = joined([p.soff for p in parts]), \
+                np.concatenate([p.states for p in parts])
+        return cls(np.concatenate([p.surrogate for p in parts]), joined([p.off for p in parts]),
                    np.concatenate([p.cls for p in parts]),
-                   np.concatenate([p.grad for p in parts]))
+                   np.concatenate([p.grad for p in parts]), soff, states)
 
 
 # ------------------------------------------------------------------ backward pass
@@ -279,12 +294,32 @@ def surrogate(states: np.ndarray, actions: np.ndarray, steps: np.ndarray, *,
     return out
 
 
+def played_states(rec: Recorded, n1: int = 7, m: int = 6) -> EpisodeGradients:
+    """The episodes of rec as a trial line's answer: no gradient rows, their states with the
+    state after the last step appended, (q*, x_t) for t = 0 .. T_e."""
+    E = len(rec.off) - 1
+    T = np.diff(rec.off)
+    soff = np.r_[0, np.cumsum(T + 1)].astype(np.int64)
+    states = np.empty((soff[-1], 6))
+    keep = np.ones(soff[-1], bool)
+    keep[soff[1:] - 1] = False
+    states[keep] = rec.states
+    states[~keep, :2] = rec.states[rec.off[:-1], :2]
+    states[~keep, 2:] = rec.final_x
+    return EpisodeGradients(np.zeros(E), np.zeros(E + 1, np.int64), np.zeros(0, np.int64),
+                            np.zeros((0, n1, m)), soff, states)
+
+
 def generation_gradients(model: XCSF, gen, recorder: EpisodeRecorder, ids: np.ndarray,
                          keys: np.ndarray) -> EpisodeGradients:
     """Gradients of the finished episodes ids (E,) (noise keys (E,)) of a gradient generation
     (arm_sim_node.generation), each with its variant's weights gen.theta(id // M), in the
-    order of ids; their rows leave the recorder."""
+    order of ids; their rows leave the recorder. A trial line generation: their states
+    (played_states), no gradient."""
     ids, keys = np.asarray(ids, np.int64), np.asarray(keys, np.uint64)
+    if gen.trial_dirs is not None:
+        return played_states(recorder.take(ids, keys, gen.noise_std), model.n_in + 1,
+                             model.n_out)
     var = gen.variant_of(ids)
     parts, order = [], []
     for v in np.unique(var):

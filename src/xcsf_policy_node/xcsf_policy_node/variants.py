@@ -3,7 +3,10 @@
 A generation (arm_sim_node.generation.Generation) carries mu, sigma and N seeds; the batch
 episode e is played by variant v = e // M with theta_v = mu + sigma eps(seed_v). Only the
 variants that appear are built, once per generation, into an (N, D) table whose row v is
-theta_v (rows never touched cost no memory)."""
+theta_v (rows never touched cost no memory). A trial line generation (one direction per
+trial) builds row 0 = mu and row 1 + j = trial j's direction instead: episode e of variant
+v = e // M and trial j = e % M plays mu + steps_v dir_j, which the policy computes as
+prediction(mu) + steps_v prediction(dir_j) (the prediction is linear in the weights)."""
 from __future__ import annotations
 
 import numpy as np
@@ -34,8 +37,23 @@ class VariantTable:
             return (f"its D = {gen.D} differs from the population's D = {self.model.n_theta} "
                     f"({self.model.pop.size} classifiers x 7 x 6)")
         self.generation, self._tab = gen, None
-        self._filled = np.zeros(gen.N, bool)
+        self._filled = np.zeros(gen.N if gen.trial_dirs is None else gen.M + 1, bool)
         return None
+
+    def lookup_line(self, episode_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Trial line generation: (scale (A,) = steps_v, row (A,) = 1 + trial, table (M+1, D)
+        with row 0 mu) for batch episode ids (A,)."""
+        gen = self.generation
+        ids = np.asarray(episode_ids, dtype=np.int64)
+        v, j = gen.variant_of(ids), ids % gen.M
+        if self._tab is None:
+            self._tab = np.empty((gen.M + 1, gen.D))
+            self._tab[0] = gen.mu
+            self._filled[0] = True
+        for t in np.unique(j[~self._filled[1 + j]]):
+            self._tab[1 + t] = gen.trial_direction(int(t))
+            self._filled[1 + t] = True
+        return gen.steps[v], 1 + j, self._tab
 
     def lookup(self, episode_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(variant (A,), theta table (N, D)) for batch episode ids (A,); builds the thetas of
