@@ -28,19 +28,25 @@ LAMBDA = 1e-3
 CG_ITERATIONS = 30
 
 
+@njit(cache=True)
+def _row(moff, mcls, ma, Xt, W, r, out):
+    """out[r] (m,) = Phi_r W for weights W (size, n1, m)."""
+    n1, m = Xt.shape[1], out.shape[1]
+    for o in range(m):
+        out[r, o] = 0.0
+    for k in range(moff[r], moff[r + 1]):
+        i, a = mcls[k], ma[k]
+        for j in range(n1):
+            c = a * Xt[r, j]
+            for o in range(m):
+                out[r, o] += c * W[i, j, o]
+
+
 @njit(parallel=True, cache=True)
 def _apply(moff, mcls, ma, Xt, W, out):
     """out (R, m) = Phi_r W for weights W (size, n1, m)."""
-    n1, m = Xt.shape[1], out.shape[1]
     for r in prange(len(Xt)):
-        for o in range(m):
-            out[r, o] = 0.0
-        for k in range(moff[r], moff[r + 1]):
-            i, a = mcls[k], ma[k]
-            for j in range(n1):
-                c = a * Xt[r, j]
-                for o in range(m):
-                    out[r, o] += c * W[i, j, o]
+        _row(moff, mcls, ma, Xt, W, r, out)
 
 
 @njit(parallel=True, cache=True)
@@ -78,20 +84,11 @@ def _blocks(coff, crow, ca, Xt, lam, out):
 def _targets(moff, mcls, ma, Xt, order, roff, doff, dcls, dval, scale, scratch, out):
     """out (R, m): row r's target Phi_r delta_j(r), delta_j = scale_j dir_j; rows grouped by
     trial (order, roff); scratch (size, n1, m) zeros, left zero."""
-    n1, m = Xt.shape[1], out.shape[1]
     for t in range(len(roff) - 1):
         for q in range(doff[t], doff[t + 1]):
             scratch[dcls[q]] = dval[q] * scale[t]
         for p in range(roff[t], roff[t + 1]):
-            r = order[p]
-            for o in range(m):
-                out[r, o] = 0.0
-            for k in range(moff[r], moff[r + 1]):
-                i, a = mcls[k], ma[k]
-                for j in range(n1):
-                    c = a * Xt[r, j]
-                    for o in range(m):
-                        out[r, o] += c * scratch[i, j, o]
+            _row(moff, mcls, ma, Xt, scratch, order[p], out)
         for q in range(doff[t], doff[t + 1]):
             scratch[dcls[q]] = 0.0
 
