@@ -36,8 +36,13 @@ def _check_dirs(off, cls, val, M: int, D: int) -> tuple[np.ndarray, np.ndarray, 
     off = np.asarray(off, np.int64).ravel()
     cls = np.asarray(cls, np.int64).ravel()
     val = np.asarray(val, np.float64)
-    val = val.reshape(len(cls), -1) if len(cls) else np.zeros((0, max(val.shape[-1:] or [1])))
-    B = val.shape[1]
+    if val.ndim < 2:   # flat: K blocks of B values (B = 1 when K = 0)
+        val = val.reshape(len(cls), -1) if len(cls) else val.reshape(0, 1)
+    B = int(np.prod(val.shape[1:]))
+    if len(val) != len(cls):
+        raise ValueError(f"trial directions need one block of values per block index "
+                         f"({len(cls)}), got {len(val)}")
+    val = val.reshape(len(val), B)
     if off.size != M + 1 or off[0] != 0 or off[-1] != len(cls) or np.any(np.diff(off) < 0):
         raise ValueError(f"trial directions need M+1 = {M + 1} increasing offsets over "
                          f"{len(cls)} blocks")

@@ -182,7 +182,9 @@ class GradientAscent(_SearchBase):
         k = int(np.argmax(np.where(ok, J, -np.inf))) if self.cfg.step_rule != 'adam' else 0
         mine = np.arange(k * M, (k + 1) * M)
         res, grads = results[mine], grads.subset(mine)
-        protect = res[:, 2] > 0.5 if self.cfg.criterion == 'protect' else None
+        # distill protects in its trial line: the projection would only be thrown away
+        protect = res[:, 2] > 0.5 if self.cfg.criterion == 'protect' and \
+            self.cfg.step_rule != 'distill' else None
         g, info = combine(grads, self.dim // (grads.grad.shape[1] * grads.grad.shape[2]),
                           protect)
         self.J_mu = float(J[0])
@@ -195,8 +197,7 @@ class GradientAscent(_SearchBase):
         if self.cfg.step_rule == 'distill':
             if gen.steps is not None:
                 self.mu = gen.theta(k)
-            self._episodes_ask_trials(grads, res, float(0.0 if gen.steps is None
-                                                        else gen.steps[k]))
+            self._ask_trials(grads, 0.0 if gen.steps is None else float(gen.steps[k]))
             return
         if self.cfg.step_rule == 'adam':
             self._adam(g / M)
@@ -214,16 +215,15 @@ class GradientAscent(_SearchBase):
         self._finish(step)
 
     # -- distill rule
-    def _episodes_ask_trials(self, grads, res: np.ndarray, scale: float) -> None:
-        """After the first generation: each trial's normalised gradient at mu (sparse) for
-        the trial line, asked next."""
-        off, cls, val = grads.off, grads.cls, grads.grad.reshape(len(grads.cls), -1)
-        norm = np.sqrt(np.add.reduceat(np.sum(val * val, axis=1), off[:-1])
-                       if len(cls) else np.zeros(len(off) - 1))
-        norm = np.where(np.diff(off) > 0, norm, 0.0)
-        per_row = np.repeat(np.where(norm > 0, norm, 1.0), np.diff(off))
-        self._trial = {'dirs': (off.copy(), cls.copy(), val / per_row[:, None]),
-                       'scale': scale, 'reached': res[:, 2] > 0.5}
+    def _ask_trials(self, grads, scale: float) -> None:
+        """After the first generation: each trial's normalised gradient at mu (sparse, a
+        trial without gradient rows has none) for the trial line, asked next."""
+        E, B = grads.episodes, grads.grad.shape[1] * grads.grad.shape[2]
+        val = grads.grad.reshape(len(grads.cls), B)
+        per_row = np.repeat(np.arange(E), np.diff(grads.off))
+        norm = np.sqrt(np.bincount(per_row, np.sum(val * val, axis=1), minlength=E))
+        val = val / np.where(norm > 0, norm, 1.0)[per_row, None]
+        self._trial = {'dirs': (grads.off.copy(), grads.cls.copy(), val), 'scale': scale}
         self.last['scale'] = scale
 
     def _tell_trials(self, gen: Generation, results: np.ndarray, grads) -> None:
@@ -239,13 +239,11 @@ class GradientAscent(_SearchBase):
         reached = results[:, 2].reshape(N, M) > 0.5
         S, soff = grads.states, grads.soff
         E = N * M
-        T = np.diff(soff) - 1
-        step_of = np.concatenate([np.arange(t + 1) for t in T])
+        episode = np.repeat(np.arange(E), np.diff(soff))
+        t = np.arange(len(S)) - soff[episode]         # row t holds x_t, t = 0 .. T_e
         d = np.linalg.norm(forward_kinematics(S[:, 2:4]) - forward_kinematics(S[:, :2]), axis=1)
-        first = np.zeros(len(S), bool)
-        first[soff[:-1]] = True    # x_0: the cost counts d(x_{t+1}), t < T
-        dist = np.bincount(np.repeat(np.arange(E), T + 1)[~first],
-                           TASK.gamma ** (step_of[~first] - 1) * d[~first], minlength=E)
+        later = t > 0                                 # the cost counts d(x_{t+1}), t < T
+        dist = np.bincount(episode[later], TASK.gamma ** (t[later] - 1) * d[later], minlength=E)
         score = np.where(reached.any(axis=0), J, J - self.cfg.w_dist * dist.reshape(N, M))
         best = np.argmax(score, axis=0)                       # each trial's own line search
         ids = best * M + np.arange(M)

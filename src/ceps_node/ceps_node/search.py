@@ -119,7 +119,7 @@ class InProcessEvaluator:
             u = self.policy(s, variants[a], thetas) if scale is None else \
                 self.policy(s, variants[a], thetas, scale[a])
             if recorder is not None:
-                recorder.add(ids[env.active], np.full(len(s), env.t), s, u)
+                recorder.add(ids[a], np.full(len(s), env.t), s, u)
             t1 = time.perf_counter()
             tm['steps'] += len(env.active)
             env.step(u)

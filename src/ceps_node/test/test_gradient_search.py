@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from arm_sim_node.generation import Generation
 from ceps_node.gradient_search import GradientAscent, admissible, combine, step_size
 from ceps_node.optimizers import CEPSConfig
 from ceps_node.policies import XCSFVariantPolicy, load_population
@@ -146,6 +147,23 @@ def test_trial_line_generation_on_the_wire():
         with pytest.raises(ValueError, match='trial direction'):
             Generation(0, 3, np.zeros(2, np.int64), mu, np.zeros(1), steps=[0.0, 1.0],
                        trial_dirs=bad)
+
+
+def test_trial_line_directions_are_normalised_per_trial():
+    """The trial line after mu: each trial's gradient scaled to norm 1; a trial without
+    gradient rows (nothing matched) has no direction, the last one included."""
+    M = 3
+    cfg = CEPSConfig(optimizer='gradient', step_rule='distill', T=2, M=M, step0=0.1)
+    opt = GradientAscent(cfg, np.zeros(84), model=object())   # the model serves the distill
+    grads = EpisodeGradients(np.zeros(M), np.array([0, 2, 3, 3]), np.array([0, 1, 1]),
+                             np.stack([np.ones((7, 6)), 2 * np.ones((7, 6)), np.ones((7, 6))]))
+    opt.tell_gradient(line_results([[1.0, 2.0, 3.0]], [[0, 1, 0]], M), grads)
+    line = Generation.from_fields(*opt.ask().to_fields())
+    assert line.trial_dirs is not None and np.allclose(line.steps, [0, .025, .05, .1, .2])
+    d0 = np.r_[np.ones(42), 2 * np.ones(42)]
+    assert np.allclose(line.trial_direction(0), d0 / np.linalg.norm(d0))
+    assert np.allclose(line.trial_direction(1), np.r_[np.zeros(42), np.ones(42)] / np.sqrt(42))
+    assert not line.trial_direction(2).any() and opt.iteration == 0
 
 
 def test_admissible_steps_keep_what_mu_reached():

@@ -199,14 +199,8 @@ class XCSFPolicyNode(Node):
                 self._no_population('arm/batch/states')
                 return
             try:
-                if self.p['use_generation'] and self.variants.generation is not None and \
-                        self.variants.generation.trial_dirs is not None:
-                    scale, row, thetas = self.variants.lookup_line(tab[:, 0])
-                    u = policy.actions(tab[:, 2:8], row, thetas, scale)
-                    self.gradients.record(tab, u)
-                elif self.p['use_generation']:
-                    v, thetas = self.variants.lookup(tab[:, 0])
-                    u = policy.actions(tab[:, 2:8], v, thetas)
+                if self.p['use_generation']:
+                    u = policy.actions(tab[:, 2:8], *self.variants.lookup(tab[:, 0]))
                     self.gradients.record(tab, u)
                 else:
                     u = policy.actions(tab[:, 2:8])

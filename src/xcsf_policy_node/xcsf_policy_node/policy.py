@@ -104,7 +104,7 @@ class XCSFPolicy:
         """Activations (A, 6) for policy states (A, 6); variant (A,) rows of thetas (K, D)
         (default: the thetas given at construction), none: the population's own weights.
         With scale (A,): the weights of row a are thetas[0] + scale_a thetas[variant_a] (a
-        trial line, variants.VariantTable.lookup_line)."""
+        trial line, variants.VariantTable.lookup)."""
         Z = normalise_states(states, self.params)
         groups = self._groups(Z)
         if variant is None:

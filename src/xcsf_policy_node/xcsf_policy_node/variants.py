@@ -40,36 +40,32 @@ class VariantTable:
         self._filled = np.zeros(gen.N if gen.trial_dirs is None else gen.M + 1, bool)
         return None
 
-    def lookup_line(self, episode_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Trial line generation: (scale (A,) = steps_v, row (A,) = 1 + trial, table (M+1, D)
-        with row 0 mu) for batch episode ids (A,)."""
-        gen = self.generation
-        ids = np.asarray(episode_ids, dtype=np.int64)
-        v, j = gen.variant_of(ids), ids % gen.M
-        if self._tab is None:
-            self._tab = np.empty((gen.M + 1, gen.D))
-            self._tab[0] = gen.mu
-            self._filled[0] = True
-        for t in np.unique(j[~self._filled[1 + j]]):
-            self._tab[1 + t] = gen.trial_direction(int(t))
-            self._filled[1 + t] = True
-        return gen.steps[v], 1 + j, self._tab
-
-    def lookup(self, episode_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(variant (A,), theta table (N, D)) for batch episode ids (A,); builds the thetas of
-        variants not seen yet in this generation. ValueError without a generation or for ids
-        beyond N x M."""
+    def lookup(self, episode_ids: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(row (A,), theta table, scale) for batch episode ids (A,), the policy's
+        actions(states, row, table, scale): row v of an (N, D) table of variants and scale
+        None; a trial line: row 1 + trial of an (M+1, D) table (row 0 mu, then each trial's
+        direction) and scale (A,) = steps_v. Builds the rows not seen yet in this
+        generation; ValueError without a generation or for ids beyond N x M."""
         gen = self.generation
         if gen is None:
             raise ValueError("use_generation is true but no CEPS generation fits the population")
-        v = gen.variant_of(np.asarray(episode_ids, dtype=np.int64))
-        new = np.unique(v[~self._filled[v]])
+        ids = np.asarray(episode_ids, dtype=np.int64)
+        v = gen.variant_of(ids)
+        if gen.trial_dirs is None:
+            row, scale = v, None
+        else:
+            row, scale = 1 + ids % gen.M, gen.steps[v]
+        if self._tab is None:
+            self._tab = np.empty((len(self._filled), gen.D))
+            if scale is not None:
+                self._tab[0], self._filled[0] = gen.mu, True
+        new = np.unique(row[~self._filled[row]])
         if new.size:
-            if self._tab is None:
-                self._tab = np.empty((gen.N, gen.D))
-            self._tab[new] = gen.thetas(new)
+            self._tab[new] = gen.thetas(new) if scale is None else \
+                np.stack([gen.trial_direction(int(r) - 1) for r in new])
             self._filled[new] = True
-        return v, self._tab
+        return row, self._tab, scale
 
     @property
     def built(self) -> int:
