@@ -104,6 +104,8 @@ def test_one_correction_round_through_the_processes(tmp_path):
     for extra in ('dagger_tune', 'wide_tune'):
         assert len(rep[extra]['history']) == 2 and rep[extra]['seconds'] > 0
     assert rep['timings_s']['ceps_total'] is None
+    # the evaluations after a search are no gradient generation's episodes
+    assert 'not differentiated' not in (out / 'logs' / 'w0.xcsf_policy.log').read_text()
     table = (out / 'table1.md').read_text()
     assert 'XCSF + DAgger + gradient vs XCSF + DAgger' in table
     assert 'XCSF, wide demos + gradient vs XCSF, wide demos' in table

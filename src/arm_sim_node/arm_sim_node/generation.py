@@ -9,6 +9,8 @@ gradient optimiser's line search) has step sizes instead: theta_v = mu + steps_v
 sigma the search direction (D,); it is played on common noise (noise id = trial). A trial
 line generation (the gradient optimiser's distill rule) has one direction per trial instead,
 sparse over weight blocks: theta_(v, j) = mu + steps_v dir_j for the episodes of trial j.
+A gradient generation with states set (the distill rule's first one) also gets the episodes'
+states back with their gradients; a trial line always does.
 
 Flat layout, labelled dims: 'header' (HEADER_FIELDS), 'seeds' (N), 'mu' (D), 'sigma' (D or 1),
 'steps' (N) for a line generation, and for a trial line 'doff' (M+1), 'dcls' (K), 'dval'
@@ -24,9 +26,9 @@ import numpy as np
 
 from .noise import gaussian_vector
 
-VERSION = 3
+VERSION = 4
 HEADER_FIELDS = ('version', 'iteration', 'M', 'N', 'D', 'sigma_size', 'gradient',
-                 'w_dist', 'noise_std', 'decay', 'leak')
+                 'w_dist', 'noise_std', 'decay', 'leak', 'states')
 
 
 LABELS = ['header', 'seeds', 'mu', 'sigma', 'steps', 'doff', 'dcls', 'dval']
@@ -60,7 +62,7 @@ class Generation:
     (xcsf_policy_node.policy_gradient, on xcsf_policy/gradient), the surrogate's distance
     weight w_dist [J per m per step], the activation noise std the sims apply, the
     adjoint's decay per step (1: the exact gradient) and the leak through the clip (0: the
-    exact gradient)."""
+    exact gradient); states: the gradient answers carry the episodes' states too."""
 
     iteration: int
     M: int
@@ -75,6 +77,7 @@ class Generation:
     steps: np.ndarray | None = None
     trial_dirs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     """(off (M+1,), blocks (K,), values (K, B)) of a trial line generation, else None."""
+    states: bool = False
 
     def __post_init__(self):
         self.seeds = np.asarray(self.seeds, dtype=np.int64).ravel()
@@ -140,7 +143,7 @@ class Generation:
     def to_fields(self) -> tuple[list[tuple[str, int, int]], array.array]:
         head = np.array([VERSION, self.iteration, self.M, self.N, self.D, self.sigma.size,
                          float(self.gradient), self.w_dist, self.noise_std,
-                         self.decay, self.leak], float)
+                         self.decay, self.leak, float(self.states)], float)
         parts = [('header', head), ('seeds', self.seeds.astype(float)), ('mu', self.mu),
                  ('sigma', self.sigma)] + ([] if self.steps is None else [('steps', self.steps)])
         if self.trial_dirs is not None:
@@ -163,7 +166,7 @@ class Generation:
         head = buf[:sizes[0]]
         if int(head[0]) != VERSION:
             raise ValueError(f"generation version {int(head[0])}, expected {VERSION}")
-        _, it, M, N, D, ss, grad = (int(v) for v in head[:-4])
+        _, it, M, N, D, ss, grad = (int(v) for v in head[:-5])
         if (N, D, ss) != tuple(sizes[1:4]) or (len(sizes) > 4 and sizes[4] != N):
             raise ValueError("generation header disagrees with its layout")
         o = np.cumsum([0] + sizes)
@@ -175,8 +178,9 @@ class Generation:
             dirs = (buf[o[5]:o[6]].astype(np.int64), buf[o[6]:o[7]].astype(np.int64),
                     buf[o[7]:o[8]].reshape(K, -1) if K else np.zeros((0, 1)))
         return cls(it, M, buf[o[1]:o[2]].astype(np.int64), buf[o[2]:o[3]].copy(),
-                   buf[o[3]:o[4]].copy(), bool(grad), *(float(v) for v in head[-4:]),
-                   steps=buf[o[4]:o[5]].copy() if len(sizes) > 4 else None, trial_dirs=dirs)
+                   buf[o[3]:o[4]].copy(), bool(grad), *(float(v) for v in head[-5:-1]),
+                   steps=buf[o[4]:o[5]].copy() if len(sizes) > 4 else None, trial_dirs=dirs,
+                   states=bool(head[-1]))
 
     def to_msg(self, msg_type):
         from std_msgs.msg import MultiArrayDimension

@@ -33,14 +33,14 @@ Step rules:
 - 'distill': per-target steps distilled into one population (xcsf_policy_node.distill).
   Each iteration plays two generations on one noise draw. (1) mu + c Delta for c in (0,
   DISTILL_SCALES), Delta the last iteration's shared step (mu alone in the first),
-  differentiated; the best by mean J becomes mu, and each trial's own gradient there,
-  normalised, its direction dir_j. (2) A trial line: every trial j plays mu + a dir_j for
-  a in step0 (0, LINE_STEPS), its own line search, and its states come back; trial j keeps
-  its best a_j, by J if one of its variants reached the target, else by J minus the
+  differentiated, their states back; the best by mean J becomes mu, and each trial's own
+  gradient there, normalised, its direction dir_j. (2) A trial line: every trial j plays
+  mu + a dir_j for a in step0 LINE_STEPS, its own line search (a = 0 is mu's episode of (1),
+  the same noise), and its states come back; trial j keeps its best a_j, by J if one of its variants reached the target, else by J minus the
   surrogate's distance cost (J cannot tell two misses apart). Delta = the one change that
   reproduces, at the states each trial visited under its own step, that step's outputs
   (least squares; a trial with a_j = 0 asks to keep its outputs: the local criterion).
-  9 M episodes per iteration.
+  8 M episodes per iteration.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
   episodes per iteration. Adam's per-coordinate scaling turns the few large components of
@@ -143,9 +143,9 @@ class GradientAscent(_SearchBase):
             _, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, 1)
             if self._trial is not None:   # distill, second generation: each trial's line
                 self._pending = Generation(
-                    self.iteration, self.cfg.M, np.zeros(1 + len(LINE_STEPS), np.int64),
+                    self.iteration, self.cfg.M, np.zeros(len(LINE_STEPS), np.int64),
                     self.mu, np.zeros(1), gradient=True, w_dist=self.cfg.w_dist,
-                    noise_std=self.cfg.noise_std, steps=self.cfg.step0 * np.r_[0.0, LINE_STEPS],
+                    noise_std=self.cfg.noise_std, steps=self.cfg.step0 * np.array(LINE_STEPS),
                     trial_dirs=self._trial['dirs'])
                 return self._pending
             if self.direction is None:   # mu alone
@@ -159,7 +159,7 @@ class GradientAscent(_SearchBase):
             self._pending = Generation(
                 self.iteration, self.cfg.M, seeds, self.mu, sigma, gradient=True,
                 w_dist=self.cfg.w_dist, noise_std=self.cfg.noise_std, decay=self.cfg.decay,
-                leak=self.cfg.leak, steps=steps)
+                leak=self.cfg.leak, steps=steps, states=self.cfg.step_rule == 'distill')
         return self._pending
 
     def tell_gradient(self, results: np.ndarray, grads) -> None:
@@ -197,7 +197,7 @@ class GradientAscent(_SearchBase):
         if self.cfg.step_rule == 'distill':
             if gen.steps is not None:
                 self.mu = gen.theta(k)
-            self._ask_trials(grads, 0.0 if gen.steps is None else float(gen.steps[k]))
+            self._ask_trials(res, grads, 0.0 if gen.steps is None else float(gen.steps[k]))
             return
         if self.cfg.step_rule == 'adam':
             self._adam(g / M)
@@ -215,29 +215,37 @@ class GradientAscent(_SearchBase):
         self._finish(step)
 
     # -- distill rule
-    def _ask_trials(self, grads, scale: float) -> None:
+    def _ask_trials(self, res: np.ndarray, grads, scale: float) -> None:
         """After the first generation: each trial's normalised gradient at mu (sparse, a
-        trial without gradient rows has none) for the trial line, asked next."""
+        trial without gradient rows has none) for the trial line, asked next; mu's results
+        (M, 5) and states stand for its step a = 0."""
+        if grads.states is None:
+            raise ValueError("the distill rule's first answer needs the episodes' states")
         E, B = grads.episodes, grads.grad.shape[1] * grads.grad.shape[2]
         val = grads.grad.reshape(len(grads.cls), B)
         per_row = np.repeat(np.arange(E), np.diff(grads.off))
         norm = np.sqrt(np.bincount(per_row, np.sum(val * val, axis=1), minlength=E))
         val = val / np.where(norm > 0, norm, 1.0)[per_row, None]
-        self._trial = {'dirs': (grads.off.copy(), grads.cls.copy(), val), 'scale': scale}
+        self._trial = {'dirs': (grads.off.copy(), grads.cls.copy(), val), 'scale': scale,
+                       'mu': (res, grads.soff, grads.states)}
         self.last['scale'] = scale
 
     def _tell_trials(self, gen: Generation, results: np.ndarray, grads) -> None:
-        """After the trial line: each trial's step, distilled into the next Delta."""
+        """After the trial line: each trial's step (a = 0: mu's episode of the first
+        generation), distilled into the next Delta."""
         from arm_sim_node.plant import forward_kinematics
         from arm_sim_node.task import TASK
         from xcsf_policy_node.distill import distill
         if grads.states is None:
             raise ValueError("a trial line's answer needs the episodes' states")
-        N, M = gen.N, self.cfg.M
-        self._episodes += N * M
+        M = self.cfg.M
+        self._episodes += gen.N * M
+        res0, soff0, S0 = self._trial['mu']
+        results = np.concatenate([res0, results])
+        N, steps = gen.N + 1, np.r_[0.0, gen.steps]
         J = results[:, 1].reshape(N, M)
         reached = results[:, 2].reshape(N, M) > 0.5
-        S, soff = grads.states, grads.soff
+        S, soff = np.concatenate([S0, grads.states]), np.r_[soff0, grads.soff[1:] + soff0[-1]]
         E = N * M
         episode = np.repeat(np.arange(E), np.diff(soff))
         t = np.arange(len(S)) - soff[episode]         # row t holds x_t, t = 0 .. T_e
@@ -250,7 +258,7 @@ class GradientAscent(_SearchBase):
         rows = [np.arange(soff[e], soff[e + 1] - 1) for e in ids]   # decision states
         trial = np.concatenate([np.full(len(r), j) for j, r in enumerate(rows)])
         delta, info = distill(self.model, S[np.concatenate(rows)], trial,
-                              self._trial['dirs'], gen.steps[best])
+                              self._trial['dirs'], steps[best])
         self.direction = delta
         self.last.update({'trials_moved': int(np.sum(best > 0)),
                           'trial_gain': float(np.mean(score[best, np.arange(M)] - score[0])),

@@ -87,7 +87,7 @@ def test_distill_raises_J_on_the_closed_loop(population):
     cfg = CEPSConfig(**{**SMALL, 'M': 8, 'T': 3}, step_rule='distill', leak=0.1)
     ev, theta0 = evaluator(population, cfg)
     opt = run_search(cfg, theta0, ev, model=ev.policy.model)
-    assert opt.episodes == (1 + 5 + 2 * (4 + 5)) * 8
+    assert opt.episodes == (1 + 4 + 2 * (4 + 4)) * 8
     assert opt.last['trials_moved'] > 0 and opt.last['trial_gain'] > 0
     assert opt.history_step[1:].any()            # a distilled step was taken
     assert opt.best_J > opt.history_J[0, 0]
@@ -157,9 +157,14 @@ def test_trial_line_directions_are_normalised_per_trial():
     opt = GradientAscent(cfg, np.zeros(84), model=object())   # the model serves the distill
     grads = EpisodeGradients(np.zeros(M), np.array([0, 2, 3, 3]), np.array([0, 1, 1]),
                              np.stack([np.ones((7, 6)), 2 * np.ones((7, 6)), np.ones((7, 6))]))
+    first = opt.ask()
+    assert first.states and Generation.from_fields(*first.to_fields()).states
+    with pytest.raises(ValueError, match="needs the episodes' states"):
+        opt.tell_gradient(line_results([[1.0, 2.0, 3.0]], [[0, 1, 0]], M), grads)
+    grads.soff, grads.states = np.arange(0, 2 * M + 1, 2), np.zeros((2 * M, 6))
     opt.tell_gradient(line_results([[1.0, 2.0, 3.0]], [[0, 1, 0]], M), grads)
-    line = Generation.from_fields(*opt.ask().to_fields())
-    assert line.trial_dirs is not None and np.allclose(line.steps, [0, .025, .05, .1, .2])
+    line = Generation.from_fields(*opt.ask().to_fields())   # a = 0 is mu's own episode
+    assert line.trial_dirs is not None and np.allclose(line.steps, [.025, .05, .1, .2])
     d0 = np.r_[np.ones(42), 2 * np.ones(42)]
     assert np.allclose(line.trial_direction(0), d0 / np.linalg.norm(d0))
     assert np.allclose(line.trial_direction(1), np.r_[np.zeros(42), np.ones(42)] / np.sqrt(42))

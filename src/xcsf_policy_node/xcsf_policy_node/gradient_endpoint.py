@@ -33,8 +33,11 @@ class GradientEndpoint:
                                  callback_group=group)
 
     def generation(self):
+        """The gradient generation the node plays, else None (also while use_generation is
+        false: the batches answered then, an evaluation's, are not the generation's)."""
         gen = self.node.variants.generation
-        return gen if gen is not None and gen.gradient else None
+        return gen if gen is not None and gen.gradient and self.node.p['use_generation'] \
+            else None
 
     def reset(self) -> None:
         """A new generation: forget what was recorded."""

@@ -55,9 +55,9 @@ class EpisodeGradients:
     """Per-episode surrogate and sparse gradient dS_e/dtheta.
 
     surrogate (E,) [J units]; off (E+1,) CSR over rows; cls (K,) classifier of each row;
-    grad (K, n+1, m) dS_e/dW_cls. theta is classifier-major (XCSF.get_theta). A trial line's
-    answer (the distill rule) has no rows but the episodes' states: soff (E+1,) CSR over
-    states (R, 6), episode e's rows (q*, x_t) for t = 0 .. T_e (`played_states`)."""
+    grad (K, n+1, m) dS_e/dW_cls. theta is classifier-major (XCSF.get_theta). The distill
+    rule's answers carry the episodes' states too: soff (E+1,) CSR over states (R, 6),
+    episode e's rows (q*, x_t) for t = 0 .. T_e (`played_states`); a trial line's, no rows."""
 
     surrogate: np.ndarray
     off: np.ndarray
@@ -315,7 +315,7 @@ def generation_gradients(model: XCSF, gen, recorder: EpisodeRecorder, ids: np.nd
     """Gradients of the finished episodes ids (E,) (noise keys (E,)) of a gradient generation
     (arm_sim_node.generation), each with its variant's weights gen.theta(id // M), in the
     order of ids; their rows leave the recorder. A trial line generation: their states
-    (played_states), no gradient."""
+    (played_states), no gradient; gen.states: the gradients with the states."""
     ids, keys = np.asarray(ids, np.int64), np.asarray(keys, np.uint64)
     if gen.trial_dirs is not None:
         return played_states(recorder.take(ids, keys, gen.noise_std), model.n_in + 1,
@@ -325,8 +325,12 @@ def generation_gradients(model: XCSF, gen, recorder: EpisodeRecorder, ids: np.nd
     for v in np.unique(var):
         sel = np.flatnonzero(var == v)
         rec = recorder.take(ids[sel], keys[sel], gen.noise_std)
-        parts.append(episode_gradients(model, gen.theta(int(v)), rec, noise_std=gen.noise_std,
-                                       w_dist=gen.w_dist, decay=gen.decay, leak=gen.leak))
+        g = episode_gradients(model, gen.theta(int(v)), rec, noise_std=gen.noise_std,
+                              w_dist=gen.w_dist, decay=gen.decay, leak=gen.leak)
+        if gen.states:
+            played = played_states(rec)
+            g.soff, g.states = played.soff, played.states
+        parts.append(g)
         order.append(sel)
     grads = EpisodeGradients.concatenate(parts)
     return grads.subset(np.argsort(np.concatenate(order)))
