@@ -51,6 +51,8 @@ Step rules:
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from arm_sim_node.generation import Generation
 
@@ -257,13 +259,15 @@ class GradientAscent(_SearchBase):
         ids = best * M + np.arange(M)
         rows = [np.arange(soff[e], soff[e + 1] - 1) for e in ids]   # decision states
         trial = np.concatenate([np.full(len(r), j) for j, r in enumerate(rows)])
+        t0 = time.perf_counter()
         delta, info = distill(self.model, S[np.concatenate(rows)], trial,
                               self._trial['dirs'], steps[best])
         self.direction = delta
         self.last.update({'trials_moved': int(np.sum(best > 0)),
                           'trial_gain': float(np.mean(score[best, np.arange(M)] - score[0])),
                           'distill_rows': info['rows'], 'distill_misfit': info['misfit'],
-                          'delta_norm': float(np.linalg.norm(delta))})
+                          'delta_norm': float(np.linalg.norm(delta)),
+                          'distill_s': time.perf_counter() - t0})
         scale, self._trial, self._pending = self._trial['scale'], None, None
         self._finish(scale)
 
