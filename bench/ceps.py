@@ -15,7 +15,10 @@ fewer states) unless CEPS_BENCH_FULL=1 runs it whole.
 Scaling and linearity use H = CEPS_BENCH_H (default 300) to stay short.
 'gradient' times an iteration of the gradient optimiser (M = 121, H = CEPS_BENCH_H: mu and 4
 line steps played and differentiated by the worker) through one worker pair, beside the
-same iteration in this process (play and backward pass timed apart).
+same iteration in this process (play and backward pass timed apart), and an iteration of its
+distill rule (mu + 3 scales of the distilled step, mu again differentiated, each trial's
+line of 4 steps: 9 M episodes, M differentiated; the least-squares solve in the ceps node)
+the same two ways.
 CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma,hosts,
 gradient); the
 sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the population.
@@ -46,6 +49,8 @@ TARGETS = {
     'ceps_sigma_sweep': 'J of one generation of samples at several sigma, beside the J of mu',
     'ceps_gradient_iteration_s': 'one gradient-optimiser iteration through the processes, '
                                  'beside the same in-process (baseline)',
+    'ceps_distill_iteration_s': 'one iteration of the distill rule through the processes, '
+                                'beside the same in-process (baseline)',
     'ceps_two_hosts_throughput_ratio': '>= 1.8: episodes/s with worker pairs on 2 network-'
                                        'namespace hosts (a core each, UDPv4) over 1 host',
 }
@@ -364,6 +369,16 @@ def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
         'ratio': through / float(opt.iteration_s[1]),
         'in_process_split': {'play_5_variants': play, 'backward_pass': max(0.0, both - play)},
         'iteration': f'the second: mu + 4 line steps, M=121, H={h}', 'D': int(theta0.size)}
+    dcfg = CEPSConfig(optimizer='gradient', step_rule='distill', T=3, M=121, H=h)
+    dopt = run_search(dcfg, theta0, ev, max_iterations=2, model=model)
+    s = cl.run(1, optimizer='gradient', step_rule='distill', T=2, M=121, H=h)
+    through, base = s['iteration_s'][1], float(dopt.iteration_s[1])
+    res['ceps_distill_iteration_s'] = {
+        'through_processes': through, 'in_process_baseline': base, 'ratio': through / base,
+        'in_process_distill_solve': float(dopt.last['distill_s']),
+        'distill_rows': int(dopt.last['distill_rows']),
+        'iteration': f'the second: mu + 3 scales of the distilled step, mu differentiated, '
+                     f'4 steps along each trial\'s own direction (9 M episodes), M=121, H={h}'}
 
 
 HOSTS_T, HOSTS_SETTLE = 6, 3

@@ -31,16 +31,17 @@ Step rules:
   per iteration (M in the first), in one batch per worker: the lock-step cost per step is
   paid once.
 - 'distill': per-target steps distilled into one population (xcsf_policy_node.distill).
-  Each iteration plays two generations on one noise draw. (1) mu + c Delta for c in (0,
-  DISTILL_SCALES), Delta the last iteration's shared step (mu alone in the first),
-  differentiated, their states back; the best by mean J becomes mu, and each trial's own
-  gradient there, normalised, its direction dir_j. (2) A trial line: every trial j plays
-  mu + a dir_j for a in step0 LINE_STEPS, its own line search (a = 0 is mu's episode of (1),
-  the same noise), and its states come back; trial j keeps its best a_j, by J if one of its variants reached the target, else by J minus the
+  Each iteration plays three generations on one noise draw. (1) mu + c Delta for c in (0,
+  DISTILL_SCALES), Delta the last iteration's shared step (skipped in the first), played
+  only; the best by mean J becomes mu. (2) mu alone again, differentiated, its states back:
+  the same episodes bit for bit (common noise), so the backward pass, the costly part, runs
+  for the winner only; each trial's own gradient there, normalised, is its direction dir_j.
+  (3) A trial line: every trial j plays mu + a dir_j for a in step0 LINE_STEPS, its own line
+  search (a = 0 is mu's episode of (2)), and its states come back; trial j keeps its best a_j, by J if one of its variants reached the target, else by J minus the
   surrogate's distance cost (J cannot tell two misses apart). Delta = the one change that
   reproduces, at the states each trial visited under its own step, that step's outputs
   (least squares; a trial with a_j = 0 asks to keep its outputs: the local criterion).
-  8 M episodes per iteration.
+  9 M episodes per iteration, M of them differentiated.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
   episodes per iteration. Adam's per-coordinate scaling turns the few large components of
@@ -125,6 +126,8 @@ class GradientAscent(_SearchBase):
             raise ValueError("the distill rule needs the population (model)")
         self.model = model
         self._trial: dict | None = None   # distill: the iteration's trial line, when asked
+        self._replay = False   # distill: mu (the winner of (1)) to differentiate next
+        self._step = 0.0       # distill: the scale of Delta that won (1)
         self.mu = self.theta0.copy()
         self.m = np.zeros_like(self.mu)
         self.v = np.zeros_like(self.mu)
@@ -150,18 +153,20 @@ class GradientAscent(_SearchBase):
                     noise_std=self.cfg.noise_std, steps=self.cfg.step0 * np.array(LINE_STEPS),
                     trial_dirs=self._trial['dirs'])
                 return self._pending
-            if self.direction is None:   # mu alone
+            distill = self.cfg.step_rule == 'distill'
+            gradient = True
+            if self.direction is None or self._replay:   # mu alone (distill: with states)
                 seeds, sigma, steps = np.array([-1]), np.zeros(1), None
-            elif self.cfg.step_rule == 'distill':   # mu and scales of the distilled step
+            elif distill:                # mu and scales of the distilled step, played only
                 steps = np.array((0.0,) + DISTILL_SCALES)
-                seeds, sigma = np.zeros(len(steps), np.int64), self.direction
+                seeds, sigma, gradient = np.zeros(len(steps), np.int64), self.direction, False
             else:                        # mu and the line along the last direction
                 steps = self.s * np.array((0.0,) + LINE_STEPS)
                 seeds, sigma = np.zeros(len(steps), np.int64), self.direction
             self._pending = Generation(
-                self.iteration, self.cfg.M, seeds, self.mu, sigma, gradient=True,
+                self.iteration, self.cfg.M, seeds, self.mu, sigma, gradient=gradient,
                 w_dist=self.cfg.w_dist, noise_std=self.cfg.noise_std, decay=self.cfg.decay,
-                leak=self.cfg.leak, steps=steps, states=self.cfg.step_rule == 'distill')
+                leak=self.cfg.leak, steps=steps, states=distill and gradient)
         return self._pending
 
     def tell_gradient(self, results: np.ndarray, grads) -> None:
@@ -174,6 +179,8 @@ class GradientAscent(_SearchBase):
             raise ValueError(f"need results and gradients of {gen.N * M} episodes")
         if gen.trial_dirs is not None:
             return self._tell_trials(gen, results, grads)
+        if self.cfg.step_rule == 'distill':
+            return self._tell_mu(gen, results, grads)
         J_trials = results[:, 1].reshape(gen.N, M)
         J = J_trials.mean(axis=1)
         self._episodes += gen.N * M
@@ -196,11 +203,6 @@ class GradientAscent(_SearchBase):
                      'reached': float(np.mean(res[:, 2])),
                      'grad_norm': float(np.linalg.norm(g) / M), **info}
         self._pending = None
-        if self.cfg.step_rule == 'distill':
-            if gen.steps is not None:
-                self.mu = gen.theta(k)
-            self._ask_trials(res, grads, 0.0 if gen.steps is None else float(gen.steps[k]))
-            return
         if self.cfg.step_rule == 'adam':
             self._adam(g / M)
             self._finish(self.last['lr'])
@@ -217,12 +219,45 @@ class GradientAscent(_SearchBase):
         self._finish(step)
 
     # -- distill rule
+    def tell(self, J: np.ndarray) -> None:
+        """The distill rule's first generation (played only): J (N,) mean J per variant; the
+        best becomes mu, differentiated next."""
+        gen = self.ask()
+        if gen.gradient:
+            raise RuntimeError("a gradient generation is told with tell_gradient(results, grads)")
+        J = np.asarray(J, dtype=np.float64).ravel()
+        if J.shape != (gen.N,):
+            raise ValueError(f"need the mean J of {gen.N} variants, got shape {J.shape}")
+        self._episodes += gen.N * self.cfg.M
+        k = int(np.argmax(J))
+        self.J_mu = float(J[0])
+        for v in range(gen.N):
+            self._consider(gen.theta(v), float(J[v]), gen.iteration)
+        self.mu, self._step = gen.theta(k), float(gen.steps[k])
+        self.last = {'line_J': J.tolist(), 'step': self._step}
+        self._replay, self._pending = True, None
+
+    def _tell_mu(self, gen: Generation, results: np.ndarray, grads) -> None:
+        """The distill rule's mu, differentiated (the first iteration: its only evaluation):
+        the trial line's directions and its step 0."""
+        M = self.cfg.M
+        self._episodes += M
+        if not self._replay:   # the first iteration
+            self.J_mu, self._step, self.last = float(results[:, 1].mean()), 0.0, {}
+            self._consider(gen.theta(0), self.J_mu, gen.iteration)
+        size = self.dim // (grads.grad.shape[1] * grads.grad.shape[2])
+        self.last.update({'surrogate': float(np.mean(grads.surrogate)),
+                          'reached': float(np.mean(results[:, 2])),
+                          'grad_norm': float(np.linalg.norm(grads.total(size)) / M)})
+        self._replay, self._pending = False, None
+        self._ask_trials(results, grads, self._step)
+
     def _ask_trials(self, res: np.ndarray, grads, scale: float) -> None:
-        """After the first generation: each trial's normalised gradient at mu (sparse, a
-        trial without gradient rows has none) for the trial line, asked next; mu's results
+        """After mu's differentiated episodes: each trial's normalised gradient at mu (sparse,
+        a trial without gradient rows has none) for the trial line, asked next; mu's results
         (M, 5) and states stand for its step a = 0."""
         if grads.states is None:
-            raise ValueError("the distill rule's first answer needs the episodes' states")
+            raise ValueError("the distill rule's mu needs the episodes' states")
         E, B = grads.episodes, grads.grad.shape[1] * grads.grad.shape[2]
         val = grads.grad.reshape(len(grads.cls), B)
         per_row = np.repeat(np.arange(E), np.diff(grads.off))
@@ -233,8 +268,8 @@ class GradientAscent(_SearchBase):
         self.last['scale'] = scale
 
     def _tell_trials(self, gen: Generation, results: np.ndarray, grads) -> None:
-        """After the trial line: each trial's step (a = 0: mu's episode of the first
-        generation), distilled into the next Delta."""
+        """After the trial line: each trial's step (a = 0: mu's differentiated episode),
+        distilled into the next Delta."""
         from arm_sim_node.plant import forward_kinematics
         from arm_sim_node.task import TASK
         from xcsf_policy_node.distill import distill
@@ -270,9 +305,6 @@ class GradientAscent(_SearchBase):
                           'distill_s': time.perf_counter() - t0})
         scale, self._trial, self._pending = self._trial['scale'], None, None
         self._finish(scale)
-
-    def tell(self, J: np.ndarray) -> None:
-        raise RuntimeError("the gradient search is told with tell_gradient(results, grads)")
 
     def _consider(self, theta: np.ndarray, J: float, iteration: int) -> None:
         if J > self.best_J:

@@ -107,7 +107,8 @@ class CEPSConfig:
     'mean' (the final sampling distribution's mean; see the module docstring)."""
 
     step_rule: str = 'line'
-    """gradient: 'line' (line search on J along the normalised gradient) or 'adam'."""
+    """gradient: 'line' (line search on J along the normalised gradient), 'distill' (each
+    target's own line search, distilled into one population) or 'adam'."""
     step0: float = 0.1
     """gradient, line: first step length [norm in weight space]."""
     step_min: float = 0.0
@@ -175,6 +176,9 @@ class CEPSConfig:
             raise ValueError(f"protect_tol must be >= 0, got {self.protect_tol}")
         if self.accept not in ACCEPTS:
             raise ValueError(f"accept must be one of {ACCEPTS}, got {self.accept!r}")
+        if self.accept != 'mean' and self.optimizer == 'gradient' and self.step_rule != 'line':
+            raise ValueError(f"accept {self.accept!r} is the line rule's (the distill rule "
+                             f"protects in its trial line)")
         if self.criterion not in CRITERIA:
             raise ValueError(f"criterion must be one of {CRITERIA}, got {self.criterion!r}")
         if self.final not in FINALS:
@@ -189,7 +193,7 @@ class CEPSConfig:
         """Policies evaluated per iteration: N samples (+ the mean if eval_mean); the
         gradient search plays its mean (and the line search's steps)."""
         if self.optimizer == 'gradient':   # after the first iteration
-            if self.step_rule == 'distill':  # 4 scales of Delta, the trial line's 5 steps
+            if self.step_rule == 'distill':  # 4 scales of Delta, mu again, the trial line
                 return 4 + 1 + len(LINE_STEPS)
             return 1 + (len(LINE_STEPS) if self.step_rule == 'line' else 0)
         return self.N + int(self.eval_mean)

@@ -87,7 +87,7 @@ def test_distill_raises_J_on_the_closed_loop(population):
     cfg = CEPSConfig(**{**SMALL, 'M': 8, 'T': 3}, step_rule='distill', leak=0.1)
     ev, theta0 = evaluator(population, cfg)
     opt = run_search(cfg, theta0, ev, model=ev.policy.model)
-    assert opt.episodes == (1 + 4 + 2 * (4 + 4)) * 8
+    assert opt.episodes == (1 + 4 + 2 * (4 + 1 + 4)) * 8
     assert opt.last['trials_moved'] > 0 and opt.last['trial_gain'] > 0
     assert opt.history_step[1:].any()            # a distilled step was taken
     assert opt.best_J > opt.history_J[0, 0]
@@ -98,7 +98,7 @@ def test_bad_gradient_settings_are_rejected():
                {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5},
                {'protect_tol': -0.1}, {'protect_tol': float('inf')},
                {'leak': -0.1}, {'leak': 1.5}, {'step_min': 0.2}, {'step_min': -1.0},
-               {'accept': 'median'}):
+               {'accept': 'median'}, {'step_rule': 'distill', 'accept': 'protect'}):
         with pytest.raises(ValueError):
             CEPSConfig(optimizer='gradient', **kw)
 

@@ -174,9 +174,9 @@ def test_gradient_search_through_processes_equals_in_process(start_node, client,
     ok, summ = trigger(client, '/ceps/summary')
     ref = expected(population, **kw)
     assert ok and summ['optimizer'] == 'gradient' and summ['iterations'] == 2
-    # line: mu alone, then mu + 4 steps; distill: each iteration also 4 steps per trial
-    # (its step 0 is mu's own episode)
-    assert summ['episodes'] == (6 if rule == 'line' else 1 + 4 + 4 + 4) * SMALL['M']
+    # line: mu alone, then mu + 4 steps; distill: mu alone differentiated and 4 steps per
+    # trial, then the scales of the distilled step, the winner differentiated, 4 steps
+    assert summ['episodes'] == (6 if rule == 'line' else 1 + 4 + 4 + 1 + 4) * SMALL['M']
     assert np.allclose(summ['curve']['mean_J'], ref.history_J[:, 0], rtol=0, atol=1e-9)
     _, theta = load_population(summ['population_file'])
     assert np.allclose(theta, ref.mu, rtol=0, atol=1e-9) and not np.allclose(theta, ref.theta0)
