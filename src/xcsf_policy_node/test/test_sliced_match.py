@@ -152,3 +152,34 @@ def test_clustered_states_equal_reference(model6):
     Yr, cr = reference(m, X, W)
     np.testing.assert_allclose(Y, Yr, atol=1e-10)
     assert 0.3 < cr.mean()
+
+
+def test_trial_line_matches_each_state_once_bit_for_bit(model6):
+    """predict_sliced_line (each state matched once) equals mu's prediction plus scale times
+    the direction's, bit for bit, also where matches spill over the buffer; so does
+    XCSF.predict_line against two predict_variants."""
+    m = model6
+    rng = np.random.default_rng(5)
+    X, group, G = grouped_states(rng, E=6, per=50)
+    thetas = np.vstack([m.get_theta(), 0.05 * rng.standard_normal((3, m.n_theta))])
+    variant = 1 + rng.integers(0, 3, len(X))
+    scale = rng.choice([0.0, 0.25, 2.0], len(X))
+    zero = np.zeros(len(X), np.int64)
+    (table,) = m.candidates(G)
+    fit, x0 = m.pop.view('fit'), m.config.prediction_offset
+    for cap in (sm.HIT_CAP, 2):
+        Y0 = sm.predict_sliced(X, group, table, fit, thetas, zero, x0, 6, hit_cap=cap)[0]
+        Yd = sm.predict_sliced(X, group, table, fit, thetas, variant, x0, 6, hit_cap=cap)[0]
+        Y = sm.predict_sliced_line(X, group, table, fit, thetas, variant, scale, x0, 6,
+                                   hit_cap=cap)
+        np.testing.assert_array_equal(Y, Y0 + scale[:, None] * Yd)
+    groups = (group, table)
+    two = m.predict_variants(X, zero, thetas, groups) + \
+        scale[:, None] * m.predict_variants(X, variant, thetas, groups)
+    np.testing.assert_array_equal(m.predict_line(X, variant, thetas, scale, groups), two)
+    small = m.predict_variants(X[:5], zero[:5], thetas) + \
+        scale[:5, None] * m.predict_variants(X[:5], variant[:5], thetas)   # ungrouped
+    np.testing.assert_array_equal(m.predict_line(X[:5], variant[:5], thetas, scale[:5]),
+                                  small)
+    with pytest.raises(ValueError, match='rows of thetas'):
+        m.predict_line(X, variant + 5, thetas, scale, groups)

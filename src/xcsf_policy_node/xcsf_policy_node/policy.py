@@ -111,10 +111,8 @@ class XCSFPolicy:
             Y, _ = self.model.predict(Z, groups)
         else:
             tab = self.thetas if thetas is None else thetas
-            Y = self.model.predict_variants(Z, variant, tab, groups)
-            if scale is not None:   # linear in the weights: mu's prediction + scale dir's
-                Y = self.model.predict_variants(Z, np.zeros_like(variant), tab, groups) + \
-                    np.asarray(scale, np.float64)[:, None] * Y
+            Y = self.model.predict_variants(Z, variant, tab, groups) if scale is None else \
+                self.model.predict_line(Z, variant, tab, scale, groups)
         if self.model.support is not None:
             inside = self.model.support.inside(Z, (groups[0], *self._sup))
             if not inside.all():

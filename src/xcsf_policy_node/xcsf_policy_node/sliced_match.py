@@ -462,6 +462,31 @@ def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.
     return out, covered
 
 
+def predict_sliced_line(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.ndarray,
+                        Wtab: np.ndarray, variant: np.ndarray, scale: np.ndarray, x0: float,
+                        n_out: int, hit_cap: int = HIT_CAP) -> np.ndarray:
+    """A trial line's Y_hat (B, m): Eq. (2) with weights Wtab[0] + scale[b] Wtab[variant[b]],
+    computed as predict_sliced with row 0 plus scale times predict_sliced with variant (the
+    prediction is linear in the weights), bit for bit, but matching every state once."""
+    B = len(X)
+    Phi, order, gstart, hits, nhit = _pass1_inputs(X, group, table, hit_cap)
+    out, covered = np.zeros((B, n_out)), np.zeros(B, np.bool_)
+    with _one_blas_thread():
+        _pass1(Phi, order, gstart, table.g, table.off, table.cand, table.coef, table.screen, X,
+               variant, fit, Wtab, x0, hits, nhit, out, covered)
+    vorder, seg = _segments(variant, nhit)
+    _pass2(vorder, seg, X, variant, hits, nhit, table.cand, fit, Wtab, x0, out, covered)
+    zero = np.zeros(B, np.int64)
+    out0 = np.zeros((B, n_out))
+    vorder, seg = _segments(zero, nhit)
+    _pass2(vorder, seg, X, zero, hits, nhit, table.cand, fit, Wtab, x0, out0, covered)
+    spilled = np.flatnonzero(nhit < 0)   # predicted in pass 1 with their own row only
+    if spilled.size:
+        out0[spilled] = predict_sliced(X[spilled], group[spilled], table, fit, Wtab,
+                                       zero[spilled], x0, n_out, True, hit_cap)[0]
+    return out0 + np.asarray(scale, np.float64)[:, None] * out
+
+
 def match_hits(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.ndarray,
                cap: int = HIT_CAP) -> tuple[np.ndarray, np.ndarray]:
     """The match sets alone (pass 1) of states X (B, n) in groups group (B,) of `table`:

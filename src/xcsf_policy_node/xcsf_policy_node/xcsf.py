@@ -251,6 +251,29 @@ class XCSF:
             raise ValueError("variant must be (B,) with values in [0, K)")
         return self.predict_with(X, thetas, variant, groups)[0]
 
+    def predict_line(self, X: np.ndarray, variant: np.ndarray, thetas: np.ndarray,
+                     scale: np.ndarray, groups: tuple | None = None) -> np.ndarray:
+        """A trial line: state b predicted with theta thetas[0] + scale[b] thetas[variant[b]],
+        as predict_variants with row 0 plus scale times predict_variants with variant (the
+        prediction is linear in the weights), bit for bit; with groups, each state matched
+        once. X (B, n), variant (B,), thetas (K, D), scale (B,) -> Y_hat (B, m)."""
+        X = np.ascontiguousarray(np.atleast_2d(X), dtype=np.float64)
+        scale = np.asarray(scale, np.float64)
+        if self.n_in > 2 and groups is not None and len(X) >= SERIAL_BELOW:
+            thetas = np.ascontiguousarray(np.atleast_2d(thetas), dtype=np.float64)
+            variant = np.ascontiguousarray(variant, np.int64)
+            if thetas.shape[1] != self.n_theta or variant.shape != (len(X),) or \
+                    (variant.size and (variant.min() < 0 or variant.max() >= len(thetas))):
+                raise ValueError("variant must be (B,) rows of thetas (K, D = n_theta)")
+            if X.shape[1] != self.n_in:
+                raise ValueError(f"expected states (B, {self.n_in}), got {X.shape}")
+            _, _, _, fit = self._tables()
+            group, table = groups
+            return sm.predict_sliced_line(X, group, table, fit, thetas, variant, scale,
+                                          self.config.prediction_offset, self.n_out)
+        return self.predict_variants(X, np.zeros_like(variant), thetas, groups) + \
+            scale[:, None] * self.predict_variants(X, variant, thetas, groups)
+
     # -- theta
     @property
     def n_theta(self) -> int:
