@@ -221,7 +221,7 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before iteration {opt.iteration}")
         t0, it, e0 = time.perf_counter(), opt.iteration, opt.episodes
-        while opt.iteration == it:   # the distill rule plays two generations an iteration
+        while opt.iteration == it:   # the distill rule plays three generations an iteration
             gen = opt.ask()
             if gen.gradient:
                 opt.tell_gradient(*evaluate.gradient(gen, opt.noise_seed))
