@@ -135,7 +135,7 @@ class GradientAscent(_SearchBase):
         self.direction: np.ndarray | None = None   # the line of the next iteration
         self.J_mu = np.nan
         self.history_step = np.zeros(0)
-        self._episodes = 0   # M in the first iteration, 5 M in the others
+        self._episodes = 0   # played so far (line: M in the first iteration, 5 M after)
         self.last: dict = {}
 
     def _mean_sigma(self):
@@ -146,7 +146,7 @@ class GradientAscent(_SearchBase):
             raise RuntimeError("the search is finished (iteration == T)")
         if self._pending is None:
             _, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, 1)
-            if self._trial is not None:   # distill, second generation: each trial's line
+            if self._trial is not None:   # distill (3): each trial's own line
                 self._pending = Generation(
                     self.iteration, self.cfg.M, np.zeros(len(LINE_STEPS), np.int64),
                     self.mu, np.zeros(1), gradient=True, w_dist=self.cfg.w_dist,
