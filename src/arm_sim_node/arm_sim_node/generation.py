@@ -9,8 +9,8 @@ gradient optimiser's line search) has step sizes instead: theta_v = mu + steps_v
 sigma the search direction (D,); it is played on common noise (noise id = trial). A trial
 line generation (the gradient optimiser's distill rule) has one direction per trial instead,
 sparse over weight blocks: theta_(v, j) = mu + steps_v dir_j for the episodes of trial j.
-A gradient generation with states set (the distill rule's first one) also gets the episodes'
-states back with their gradients; a trial line always does.
+A gradient generation with states set (the distill rule's mu, differentiated) also gets the
+episodes' states back with their gradients; a trial line always does.
 
 Flat layout, labelled dims: 'header' (HEADER_FIELDS), 'seeds' (N), 'mu' (D), 'sigma' (D or 1),
 'steps' (N) for a line generation, and for a trial line 'doff' (M+1), 'dcls' (K), 'dval'

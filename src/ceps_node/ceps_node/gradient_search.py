@@ -37,8 +37,9 @@ Step rules:
   the same episodes bit for bit (common noise), so the backward pass, the costly part, runs
   for the winner only; each trial's own gradient there, normalised, is its direction dir_j.
   (3) A trial line: every trial j plays mu + a dir_j for a in step0 LINE_STEPS, its own line
-  search (a = 0 is mu's episode of (2)), and its states come back; trial j keeps its best a_j, by J if one of its variants reached the target, else by J minus the
-  surrogate's distance cost (J cannot tell two misses apart). Delta = the one change that
+  search (a = 0 is mu's episode of (2)), and its states come back; trial j keeps its best
+  a_j, by J if one of its variants reached the target, else by J minus the surrogate's
+  distance cost (J cannot tell two misses apart). Delta = the one change that
   reproduces, at the states each trial visited under its own step, that step's outputs
   (least squares; a trial with a_j = 0 asks to keep its outputs: the local criterion).
   9 M episodes per iteration, M of them differentiated.
@@ -191,9 +192,7 @@ class GradientAscent(_SearchBase):
         k = int(np.argmax(np.where(ok, J, -np.inf))) if self.cfg.step_rule != 'adam' else 0
         mine = np.arange(k * M, (k + 1) * M)
         res, grads = results[mine], grads.subset(mine)
-        # distill protects in its trial line: the projection would only be thrown away
-        protect = res[:, 2] > 0.5 if self.cfg.criterion == 'protect' and \
-            self.cfg.step_rule != 'distill' else None
+        protect = res[:, 2] > 0.5 if self.cfg.criterion == 'protect' else None
         g, info = combine(grads, self.dim // (grads.grad.shape[1] * grads.grad.shape[2]),
                           protect)
         self.J_mu = float(J[0])

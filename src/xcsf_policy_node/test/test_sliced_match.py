@@ -181,5 +181,5 @@ def test_trial_line_matches_each_state_once_bit_for_bit(model6):
         scale[:5, None] * m.predict_variants(X[:5], variant[:5], thetas)   # ungrouped
     np.testing.assert_array_equal(m.predict_line(X[:5], variant[:5], thetas, scale[:5]),
                                   small)
-    with pytest.raises(ValueError, match='rows of thetas'):
+    with pytest.raises(ValueError, match=r'variant must be \(B,\) with values in \[0, K\)'):
         m.predict_line(X, variant + 5, thetas, scale, groups)

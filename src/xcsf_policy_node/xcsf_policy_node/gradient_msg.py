@@ -4,9 +4,10 @@ One std_msgs/Float64MultiArray per finished share, labelled dims:
 'header' (version, iteration, E, n+1, m), 'results' (E x 5: the sim's result rows, episode id
 first), 'surrogate' (E), 'off' (E+1), 'cls' (K), 'grad' (K (n+1) m): the EpisodeGradients of
 the E episodes in the order of the result rows. The answer to a generation with states set
-(the distill rule's first one) adds 'soff' (E+1) and 'states' (R x 6): each episode's rows
-(q*, x_t) for t = 0 .. T_e, the last one the state after its last step; the answer to a trial
-line (the distill rule's second) has these and no gradient rows (K = 0).
+(the distill rule's mu, differentiated) adds 'soff' (E+1) and 'states' (R x 6): each
+episode's rows (q*, x_t) for t = 0 .. T_e, the last one the state after its last step; the
+answer to a trial line (the distill rule's last generation) has these and no gradient rows
+(K = 0).
 Integers travel as float64 (exact below 2^53).
 """
 from __future__ import annotations

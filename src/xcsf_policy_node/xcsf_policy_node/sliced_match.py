@@ -447,19 +447,28 @@ def predict_sliced(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (2) of states X (B, n) in groups group (B,) of `table`, state b with weights
     Wtab[variant[b]] (K, D). Returns (Y_hat (B, m), covered (B,))."""
+    if parallel:
+        return _both_passes(X, group, table, fit, Wtab, variant, x0, n_out, hit_cap)[:2]
     B = len(X)
     Phi, order, gstart, hits, nhit = _pass1_inputs(X, group, table, hit_cap)
     out, covered = np.zeros((B, n_out)), np.zeros(B, np.bool_)
-    args = (Phi, order, gstart, table.g, table.off, table.cand, table.coef, table.screen, X,
+    _serial(Phi, order, gstart, table.g, table.off, table.cand, table.coef, table.screen, X,
             variant, fit, Wtab, x0, hits, nhit, out, covered)
-    if parallel:
-        with _one_blas_thread():    # numba's threads call BLAS: no threads inside it
-            _pass1(*args)
-        vorder, seg = _segments(variant, nhit)
-        _pass2(vorder, seg, X, variant, hits, nhit, table.cand, fit, Wtab, x0, out, covered)
-    else:
-        _serial(*args)
     return out, covered
+
+
+def _both_passes(X, group, table, fit, Wtab, variant, x0, n_out, hit_cap):
+    """predict_sliced's parallel passes: (out, covered, hits, nhit), the match sets kept
+    for another prediction of the same states (predict_sliced_line)."""
+    B = len(X)
+    Phi, order, gstart, hits, nhit = _pass1_inputs(X, group, table, hit_cap)
+    out, covered = np.zeros((B, n_out)), np.zeros(B, np.bool_)
+    with _one_blas_thread():    # numba's threads call BLAS: no threads inside it
+        _pass1(Phi, order, gstart, table.g, table.off, table.cand, table.coef, table.screen,
+               X, variant, fit, Wtab, x0, hits, nhit, out, covered)
+    vorder, seg = _segments(variant, nhit)
+    _pass2(vorder, seg, X, variant, hits, nhit, table.cand, fit, Wtab, x0, out, covered)
+    return out, covered, hits, nhit
 
 
 def predict_sliced_line(X: np.ndarray, group: np.ndarray, table: SliceTable, fit: np.ndarray,
@@ -469,13 +478,8 @@ def predict_sliced_line(X: np.ndarray, group: np.ndarray, table: SliceTable, fit
     computed as predict_sliced with row 0 plus scale times predict_sliced with variant (the
     prediction is linear in the weights), bit for bit, but matching every state once."""
     B = len(X)
-    Phi, order, gstart, hits, nhit = _pass1_inputs(X, group, table, hit_cap)
-    out, covered = np.zeros((B, n_out)), np.zeros(B, np.bool_)
-    with _one_blas_thread():
-        _pass1(Phi, order, gstart, table.g, table.off, table.cand, table.coef, table.screen, X,
-               variant, fit, Wtab, x0, hits, nhit, out, covered)
-    vorder, seg = _segments(variant, nhit)
-    _pass2(vorder, seg, X, variant, hits, nhit, table.cand, fit, Wtab, x0, out, covered)
+    out, covered, hits, nhit = _both_passes(X, group, table, fit, Wtab, variant, x0, n_out,
+                                            hit_cap)
     zero = np.zeros(B, np.int64)
     out0 = np.zeros((B, n_out))
     vorder, seg = _segments(zero, nhit)

@@ -242,14 +242,21 @@ class XCSF:
         """State b predicted with theta thetas[variant[b]]: X (B, n), variant (B,) int,
         thetas (K, D) -> Y_hat (B, m) (zeros where nothing matches); groups as for
         predict_with."""
+        variant, thetas = self._checked_variants(X, variant, thetas)
+        return self.predict_with(X, thetas, variant, groups)[0]
+
+    def _checked_variants(self, X: np.ndarray, variant: np.ndarray, thetas: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """(variant (B,) int64, thetas (K, D) contiguous float64); ValueError unless D is
+        the population's and every variant is a row of thetas."""
         thetas = np.ascontiguousarray(np.atleast_2d(thetas), dtype=np.float64)
-        variant = np.asarray(variant, dtype=np.int64)
+        variant = np.ascontiguousarray(variant, dtype=np.int64)
         if thetas.shape[1] != self.n_theta:
             raise ValueError(f"theta has D = {thetas.shape[1]}, population needs {self.n_theta}")
         if variant.shape != (len(np.atleast_2d(X)),) or (variant.size and (
                 variant.min() < 0 or variant.max() >= len(thetas))):
             raise ValueError("variant must be (B,) with values in [0, K)")
-        return self.predict_with(X, thetas, variant, groups)[0]
+        return variant, thetas
 
     def predict_line(self, X: np.ndarray, variant: np.ndarray, thetas: np.ndarray,
                      scale: np.ndarray, groups: tuple | None = None) -> np.ndarray:
@@ -260,11 +267,7 @@ class XCSF:
         X = np.ascontiguousarray(np.atleast_2d(X), dtype=np.float64)
         scale = np.asarray(scale, np.float64)
         if self.n_in > 2 and groups is not None and len(X) >= SERIAL_BELOW:
-            thetas = np.ascontiguousarray(np.atleast_2d(thetas), dtype=np.float64)
-            variant = np.ascontiguousarray(variant, np.int64)
-            if thetas.shape[1] != self.n_theta or variant.shape != (len(X),) or \
-                    (variant.size and (variant.min() < 0 or variant.max() >= len(thetas))):
-                raise ValueError("variant must be (B,) rows of thetas (K, D = n_theta)")
+            variant, thetas = self._checked_variants(X, variant, thetas)
             if X.shape[1] != self.n_in:
                 raise ValueError(f"expected states (B, {self.n_in}), got {X.shape}")
             _, _, _, fit = self._tables()
