@@ -144,7 +144,7 @@ class GradientAscent(_SearchBase):
 
     def ask(self) -> Generation:
         if self.stop():
-            raise RuntimeError("the search is finished (iteration == T)")
+            raise RuntimeError("the search is finished (T iterations, or patience run out)")
         if self._pending is None:
             _, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, 1)
             if self._trial is not None:   # distill (3): each trial's own line

@@ -218,7 +218,9 @@ class CepsNode(Node):
                                   workers=self.evaluator.stats, faults=self.faults())
             (out / 'summary.json').write_text(json.dumps(self.result, indent=1))
             self.state.update(state='done')
-            self.get_logger().info(f"CEPS done: best J {opt.best_J:.3f}; the {cfg.final} "
+            stalled = (f" after {opt.iteration} iterations ({cfg.patience} without a new "
+                       f"best)") if opt.stalled else ''
+            self.get_logger().info(f"CEPS done{stalled}: best J {opt.best_J:.3f}; the {cfg.final} "
                                    f"policy saved to {pop}")
         except Cancelled as e:
             self.state.update(state='stopped', error=str(e))

@@ -105,6 +105,10 @@ class CEPSConfig:
     final: str = 'best'
     """Policy the search returns: 'best' (the best evaluated policy so far, the paper's) or
     'mean' (the final sampling distribution's mean; see the module docstring)."""
+    patience: int = 0
+    """Stop before T once this many iterations in a row found no new best policy (0: never;
+    early stopping). It changes no sample: a search stopped this way returns the policy the
+    full run held at that iteration."""
 
     step_rule: str = 'line'
     """gradient: 'line' (line search on J along the normalised gradient), 'distill' (each
@@ -155,6 +159,8 @@ class CEPSConfig:
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
         if self.sigma0_sq <= 0:
             raise ValueError("sigma0_sq must be > 0")
+        if not isinstance(self.patience, (int, np.integer)) or not 0 <= self.patience <= 10_000:
+            raise ValueError(f"patience must be an integer in [0, 10000], got {self.patience!r}")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         if self.elite_spread not in ('std', 'var'):
@@ -213,8 +219,9 @@ class CEPSConfig:
         return cls(**{k: v for k, v in d.items() if k in known})
 
     def same_search(self, other: 'CEPSConfig') -> bool:
-        """Do both draw the same samples and updates (every setting but `final` equal)?"""
-        return replace(self, final=other.final) == other
+        """Do both draw the same samples and updates (every setting but `final` and
+        `patience` equal)?"""
+        return replace(self, final=other.final, patience=other.patience) == other
 
 
 def paper() -> CEPSConfig:
@@ -265,7 +272,14 @@ class _SearchBase(ABC):
         return self.theta0.size
 
     def stop(self) -> bool:
-        return self.iteration >= self.cfg.T
+        """T iterations done, or cfg.patience of them in a row without a new best."""
+        return self.iteration >= self.cfg.T or self.stalled
+
+    @property
+    def stalled(self) -> bool:
+        """The last cfg.patience iterations found no new best (patience > 0)."""
+        p = self.cfg.patience
+        return p > 0 and self.iteration - 1 - self.best_iteration >= p
 
     @abstractmethod
     def _mean_sigma(self) -> tuple[np.ndarray, np.ndarray]:
@@ -327,7 +341,7 @@ class _SampleSearch(_SearchBase):
     def ask(self) -> Generation:
         """The generation of the current iteration (the same object until tell)."""
         if self.stop():
-            raise RuntimeError("the search is finished (iteration == T)")
+            raise RuntimeError("the search is finished (T iterations, or patience run out)")
         if self._pending is None:
             seeds, self.noise_seed = iteration_seeds(self.cfg.seed, self.iteration, self.cfg.N)
             if self.cfg.eval_mean:

@@ -31,6 +31,8 @@ PARAMS: dict[str, Spec] = {
                          'noise on trial j (common random numbers)'),
     'final': Spec('best', "policy saved at the end: 'best' (best evaluated so far, the "
                   "paper's) or 'mean' (the final sampling distribution's mean)", choices=FINALS),
+    'patience': Spec(0, 'stop before T once this many iterations in a row found no new best '
+                     'policy (0: never)', 0, 10_000),
     'step_rule': Spec('line', "gradient: 'line' (line search on J along the normalised "
                       "gradient, 4 steps), 'distill' (each target's own line search, the "
                       "steps distilled into one population) or 'adam'", choices=STEP_RULES),

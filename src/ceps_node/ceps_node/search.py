@@ -246,7 +246,7 @@ def summary(opt: CEPS | SepCMA, **extra) -> dict:
     return {'config': json.loads(opt.cfg.to_json()), 'optimizer': opt.kind,
             'final': opt.cfg.final, 'iterations': opt.iteration, 'D': opt.dim,
             'best_J': float(opt.best_J) if np.isfinite(opt.best_J) else None,
-            'best_iteration': opt.best_iteration,
+            'best_iteration': opt.best_iteration, 'stalled': bool(opt.stalled),
             'curve': {'mean_J': h.mean(axis=1).tolist(), 'max_J': h.max(axis=1).tolist()
                       if len(h) else [], 'mu_J': [None if not np.isfinite(v) else float(v)
                                                   for v in opt.history_mean_J],

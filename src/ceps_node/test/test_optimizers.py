@@ -241,3 +241,29 @@ def test_common_noise_samples_meet_the_same_noise_per_trial():
     split = InProcessEvaluator(LinearPolicy(), q, horizon=150, noise_std=0.2, max_batch=4,
                                common_noise=True)
     assert np.array_equal(split(gen, 9), Jc)
+
+
+@pytest.mark.parametrize('name', ['ceps', 'sep_cma'])
+def test_patience_stops_where_the_full_run_held_the_same_policy(tmp_path, name):
+    def noisy(gen, noise_seed):   # improvements get rare: the best stalls before T
+        X = gen.thetas(np.arange(gen.N))
+        return -np.sum(X ** 2, 1) + np.random.default_rng(noise_seed).normal(0, 3.0, gen.N)
+
+    cfg = CEPSConfig(optimizer=name, T=40, N=6, M=1, seed=2, patience=3)
+    opt = run_search(cfg, np.ones(6), noisy)
+    assert opt.stalled and opt.iteration == opt.best_iteration + 1 + 3 < 40
+    assert summary(opt)['stalled'] and summary(opt)['iterations'] == opt.iteration
+    full = run_search(CEPSConfig(optimizer=name, T=40, N=6, M=1, seed=2), np.ones(6), noisy)
+    # patience changes no sample: the full run's first iterations, and its policy there
+    assert np.array_equal(full.history_J[:opt.iteration], opt.history_J)
+    short = run_search(CEPSConfig(optimizer=name, T=opt.iteration, N=6, M=1, seed=2),
+                       np.ones(6), noisy)
+    assert np.array_equal(short.best_theta, opt.best_theta) and not short.stalled
+    # a checkpoint of the full run resumes under another patience (the same search)
+    ck = tmp_path / 'run.npz'
+    run_search(CEPSConfig(optimizer=name, T=40, N=6, M=1, seed=2), np.ones(6), noisy,
+               checkpoint=ck, max_iterations=2)
+    again = run_search(cfg, np.ones(6), noisy, checkpoint=ck)
+    assert again.iteration == opt.iteration and np.array_equal(again.best_theta, opt.best_theta)
+    with pytest.raises(ValueError, match='patience'):
+        CEPSConfig(patience=-1)
