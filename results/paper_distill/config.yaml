@@ -1,4 +1,4 @@
-# ros_ws/config/paper.yaml with --set ceps.optimizer=gradient ceps.step_rule=distill experiment.name=paper_distill experiment.seeds=1 experiment.ceps_seeds=1
+# ros_ws/config/paper.yaml with --set ceps.optimizer=gradient ceps.step_rule=distill ceps.patience=10 experiment.name=paper_distill experiment.seeds=1 experiment.ceps_seeds=1
 experiment:
   ros__parameters:
     name: paper_distill
@@ -45,3 +45,4 @@ experiment:
     targets: test
     timeout_s: 600.0
     step_rule: distill
+    patience: 10
