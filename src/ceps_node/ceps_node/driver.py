@@ -35,6 +35,10 @@ RECORD = QoSProfile(depth=4096, reliability=QoSReliabilityPolicy.RELIABLE,
                     durability=QoSDurabilityPolicy.VOLATILE)
 """For recording every states message of a batch: the sim publishes one per step, faster
 than the driver's Python callback may take them, and a depth of 10 lost some."""
+RECORD_GRACE_S = 1.0
+"""Time a play waits after its results for the states messages still on their way [s]."""
+RECORD_ATTEMPTS = 3
+"""Plays of one request until every recorded episode holds all its steps (run_batch)."""
 
 
 class SystemDriver:
@@ -156,28 +160,53 @@ class SystemDriver:
                   timeout: float = 600.0, check=None) -> tuple[np.ndarray, dict]:
         """Play episodes toward q_targets (B, 2) on the worker at `namespace` with whatever
         controller is active there; returns (result table (B, 5) in request order,
-        {episode id: (<= steps, 8) state rows, one per step t in increasing order} of the
-        episode ids listed in `record`; a states message resent by the sim is kept once, and
-        under load a few may be missing: the results come from the result table)."""
+        {episode id: (steps, 8) state rows, one per step t = 0 .. steps - 1} of the episode
+        ids listed in `record`). A states message resent by the sim is kept once. A recording
+        that lost messages under load (the sim's writer history overflows while this
+        process is slow) is completed by playing the same request again, up to
+        RECORD_ATTEMPTS times: the same request is the same episodes, bit for bit (noise by
+        episode id and seed); the results are the first play's. DriverError if a recording
+        is still incomplete."""
         ns = namespace.rstrip('/')
         ids = np.arange(len(q_targets)) if episode_ids is None else np.asarray(episode_ids)
         req = np.column_stack([ids, np.full(len(ids), seed), np.asarray(q_targets, float)])
+        rec_ids = np.unique(np.asarray(list(record), dtype=np.int64))
+        blocks: list[np.ndarray] = []
+        table = None
+        for attempt in range(RECORD_ATTEMPTS):
+            got = self._play(ns, req, rec_ids, blocks, timeout, check)
+            table = got if table is None else table
+            rows = by_episode(blocks)
+            short = incomplete(rows, table, rec_ids)
+            if not short:
+                return table, rows
+            self.node.get_logger().warning(
+                f"recording of {len(short)} episode(s) on {ns} lost states (attempt "
+                f"{attempt + 1}/{RECORD_ATTEMPTS}); playing the same request again")
+        raise DriverError(f"recording on {ns} still incomplete after {RECORD_ATTEMPTS} plays "
+                          f"(episodes {sorted(short)[:5]} ...)")
+
+    def _play(self, ns: str, req: np.ndarray, rec_ids: np.ndarray, blocks: list,
+              timeout: float, check) -> np.ndarray:
+        """One play of request req (B, 4) on ns: the result table (B, 5) in request order;
+        the states rows (m, 8) of episodes rec_ids each states message brings are appended
+        to blocks (one array per message: the callback keeps pace with the lock-step)."""
         results: list[np.ndarray] = []
-        rec_ids = set(int(i) for i in record)
-        recorded: dict[int, list[np.ndarray]] = {i: [] for i in rec_ids}
 
         def on_result(msg):
             results.append(bp.from_msg(msg, bp.RESULT_FIELDS).copy())
 
         def on_states(msg):
             t = bp.from_msg(msg, bp.STATE_FIELDS)
-            for row in t[np.isin(t[:, 0], list(rec_ids))]:
-                recorded[int(row[0])].append(row.copy())
+            keep = t[np.isin(t[:, 0], rec_ids)]
+            if len(keep):
+                blocks.append(keep.copy())
 
         pub = self.node.create_publisher(Float64MultiArray, f"{ns}/arm/batch/request", RELIABLE)
         sub_r = self.node.create_subscription(Float64MultiArray, f"{ns}/arm/batch/result", on_result, RELIABLE)
         sub_s = self.node.create_subscription(Float64MultiArray, f"{ns}/arm/batch/states", on_states,
-                                              RECORD) if rec_ids else None
+                                              RECORD) if len(rec_ids) else None
+        ids = req[:, 0]
         try:
             subs = [sub for sub in (sub_r, sub_s) if sub is not None]
             self.spin_until(lambda: pub.get_subscription_count() > 0 and all(
@@ -194,13 +223,17 @@ class SystemDriver:
                         got[int(row[0])] = row
                 return want.issubset(got)
             self.spin_until(complete, timeout, f"batch results from {ns}", check=check)
+            table = np.stack([got[int(i)] for i in ids])
+            end = time.monotonic() + RECORD_GRACE_S   # states still queued behind the result
+            while len(rec_ids) and time.monotonic() < end and incomplete(
+                    by_episode(blocks), table, rec_ids):
+                self.executor.spin_once(timeout_sec=0.05)
         finally:
             self.node.destroy_publisher(pub)
             self.node.destroy_subscription(sub_r)
             if sub_s is not None:
                 self.node.destroy_subscription(sub_s)
-        table = np.stack([got[int(i)] for i in ids])
-        return table, {i: _one_row_per_step(r) for i, r in recorded.items() if r}
+        return table
 
 
 def first_answer(cli, request, timeout: float, idempotent: bool, wait, on_resend=None):
@@ -246,8 +279,23 @@ def _param_value(v):
     return v
 
 
-def _one_row_per_step(rows: list[np.ndarray]) -> np.ndarray:
-    """State rows of one episode (STATE_FIELDS), the first of each step t, sorted by t."""
-    r = np.stack(rows)
-    _, first = np.unique(r[:, 1], return_index=True)
-    return r[first]
+def by_episode(blocks: list[np.ndarray]) -> dict[int, np.ndarray]:
+    """State rows (STATE_FIELDS) of several messages grouped by episode: {id: (n, 8)}, one
+    row per step t (the first to arrive: a resent or replayed step is kept once), by t."""
+    if not blocks:
+        return {}
+    r = np.concatenate(blocks)
+    r = r[np.lexsort((r[:, 1], r[:, 0]))]   # stable: a step's rows stay in arrival order
+    first = np.ones(len(r), dtype=bool)
+    first[1:] = (r[1:, 0] != r[:-1, 0]) | (r[1:, 1] != r[:-1, 1])
+    r = r[first]
+    ids, start = np.unique(r[:, 0], return_index=True)
+    return {int(i): part for i, part in zip(ids, np.split(r, start[1:]))}
+
+
+def incomplete(recorded: dict[int, np.ndarray], table: np.ndarray, ids) -> set[int]:
+    """Episode ids among `ids` whose recorded rows (by_episode) do not hold every step
+    t = 0 .. steps - 1 of their result row (table (B, 5), RESULT_FIELDS)."""
+    steps = {int(r[0]): int(r[3]) for r in table}
+    return {int(i) for i in ids if int(i) not in recorded
+            or not np.array_equal(recorded[int(i)][:, 1], np.arange(steps[int(i)]))}

@@ -1,10 +1,12 @@
 """SystemDriver.call against a real service in another rclpy context (own DDS participant):
-an unanswered idempotent request is sent again, a non-idempotent one never is."""
+an unanswered idempotent request is sent again, a non-idempotent one never is; recorded
+states grouped by episode and checked complete."""
 from __future__ import annotations
 
 import threading
 import time
 
+import numpy as np
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -76,3 +78,17 @@ def test_no_answer_is_a_clear_timeout(server, monkeypatch):
         with pytest.raises(DriverError, match=r'timed out after 1 s waiting for the answer of /driver_test/slow'):
             d.call(SetBool, '/driver_test/slow', SetBool.Request(data=True), timeout=1.0)
         assert d.resends >= 1
+
+
+def test_recorded_states_are_grouped_once_per_step_and_checked_complete():
+    from ceps_node.driver import by_episode, incomplete
+    row = lambda e, t, v: [e, t, 0.1, 0.2] + [v] * 4   # noqa: E731
+    first = np.array([row(1, 0, 1.0), row(2, 0, 2.0)])
+    second = np.array([row(1, 1, 3.0), row(2, 1, 4.0)])
+    replayed = np.array([row(1, 0, 9.0)])              # a step again: the first one is kept
+    rec = by_episode([first, second, replayed])
+    assert sorted(rec) == [1, 2] and rec[1][:, 4].tolist() == [1.0, 3.0]
+    results = np.array([[1, -1.0, 0, 2, 0.1], [2, -1.0, 0, 3, 0.1], [3, -1.0, 0, 1, 0.1]])
+    # episode 2 took 3 steps (t = 2 missing), episode 3 was never recorded
+    assert incomplete(rec, results, [1, 2, 3]) == {2, 3} and incomplete(rec, results, [1]) == set()
+    assert by_episode([]) == {}
