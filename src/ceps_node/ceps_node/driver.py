@@ -35,7 +35,7 @@ RECORD = QoSProfile(depth=4096, reliability=QoSReliabilityPolicy.RELIABLE,
                     durability=QoSDurabilityPolicy.VOLATILE)
 """For recording every states message of a batch: the sim publishes one per step, faster
 than the driver's Python callback may take them, and a depth of 10 lost some."""
-RECORD_GRACE_S = 1.0
+RECORD_GRACE_S = 5.0
 """Time a play waits after its results for the states messages still on their way [s]."""
 RECORD_ATTEMPTS = 3
 """Plays of one request until every recorded episode holds all its steps (run_batch)."""
