@@ -1,4 +1,4 @@
-# ros_ws/config/dagger.yaml with --set ceps.step_rule=distill experiment.name=dagger_distill
+# ros_ws/config/dagger.yaml with --set ceps.step_rule=distill ceps.patience=10 experiment.name=dagger_distill
 experiment:
   ros__parameters:
     name: dagger_distill
@@ -59,3 +59,4 @@ experiment:
     targets: test
     timeout_s: 600.0
     step_rule: distill
+    patience: 10
