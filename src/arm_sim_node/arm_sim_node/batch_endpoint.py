@@ -26,11 +26,6 @@ from .sim_core import BatchSession
 
 MAX_PARTS = 8
 """A table goes out in at most this many messages."""
-STATES_DEPTH = 1000
-"""History of arm/batch/states: a passive recorder (the experiment's DAgger plays and figure
-trajectories) falls behind the lock-step loop when few episodes are left and the steps come
-fast; with a depth of 100 it lost the last ~100 steps of 20 of 40 episodes in half the plays
-(measured). The history holds only what a reliable reader has not yet acknowledged."""
 STALL_CHECK_S = 0.25
 """Period of the check for a batch without commands [s]."""
 
@@ -44,8 +39,12 @@ class BatchEndpoint:
         self.last: dict | None = None
         self.t0 = self.t_progress = 0.0
         self.backoff = 1.0   # the next resend waits backoff x batch_resend_s
+        # a passive recorder (the experiment's DAgger plays, figure trajectories) falls behind
+        # the lock-step loop when few episodes are left and steps come fast: with a history
+        # of 100 it lost the last ~100 steps of 20 of 40 episodes in half the plays
+        # (studies/recording_loss.py); the history holds only what is not yet acknowledged
         self.pub_states = node.create_publisher(Float64MultiArray, 'arm/batch/states',
-                                                STATES_DEPTH)
+                                                int(node.p['batch_states_depth']))
         self.pub_result = node.create_publisher(Float64MultiArray, 'arm/batch/result', 10)
         node.create_subscription(Float64MultiArray, 'arm/batch/request', self.on_request, 10)
         node.create_subscription(Float64MultiArray, 'arm/batch/muscle_activation',
