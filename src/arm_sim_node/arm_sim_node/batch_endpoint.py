@@ -39,10 +39,8 @@ class BatchEndpoint:
         self.last: dict | None = None
         self.t0 = self.t_progress = 0.0
         self.backoff = 1.0   # the next resend waits backoff x batch_resend_s
-        # a passive recorder (the experiment's DAgger plays, figure trajectories) falls behind
-        # the lock-step loop when few episodes are left and steps come fast: with a history
-        # of 100 it lost the last ~100 steps of 20 of 40 episodes in half the plays
-        # (studies/recording_loss.py); the history holds only what is not yet acknowledged
+        # a passive recorder (the experiment's DAgger plays, figure trajectories) may fall
+        # behind the lock-step loop; the history holds what it has not acknowledged yet
         self.pub_states = node.create_publisher(Float64MultiArray, 'arm/batch/states',
                                                 int(node.p['batch_states_depth']))
         self.pub_result = node.create_publisher(Float64MultiArray, 'arm/batch/result', 10)

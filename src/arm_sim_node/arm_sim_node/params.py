@@ -37,7 +37,7 @@ PARAMS: dict[str, Spec] = {
                                '12,221 rows is faster than several; with a 512 KiB '
                                'shared-memory segment, the Fast DDS default, use 4096)',
                                1, 1_000_000),
-    'batch_states_depth': Spec(1000, 'batch mode: history of arm/batch/states (reliable) kept '
+    'batch_states_depth': Spec(100, 'batch mode: history of arm/batch/states (reliable) kept '
                                'for a subscriber behind the lock-step loop, like a recorder; '
                                'set at start-up', 1, 100_000),
     'batch_resend_s': Spec(2.0, 'batch mode: a batch without commands for this long [s] sends '

@@ -36,7 +36,9 @@ RECORD = QoSProfile(depth=4096, reliability=QoSReliabilityPolicy.RELIABLE,
 """For recording every states message of a batch: the sim publishes one per step, faster
 than the driver's Python callback may take them, and a depth of 10 lost some."""
 RECORD_GRACE_S = 5.0
-"""Time a play waits after its results for the states messages still on their way [s]."""
+"""Time a play waits at most after its results for the states messages still on their way
+[s]: without it the last steps' states of some episodes were lost in each of 20 DAgger plays
+(studies/recording_loss.py)."""
 RECORD_ATTEMPTS = 3
 """Plays of one request until every recorded episode holds all its steps (run_batch)."""
 
