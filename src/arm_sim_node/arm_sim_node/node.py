@@ -214,8 +214,6 @@ class ArmSim(Node):
     def on_set_parameters(self, params) -> SetParametersResult:
         new = {**self.p, **{p.name: p.value for p in params if p.name in PARAMS}}
         errors = validate(new, only=[p.name for p in params])
-        if new['batch_states_depth'] != self.p['batch_states_depth']:
-            errors['batch_states_depth'] = 'set at start-up only (the publisher keeps its history)'
         if errors:
             self.count['rejected_params'] += 1
             reason = '; '.join(f"{k}: {v}" for k, v in errors.items())

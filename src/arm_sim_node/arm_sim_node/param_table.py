@@ -18,6 +18,8 @@ class Spec:
     lo: float | None = None
     hi: float | None = None
     choices: tuple = ()
+    read_only: bool = False
+    """Set at start-up only (the ROS descriptor's read_only: a later set is refused)."""
 
 
 def check_value(spec: Spec, v) -> str | None:
@@ -59,7 +61,7 @@ def declare_table(node, table: dict[str, Spec]) -> tuple[dict, dict[str, str]]:
 
     out, errors = {}, {}
     for name, spec in table.items():
-        d = ParameterDescriptor(description=spec.description)
+        d = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
         if spec.choices:
             d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
         elif isinstance(spec.default, bool) or isinstance(spec.default, list) or spec.lo is None:

@@ -39,7 +39,7 @@ PARAMS: dict[str, Spec] = {
                                1, 1_000_000),
     'batch_states_depth': Spec(100, 'batch mode: history of arm/batch/states (reliable) kept '
                                'for a subscriber behind the lock-step loop, like a recorder; '
-                               'set at start-up', 1, 100_000),
+                               'set at start-up', 1, 100_000, read_only=True),
     'batch_resend_s': Spec(2.0, 'batch mode: a batch without commands for this long [s] sends '
                            'its states again (a message lost before discovery completed); '
                            '0 = never', 0.0, 3600.0),

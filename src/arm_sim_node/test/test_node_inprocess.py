@@ -189,6 +189,11 @@ def test_realtime_runs_from_start_up_pause_and_watchdog(ros):
     # switch to lock-step at run time: the loop stops, each command is one step
     from rclpy.parameter import Parameter
     assert sim.set_parameters([Parameter('mode', value='lockstep')])[0].successful
+    # the states history is set at start-up only (read-only): a later set is refused
+    depth = sim.get_parameter('batch_states_depth').value
+    res = sim.set_parameters([Parameter('batch_states_depth', value=depth + 1)])[0]
+    assert not res.successful and 'read-only' in res.reason
+    assert sim.get_parameter('batch_states_depth').value == depth == sim.p['batch_states_depth']
     ros.spin(0.1)
     n0 = stats(ros, cl)['steps']
     for _ in range(5):

@@ -163,9 +163,10 @@ class SystemDriver:
         """Play episodes toward q_targets (B, 2) on the worker at `namespace` with whatever
         controller is active there; returns (result table (B, 5) in request order,
         {episode id: (steps, 8) state rows, one per step t = 0 .. steps - 1} of the episode
-        ids listed in `record`). A states message resent by the sim is kept once. A recording
-        that lost messages under load (the sim's writer history overflows while this
-        process is slow) is completed by playing the same request again, up to
+        ids listed in `record`). A states message resent by the sim is kept once; states still
+        on their way when the results arrive are waited for (RECORD_GRACE_S). A recording
+        that lost messages all the same (the sim's history overflowing while this process
+        falls behind) is completed by playing the same request again, up to
         RECORD_ATTEMPTS times: the same request is the same episodes, bit for bit (noise by
         episode id and seed); the results are the first play's. DriverError if a recording
         is still incomplete."""
