@@ -36,7 +36,7 @@ from qops_node import dataset as demos
 from . import figures, report
 from .driver import DriverError, SystemDriver
 from .experiment_config import Config, load_config, node_parameters
-from .faults import SearchWatch, parse_kill, remember_search
+from .faults import SearchWatch, arm_in_node, parse_kill, remember_search
 from .launcher import Launcher, NodeDied, NodeSpec, workspace_root
 from .provenance import commit, machine
 from .stage_outputs import (policy_trajectories, seed_run, training_line, training_seeds,
@@ -289,9 +289,10 @@ class Pipeline:
                 check = st.follow(progress, lambda pr: 'iteration' in pr and (
                     f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, "
                     f"mean J {pr['mean_J']:.3f}, {pr['episodes_per_s']:.0f} episodes/s"))
+                plan = parse_kill(self.e.kill, self.e.workers, int(c.get('T', 40)))
+                arm_in_node(self.drv, plan)
                 self.drv.trigger('/ceps/start', 60.0, st.check, idempotent=False)
-                watch = SearchWatch(self.drv, self.launch, progress, parse_kill(
-                    self.e.kill, self.e.workers, int(c.get('T', 40))))
+                watch = SearchWatch(self.drv, self.launch, progress, plan)
                 self.launch.respawning = True
                 try:
                     self.drv.spin_until(watch.done, self.timeout, 'CEPS to finish',
@@ -299,6 +300,7 @@ class Pipeline:
                 finally:
                     self.launch.respawning = False
                     watch.close()
+                    arm_in_node(self.drv, plan, on=False)
                     self.drv.node.destroy_subscription(sub)
                 if watch.status.get('state') != 'done':
                     raise DriverError(f"CEPS failed: {watch.status.get('error') or watch.status}")

@@ -2,11 +2,14 @@
 
 `experiment.kill: "NODE@K[+S]"` (off by default: '') kills NODE with SIGKILL during search
 iteration K (1-based, as the progress lines "iteration K/T" count), S seconds (default 0)
-after the iteration began for it: for a worker node (/wN/arm_sim, /wN/xcsf_policy) when
-worker /wN's first share of the iteration was sent (seen on its arm/batch/request while
-/ceps/generation is the iteration's), so the share is unfinished when a delay-0 kill
-lands; for /ceps when iteration K-1's progress arrived (K = 1: when the search started).
-The kill fires once, also across restarts.
+after the iteration began for it:
+- /wN/xcsf_policy kills itself (its die_at_iteration, set before the search) at the first
+  batch states of the iteration: a delay-0 kill leaves the share unfinished for certain;
+- /wN/arm_sim is killed by the experiment when worker /wN's first share of the iteration
+  was sent (seen on its arm/batch/request while /ceps/generation is the iteration's); a
+  short share can be played before the kill lands;
+- /ceps is killed when iteration K-1's progress arrived (K = 1: when the search started).
+The kill fires once, also across restarts (a respawned node does not get die_at_iteration).
 
 `SearchWatch` follows one CEPS run through the launcher's respawns: it polls ~/status,
 starts a restarted ceps again (it resumes from its checkpoint; the pipeline waits for it),
@@ -42,6 +45,30 @@ class KillPlan:
     def worker(self) -> str | None:
         """The worker namespace of a worker node ('/w1'), None for /ceps."""
         return None if self.node == '/ceps' else '/' + self.node.split('/')[1]
+
+    @property
+    def in_node(self) -> bool:
+        """Whether the node kills itself (xcsf_policy: die_at_iteration), not the experiment."""
+        return self.node.endswith('/xcsf_policy')
+
+
+def arm_in_node(drv, plan: KillPlan | None, on: bool = True) -> None:
+    """Give an in-node kill plan to its node before the search (no-op for other plans);
+    on=False after it: a node that did not die (it got no states of that iteration) must
+    not die in a later search or evaluation."""
+    if plan is None or not plan.in_node:
+        return
+    if not on:
+        try:
+            drv.set_parameters(plan.node, {'die_at_iteration': 0}, timeout=10.0)
+        except DriverError:
+            pass    # not up: a respawned node has no die_at_iteration
+        return
+    drv.set_parameters(plan.node, {'die_at_iteration': plan.iteration,
+                                   'die_delay_s': plan.delay_s})
+    print(f"[experiment]   fault injection: {plan.node} kills itself at its first batch "
+          f"states of iteration {plan.iteration}"
+          f"{f' + {plan.delay_s:g} s' if plan.delay_s else ''}", flush=True)
 
 
 def parse_kill(text: str, workers: int, T: int) -> KillPlan | None:
@@ -107,14 +134,14 @@ class SearchWatch:
     def __init__(self, drv, launch, progress: list, plan: KillPlan | None, every: float = 1.0):
         self.drv, self.launch, self.progress, self.every = drv, launch, progress, every
         self.status: dict = {}
-        self.switch = KillSwitch(plan) if plan else None
+        self.switch = KillSwitch(plan) if plan and not plan.in_node else None
         self.ceps_starts = launch.restarts.get('/ceps', 0)
         self.seen, self.asked = 0, -float('inf')
         self.pending_start = False
         self.subs = []
         self.generation = -1                    # iteration - 1 of /ceps/generation
         self.deaths_before = len(launch.deaths)
-        if plan and plan.worker:
+        if self.switch and plan.worker:
             from std_msgs.msg import Float64MultiArray
 
             from .workers import GENERATION_TOPIC, LATCHED, RELIABLE, ns_join

@@ -359,3 +359,29 @@ def test_node_as_its_own_process(start_node, files):
         assert proc.alive()
     finally:
         ros.close()
+
+
+def test_die_at_iteration_kills_the_process_at_that_iterations_first_states(start_node, files):
+    """Fault injection (the experiment's kill setting): the node answers the states of the
+    generations before, then SIGKILLs itself at the first states of iteration K, unanswered."""
+    ros = Ros()
+    try:
+        proc = start_node('xcsf_policy_node', 'xcsf_policy', '--ros-args',
+                          '-p', f"population_file:={files['population']}",
+                          '-p', 'use_generation:=true', '-p', 'die_at_iteration:=2')
+        cl = ros.add(Client(ros.ctx))
+        assert cl.srv['info'].wait_for_service(timeout_sec=30.0), proc.output()
+        m, rng = files['model'], np.random.default_rng(4)
+        assert wait_for(lambda: cl.pub_bs.get_subscription_count() > 0, 10)
+        for it in (0, 1):                     # search iterations 1 and 2
+            cl.pub_gen.publish(Generation(it, 2, np.array([1, 2]), m.get_theta(), 0.05)
+                               .to_msg(Float64MultiArray))
+            assert wait_for(lambda: cl.ready[-1:] == [it], 10), proc.output()
+            cl.send_batch(batch_table(rng, np.arange(4), files['ds'].target_q))
+            if it == 0:
+                assert wait_for(lambda: len(cl.batch) == 1, 20), proc.output()
+        assert wait_for(lambda: not proc.alive(), 20), proc.output()
+        assert proc.proc.returncode == -9 and len(cl.batch) == 1
+        assert 'fault injection: SIGKILL to this process at iteration 2' in proc.output()
+    finally:
+        ros.close()

@@ -8,6 +8,8 @@ from __future__ import annotations
 import array
 import hashlib
 import json
+import os
+import signal
 import threading
 import time
 from collections import deque
@@ -56,6 +58,7 @@ class XCSFPolicyNode(Node):
         self.q_goal, self.training, self.train_thread = None, None, None
         self.population_digest: str | None = None  # of the last population from the topic
         self.latency = deque(maxlen=20000)
+        self.dying = False          # die_at_iteration fired
         topics, services = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
         self.pub_u = self.create_publisher(Float64MultiArray, 'arm/muscle_activation', 10)
         self.pub_bu = self.create_publisher(Float64MultiArray, 'arm/batch/muscle_activation', 10)
@@ -191,7 +194,7 @@ class XCSFPolicyNode(Node):
             self.count['rejected_batches'] += 1
             self.get_logger().error(f"arm/batch/states rejected: {e}", throttle_duration_sec=1.0)
             return
-        if len(tab) == 0:
+        if len(tab) == 0 or self._fault_point():
             return
         with self.lock:
             policy = self.policy
@@ -211,6 +214,25 @@ class XCSFPolicyNode(Node):
                 return
         self.pub_bu.publish(bp.to_msg(Float64MultiArray, np.column_stack([tab[:, :2], u])))
         self.count['batch_answers'] += 1
+
+    def _fault_point(self) -> bool:
+        """die_at_iteration (fault injection for tests): at the first batch states of that
+        iteration the process SIGKILLs itself, at once (True: the states stay unanswered, so
+        the share is unfinished for certain) or after die_delay_s (a timer; False)."""
+        k, gen = self.p['die_at_iteration'], self.variants.generation
+        if self.dying or not k or not self.p['use_generation'] or gen is None or \
+                gen.iteration != k - 1:
+            return False
+        self.dying = True
+        delay = float(self.p['die_delay_s'])
+        self.get_logger().warning(f"fault injection: SIGKILL to this process at iteration {k}"
+                                  f"{f' in {delay:g} s' if delay else ''} (die_at_iteration)")
+        die = lambda: os.kill(os.getpid(), signal.SIGKILL)   # noqa: E731
+        if delay > 0:
+            self.create_timer(delay, die)
+            return False
+        die()
+        return True
 
     def on_generation(self, msg: Float64MultiArray) -> None:
         try:

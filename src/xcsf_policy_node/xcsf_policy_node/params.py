@@ -18,6 +18,13 @@ PARAMS: dict[str, Spec] = {
     'dataset_file': Spec('', 'QOPS demonstrations (.npz, qops_node.dataset) that ~/train learns'),
     'start_active': Spec(True, 'drive the arm from start-up (else wait for ~/active true)'),
     'use_generation': Spec(False, 'batch episode e uses CEPS variant e // M of /ceps/generation'),
+    'die_at_iteration': Spec(0, 'fault injection for tests (0 = off): at the first batch '
+                             'states of CEPS iteration K (1-based; generation K - 1) under '
+                             'use_generation, the process kills itself with SIGKILL after '
+                             'die_delay_s, those states unanswered when the delay is 0',
+                             0, 10 ** 6),
+    'die_delay_s': Spec(0.0, 'seconds from the batch states of die_at_iteration to the kill '
+                        '(states meanwhile answered)', 0.0, 3600.0),
     'train_iterations': Spec(_P.iterations, 'XCSF learning iterations of ~/train', 1, 10 ** 8),
     'train_max_size': Spec(_P.max_size, 'N, maximum population size of ~/train', 1, 10 ** 6),
     'train_beta': Spec(_P.beta, 'XCSF learning rate beta of ~/train', 1e-6, 1.0),
