@@ -14,7 +14,8 @@ Local criterion, at the direction (criterion) and at the step (accept):
   and with g . g_e < 0, g -= (g . g_e / |g_e|^2) g_e (a few passes, PCGrad-style,
   restricted to the protected episodes): to first order the step improves no target at
   the expense of one already reached;
-- accept 'protect' (line rule): the trials mu reached are one group, and a step is
+- accept 'protect' (line rule; distill: the scale of its shared step): the trials mu
+  reached are one group, and a step is
   admissible only if their mean J drops by at most protect_tol (`admissible`; common noise
   makes it a paired comparison); the best admissible variant wins (mu always is one), and
   only admissible variants compete for the best policy so far (final 'best'). Measured on
@@ -33,7 +34,8 @@ Step rules:
 - 'distill': per-target steps distilled into one population (xcsf_policy_node.distill).
   Each iteration plays three generations on one noise draw. (1) mu + c Delta for c in (0,
   DISTILL_SCALES), Delta the last iteration's shared step (skipped in the first), played
-  only; the best by mean J becomes mu. (2) mu alone again, differentiated, its states back:
+  only; the best by mean J becomes mu (accept 'protect': the best admissible one, as for
+  the line rule). (2) mu alone again, differentiated, its states back:
   the same episodes bit for bit (common noise), so the backward pass, the costly part, runs
   for the winner only; each trial's own gradient there, normalised, is its direction dir_j.
   (3) A trial line: every trial j plays mu + a dir_j for a in step0 LINE_STEPS, its own line
@@ -59,6 +61,7 @@ import numpy as np
 from arm_sim_node.generation import Generation
 
 from .optimizers import LINE_STEPS, CEPSConfig, _SearchBase, iteration_seeds
+from .search import sample_means
 
 BETA1, BETA2, EPS = 0.9, 0.999, 1e-8
 DISTILL_SCALES = (0.5, 1.0, 2.0)
@@ -116,6 +119,7 @@ class GradientAscent(_SearchBase):
     per iteration, history_step the step taken (0: rejected)."""
 
     kind = 'gradient'
+    per_trial = True     # the distill rule's played-only generation: tell_results
 
     @property
     def width(self) -> int:
@@ -218,22 +222,32 @@ class GradientAscent(_SearchBase):
         self._finish(step)
 
     # -- distill rule
-    def tell(self, J: np.ndarray) -> None:
-        """The distill rule's first generation (played only): J (N,) mean J per variant; the
-        best becomes mu, differentiated next."""
+    def tell_results(self, results: np.ndarray) -> None:
+        """The distill rule's first generation (played only): results (N M, 5) = (episode id,
+        J, reached, steps, final distance) in id order. The best scale by mean J (under
+        accept 'protect': among the admissible ones, mu always is) becomes mu,
+        differentiated next."""
         gen = self.ask()
         if gen.gradient:
             raise RuntimeError("a gradient generation is told with tell_gradient(results, grads)")
-        J = np.asarray(J, dtype=np.float64).ravel()
-        if J.shape != (gen.N,):
-            raise ValueError(f"need the mean J of {gen.N} variants, got shape {J.shape}")
-        self._episodes += gen.N * self.cfg.M
-        k = int(np.argmax(J))
+        M = self.cfg.M
+        results = np.asarray(results, dtype=np.float64)
+        if results.shape != (gen.N * M, 5) or \
+                not np.array_equal(results[:, 0], np.arange(gen.N * M)):
+            raise ValueError(f"need the result rows of episodes 0..{gen.N * M - 1} in order")
+        J_trials = results[:, 1].reshape(gen.N, M)
+        J = sample_means(results[:, 0], results[:, 1], gen.N, M)   # as the evaluator's mean
+        ok = np.ones(gen.N, bool)
+        if self.cfg.accept == 'protect':
+            ok = admissible(J_trials, results[:, 2].reshape(gen.N, M) > 0.5,
+                            self.cfg.protect_tol)
+        self._episodes += gen.N * M
+        k = int(np.argmax(np.where(ok, J, -np.inf)))
         self.J_mu = float(J[0])
-        for v in range(gen.N):
-            self._consider(gen.theta(v), float(J[v]), gen.iteration)
+        for v in np.flatnonzero(ok):   # the best policy so far is an admissible one
+            self._consider(gen.theta(int(v)), float(J[v]), gen.iteration)
         self.mu, self._step = gen.theta(k), float(gen.steps[k])
-        self.last = {'line_J': J.tolist(), 'step': self._step}
+        self.last = {'line_J': J.tolist(), 'admissible': ok.tolist(), 'step': self._step}
         self._replay, self._pending = True, None
 
     def _tell_mu(self, gen: Generation, results: np.ndarray, grads) -> None:

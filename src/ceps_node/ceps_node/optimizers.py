@@ -133,11 +133,12 @@ class CEPSConfig:
     """gradient: 'protect' (no update direction against a target reached this iteration) or
     'sum' (the plain summed gradient)."""
     accept: str = 'mean'
-    """gradient, line: the step taken: 'mean' (the best variant by mean J) or 'protect' (the
-    best whose trials mu reached keep their mean J: gradient_search.admissible)."""
+    """gradient, line and distill: the step taken (line: along the direction; distill: the
+    scale of the shared step): 'mean' (the best variant by mean J) or 'protect' (the best
+    whose trials mu reached keep their mean J: gradient_search.admissible)."""
     protect_tol: float = 0.0
     """gradient, accept 'protect': the mean J the trials mu reached may lose in an accepted
-    line step [J]."""
+    step [J]."""
 
     def __post_init__(self):
         self.validate()
@@ -182,9 +183,9 @@ class CEPSConfig:
             raise ValueError(f"protect_tol must be >= 0, got {self.protect_tol}")
         if self.accept not in ACCEPTS:
             raise ValueError(f"accept must be one of {ACCEPTS}, got {self.accept!r}")
-        if self.accept != 'mean' and self.optimizer == 'gradient' and self.step_rule != 'line':
-            raise ValueError(f"accept {self.accept!r} is the line rule's (the distill rule "
-                             f"protects in its trial line)")
+        if self.accept != 'mean' and self.optimizer == 'gradient' and \
+                self.step_rule not in ('line', 'distill'):
+            raise ValueError(f"accept {self.accept!r} is for the line and distill rules")
         if self.criterion not in CRITERIA:
             raise ValueError(f"criterion must be one of {CRITERIA}, got {self.criterion!r}")
         if self.final not in FINALS:
@@ -245,6 +246,8 @@ class _SearchBase(ABC):
     """Iteration counter, seeds, best-so-far and history shared by the optimisers."""
 
     kind = ''
+    per_trial = False
+    """Told the episodes' result rows (tell_results) instead of mean J (tell)?"""
 
     @property
     def width(self) -> int:

@@ -50,10 +50,11 @@ PARAMS: dict[str, Spec] = {
     'criterion': Spec('protect', "gradient: 'protect' (no update direction against a target "
                       "reached this iteration) or 'sum' (the plain summed gradient)",
                       choices=CRITERIA),
-    'accept': Spec('mean', "gradient, line: step taken: 'mean' (best variant by mean J) or "
-                   "'protect' (best whose trials mu reached keep their mean J)", choices=ACCEPTS),
+    'accept': Spec('mean', "gradient, line and distill: step taken (distill: the scale of "
+                   "the shared step): 'mean' (best variant by mean J) or 'protect' (best whose "
+                   "trials mu reached keep their mean J)", choices=ACCEPTS),
     'protect_tol': Spec(0.0, "gradient, accept 'protect': mean J the trials mu reached may "
-                        'lose in an accepted line step [J]', 0.0, 1e6),
+                        'lose in an accepted step [J]', 0.0, 1e6),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
               1, 1_000_000),
     'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),

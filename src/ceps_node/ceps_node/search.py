@@ -2,7 +2,9 @@
 
 An evaluator is `evaluate(gen: Generation, noise_seed: int) -> J (N,)`: it plays the
 N x M episodes of a generation (episode id e = i M + j: sample i, trial j) and returns
-J_i = mean_j J_{i,j}. Every episode's noise key is noise.episode_keys(noise_seed, n_e)
+J_i = mean_j J_{i,j}; `evaluate.results(gen, noise_seed)` gives the episodes' result rows
+(N M, 5) instead (an optimiser with `per_trial` is told those), `evaluate.gradient` a
+gradient generation's rows and gradients. Every episode's noise key is noise.episode_keys(noise_seed, n_e)
 with noise id n_e = e, or n_e = j with common noise (every sample of an iteration meets
 the same noise on trial j: common random numbers, so samples are compared on equal
 terms), so the result does not depend on how the episodes are split across batches or
@@ -129,12 +131,17 @@ class InProcessEvaluator:
         r = env.results()
         return np.column_stack([ids, r.J, r.reached, r.steps, r.final_distance])
 
-    def __call__(self, gen: Generation, noise_seed: int) -> np.ndarray:
+    def results(self, gen: Generation, noise_seed: int) -> np.ndarray:
+        """Result rows (N M, 5) = (id, J, reached, steps, dist) of the generation's
+        episodes, in episode id order."""
         rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
         thetas = gen.thetas(np.arange(gen.N))
         step = self.max_batch or len(rows)
-        res = np.concatenate([self.play(rows[a:a + step], gen, thetas)
-                              for a in range(0, len(rows), step)])
+        return np.concatenate([self.play(rows[a:a + step], gen, thetas)
+                               for a in range(0, len(rows), step)])
+
+    def __call__(self, gen: Generation, noise_seed: int) -> np.ndarray:
+        res = self.results(gen, noise_seed)
         return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
 
     def gradient(self, gen: Generation, noise_seed: int) -> tuple:
@@ -225,6 +232,8 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
             gen = opt.ask()
             if gen.gradient:
                 opt.tell_gradient(*evaluate.gradient(gen, opt.noise_seed))
+            elif opt.per_trial:
+                opt.tell_results(evaluate.results(gen, opt.noise_seed))
             else:
                 opt.tell(evaluate(gen, opt.noise_seed))
         opt.iteration_s = np.append(opt.iteration_s, time.perf_counter() - t0)

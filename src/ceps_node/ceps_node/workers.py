@@ -317,6 +317,12 @@ class DistributedEvaluator:
         res = self._play(gen, noise_seed)
         return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
 
+    def results(self, gen: Generation, noise_seed: int) -> np.ndarray:
+        """Result rows (N M, 5) of the generation's episodes over the workers, in episode
+        id order."""
+        res = self._play(gen, noise_seed)
+        return res[np.argsort(res[:, 0], kind='stable')]
+
     def gradient(self, gen: Generation, noise_seed: int) -> tuple:
         """(results (N M, 5) in episode order, their EpisodeGradients) of a gradient generation
         (its variants are all differentiated), over the workers."""
@@ -324,12 +330,11 @@ class DistributedEvaluator:
         with self.cv:
             self.grad_iteration, self.grad_parts = gen.iteration, []
         try:
-            res = self._play(gen, noise_seed)
+            res = self.results(gen, noise_seed)
         finally:
             with self.cv:
                 self.grad_iteration, parts = None, self.grad_parts
                 self.grad_parts = []
-        res = res[np.argsort(res[:, 0], kind='stable')]
         ids = np.concatenate([i for i, _ in parts])
         grads = EpisodeGradients.concatenate([g for _, g in parts])
         first = {int(e): k for k, e in reversed(list(enumerate(ids)))}   # a retried share: once

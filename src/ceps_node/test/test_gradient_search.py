@@ -75,7 +75,7 @@ def test_search_checkpoint_resume_equals_uninterrupted(population, tmp_path, rul
     assert opt.best_J == ref.best_J and np.array_equal(opt.best_theta, ref.best_theta)
     assert ref.history_step.shape == (4,) and ref.history_step.any()
     with pytest.raises(RuntimeError, match='tell_gradient'):
-        GradientAscent(cfg, theta0, model).tell(np.zeros(5))
+        GradientAscent(cfg, theta0, model).tell_results(np.zeros((5, 5)))
     if rule == 'distill':
         with pytest.raises(ValueError, match='needs the population'):
             GradientAscent(cfg, theta0)
@@ -98,7 +98,7 @@ def test_bad_gradient_settings_are_rejected():
                {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5},
                {'protect_tol': -0.1}, {'protect_tol': float('inf')},
                {'leak': -0.1}, {'leak': 1.5}, {'step_min': 0.2}, {'step_min': -1.0},
-               {'accept': 'median'}, {'step_rule': 'distill', 'accept': 'protect'}):
+               {'accept': 'median'}, {'step_rule': 'adam', 'accept': 'protect'}):
         with pytest.raises(ValueError):
             CEPSConfig(optimizer='gradient', **kw)
 
@@ -211,6 +211,30 @@ def test_line_step_accepted_by_criterion(accept, winner):
     assert opt.last['admissible'] == ([True, True, False, False, False]
                                       if accept == 'protect' else [True] * N)
     assert np.array_equal(opt.best_theta, line.theta(winner))   # best so far: admissible
+
+
+@pytest.mark.parametrize('accept, winner', [('protect', 1), ('mean', 3)])
+def test_distill_scale_accepted_by_criterion(population, accept, winner):
+    """The distill rule's played-only generation (mu + c Delta, c in 0, 0.5, 1, 2) is told
+    per episode: the largest scale has the best mean J but loses a trial mu reached; accept
+    'protect' takes the best admissible scale, 'mean' the best mean."""
+    M = 2
+    cfg = CEPSConfig(optimizer='gradient', T=3, M=M, step_rule='distill', accept=accept)
+    model, theta0 = load_population(population)
+    opt = GradientAscent(cfg, theta0, model)
+    opt.direction = np.full(theta0.size, 1e-3)   # as after a first iteration's distilled step
+    gen = opt.ask()
+    assert not gen.gradient and list(gen.steps) == [0.0, 0.5, 1.0, 2.0]
+    J = [[20.0, -5.0], [21.0, -4.0], [19.0, -4.0], [-10.0, 40.0]]
+    reached = [[1, 0], [1, 0], [1, 0], [0, 1]]
+    with pytest.raises(ValueError, match='in order'):
+        opt.tell_results(line_results(J, reached, M)[::-1])
+    opt.tell_results(line_results(J, reached, M))
+    assert np.array_equal(opt.mu, gen.theta(winner)) and opt.last['step'] == gen.steps[winner]
+    assert opt.last['admissible'] == ([True, True, False, False] if accept == 'protect'
+                                      else [True] * 4)
+    assert np.array_equal(opt.best_theta, gen.theta(winner))
+    assert opt.ask().gradient                  # next: mu differentiated
 
 
 def test_step_length_never_drops_below_step_min():
