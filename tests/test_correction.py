@@ -30,6 +30,7 @@ experiment:
     dagger_seed: 3
     dagger_tune: true        # the ceps node's search (here the gradient) from the DAgger policy
     wide_tune: true          # ... and from the wide_demos policy
+    wide_learning_repeats: 3 # the wide_demos policy learns the learning targets' demos 3 times
 /**/arm_sim:
   ros__parameters:
     mode: lockstep
@@ -64,6 +65,7 @@ def test_dagger_settings_are_checked(tmp_path):
                       ('experiment.dagger_states=0', 'dagger_states must be in'),
                       ('experiment.dagger_budget=0.5', 'dagger_budget must be a int'),
                       ('experiment.wide_demos=maybe', 'wide_demos must be a bool'),
+                      ('experiment.wide_learning_repeats=0', 'wide_learning_repeats must be in'),
                       ('experiment.wide_demos=false', 'wide_tune needs experiment.wide_demos')):
         with pytest.raises(ValueError, match=why):
             load_config(f, overrides=[item])
@@ -117,8 +119,12 @@ def test_one_correction_round_through_the_processes(tmp_path):
     (d,) = (out / 'cache').glob('dagger-*')
     S, A = load_labels(d / 'labels_1.npz')
     assert len(S) == r1['labelled_total'] and np.all((A >= 0) & (A <= 1))
-    (wide,) = (out / "cache").glob("demos_wide*.npz")
-    assert load_demos(wide).n_episodes == 100 + r1['plans']
+    (weighted,) = (out / 'cache').glob('demos_wide*-learning_x3.npz')
+    (wide,) = set((out / 'cache').glob('demos_wide*.npz')) - {weighted}
+    wide, weighted = load_demos(wide), load_demos(weighted)
+    assert wide.n_episodes == 100 + r1['plans'] and weighted.n_episodes == 300 + r1['plans']
+    np.testing.assert_array_equal(weighted.target_xy, np.concatenate(
+        [wide.target_xy[:100], wide.target_xy[:100], wide.target_xy]))
     assert 'correction round 1: ' in run.stdout and 'XCSF + DAgger' in (out / 'table1.md').read_text()
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]

@@ -32,6 +32,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from arm_sim_node import batch_protocol as bp
 from arm_sim_node.task import learning_targets
+from qops_node import dataset as demos
 from qops_node import labels as qlabels
 from qops_node.labels import subsample
 from xcsf_policy_node.run_selection import workspace_targets
@@ -243,12 +244,28 @@ class Correction:
                 info = p.drv.trigger('/w0/qops/record_demonstrations', p.timeout, st.check,
                                      idempotent=False)
                 p.remember(path, {'qops_wide_s': info.get('wall_s', st.elapsed)})
+        if e.wide_learning_repeats > 1:
+            path = self._weighted(path, learning_targets(e.learning_seed).xy)
         p.drv.set_parameters('/w0/xcsf_policy', {'train_iterations': iters})
         try:
             return p.train_xcsf(path)
         finally:
             p.drv.set_parameters('/w0/xcsf_policy', {
                 'train_iterations': int(x.get('train_iterations', 100000))})
+
+
+    def _weighted(self, path: Path, learning_xy: np.ndarray) -> Path:
+        """The wide demonstrations with their first episodes, those of the learning targets
+        learning_xy (n, 2), wide_learning_repeats times: a dataset file beside path."""
+        k, n = self.e.wide_learning_repeats, len(learning_xy)
+        out = path.with_name(f'{path.stem}-learning_x{k}.npz')
+        if not out.exists():
+            ds = demos.load(path)
+            if not np.allclose(ds.target_xy[:n], learning_xy):
+                raise ValueError(f"{path}: its first {n} episodes are not the learning targets'")
+            keep = np.r_[np.tile(np.arange(n), k - 1), np.arange(ds.n_episodes)]
+            demos.save(out, ds.take(keep))
+        return out
 
 
 def correction_rows(pipeline, pop: Path, demo_path: Path) -> tuple[dict, dict]:

@@ -26,6 +26,10 @@ DAGGER_PARAMS: dict[str, Spec] = {
     'wide_demos': Spec(True, 'also the baseline row wide_demos: XCSF on QOPS demonstrations of '
                        'the learning targets plus as many targets uniform over the joint box as '
                        'the correction stage made QOPS plans, trained for the same iterations'),
+    'wide_learning_repeats': Spec(1, 'the wide_demos training set holds the learning '
+                                  "targets' demonstrations this many times (1: once, like "
+                                  "every wide target's): the demonstrated region's weight in "
+                                  "XCSF's sampling", 1, 100),
     'dagger_tune': Spec(False, "also the row dagger_tuned: the ceps node's search (its optimizer "
                         'and settings, as for the +CEPS row) started from the DAgger policy'),
     'wide_tune': Spec(False, "also the row wide_tuned: the same search started from the "

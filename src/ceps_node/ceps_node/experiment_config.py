@@ -94,6 +94,7 @@ class ExperimentConfig:
     dagger_val_targets: int = 100
     dagger_seed: int = 0
     wide_demos: bool = True
+    wide_learning_repeats: int = 1
     dagger_tune: bool = False
     wide_tune: bool = False
 

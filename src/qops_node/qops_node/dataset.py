@@ -77,6 +77,20 @@ class Dataset:
         return {'mean': float(np.mean(self.J[sel])), 'sd': float(np.std(self.J[sel])),
                 'reached': float(np.mean(self.reached[sel]))}
 
+    def take(self, episodes: np.ndarray) -> 'Dataset':
+        """The dataset of the given episodes (K,) (indices into this one's; repeats allowed,
+        e.g. to weight some episodes k times in training), in that order, renumbered 0..K-1."""
+        episodes = np.asarray(episodes, dtype=np.int64).ravel()
+        if episodes.size and not (0 <= episodes.min() and episodes.max() < self.n_episodes):
+            raise ValueError(f"episodes must be in 0..{self.n_episodes - 1}")
+        start = np.cumsum(self.steps) - self.steps         # first row of each (episode-major)
+        n = self.steps[episodes]
+        rows = np.repeat(start[episodes] - np.cumsum(n) + n, n) + np.arange(n.sum())
+        return Dataset(**{k: getattr(self, k)[rows] for k in STEP_KEYS if k != 'episode'},
+                       episode=np.repeat(np.arange(episodes.size), n),
+                       **{k: getattr(self, k)[episodes] for k in EPISODE_KEYS},
+                       metadata=dict(self.metadata))
+
     @classmethod
     def from_padded(cls, states: np.ndarray, actions: np.ndarray, steps: np.ndarray,
                     target_q: np.ndarray, target_xy: np.ndarray, J: np.ndarray,

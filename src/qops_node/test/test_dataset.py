@@ -48,6 +48,20 @@ def test_round_trip(demo, tmp_path):
         assert int(z['schema_version']) == dsm.SCHEMA_VERSION
 
 
+def test_take_repeats_and_reorders_episodes(demo, tmp_path):
+    """take: episodes 2, 0, 2 (repeats allowed), renumbered; a valid file; bad indices refused."""
+    sub = demo.take(np.array([2, 0, 2]))
+    back = dsm.load(dsm.save(tmp_path / 'sub.npz', sub))     # validates the layout
+    assert back.n_episodes == 3 and back.n_steps == demo.steps[[2, 0, 2]].sum()
+    for new, old in enumerate([2, 0, 2]):
+        mine, theirs = back.episode == new, demo.episode == old
+        np.testing.assert_array_equal(back.states[mine], demo.states[theirs])
+        np.testing.assert_array_equal(back.actions[mine], demo.actions[theirs])
+        assert back.J[new] == demo.J[old] and np.array_equal(back.target_xy[new], demo.target_xy[old])
+    with pytest.raises(ValueError, match='episodes must be in 0..2'):
+        demo.take(np.array([3]))
+
+
 def test_truncated_file_is_rejected(demo, tmp_path):
     p = dsm.save(tmp_path / 'd.npz', demo)
     raw = p.read_bytes()
