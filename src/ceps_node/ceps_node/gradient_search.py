@@ -52,6 +52,7 @@ Step rules:
 
     gen = opt.ask()                        # a gradient generation: N variants, M trials
     opt.tell_gradient(results, grads)      # results (N M, 5) by episode id, grads in that order
+    opt.tell_results(results)              # distill's played-only generation (not gen.gradient)
 """
 from __future__ import annotations
 
