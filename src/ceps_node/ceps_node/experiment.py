@@ -36,7 +36,8 @@ from qops_node import dataset as demos
 from . import figures, report
 from .driver import DriverError, SystemDriver
 from .experiment_config import Config, load_config, node_parameters
-from .faults import SearchWatch, arm_in_node, parse_kill, remember_search
+from .faults import (SearchWatch, arm_in_node, disarm_in_node, parse_kill,
+                     remember_search)
 from .launcher import Launcher, NodeDied, NodeSpec, workspace_root
 from .provenance import commit, machine
 from .stage_outputs import (policy_trajectories, seed_run, training_line, training_seeds,
@@ -300,7 +301,7 @@ class Pipeline:
                 finally:
                     self.launch.respawning = False
                     watch.close()
-                    arm_in_node(self.drv, plan, on=False)
+                    disarm_in_node(self.drv, plan)
                     self.drv.node.destroy_subscription(sub)
                 if watch.status.get('state') != 'done':
                     raise DriverError(f"CEPS failed: {watch.status.get('error') or watch.status}")

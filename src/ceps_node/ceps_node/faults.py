@@ -52,23 +52,26 @@ class KillPlan:
         return self.node.endswith('/xcsf_policy')
 
 
-def arm_in_node(drv, plan: KillPlan | None, on: bool = True) -> None:
-    """Give an in-node kill plan to its node before the search (no-op for other plans);
-    on=False after it: a node that did not die (it got no states of that iteration) must
-    not die in a later search or evaluation."""
+def arm_in_node(drv, plan: KillPlan | None) -> None:
+    """Give an in-node kill plan to its node before the search (no-op for other plans)."""
     if plan is None or not plan.in_node:
-        return
-    if not on:
-        try:
-            drv.set_parameters(plan.node, {'die_at_iteration': 0}, timeout=10.0)
-        except DriverError:
-            pass    # not up: a respawned node has no die_at_iteration
         return
     drv.set_parameters(plan.node, {'die_at_iteration': plan.iteration,
                                    'die_delay_s': plan.delay_s})
     print(f"[experiment]   fault injection: {plan.node} kills itself at its first batch "
           f"states of iteration {plan.iteration}"
           f"{f' + {plan.delay_s:g} s' if plan.delay_s else ''}", flush=True)
+
+
+def disarm_in_node(drv, plan: KillPlan | None) -> None:
+    """After the search: a node that did not die (it got no states of that iteration) must
+    not die in a later search or evaluation (no-op for other plans)."""
+    if plan is None or not plan.in_node:
+        return
+    try:
+        drv.set_parameters(plan.node, {'die_at_iteration': 0}, timeout=10.0)
+    except DriverError:
+        pass    # not up: a respawned node has no die_at_iteration
 
 
 def parse_kill(text: str, workers: int, T: int) -> KillPlan | None:

@@ -187,22 +187,17 @@ class GradientAscent(_SearchBase):
             return self._tell_trials(gen, results, grads)
         if self.cfg.step_rule == 'distill':
             return self._tell_mu(gen, results, grads)
-        J_trials = results[:, 1].reshape(gen.N, M)
-        J = J_trials.mean(axis=1)
+        J = results[:, 1].reshape(gen.N, M).mean(axis=1)
         self._episodes += gen.N * M
-        ok = np.ones(gen.N, bool)
-        if gen.steps is not None and self.cfg.accept == 'protect':
-            ok = admissible(J_trials, results[:, 2].reshape(gen.N, M) > 0.5,
-                            self.cfg.protect_tol)
-        k = int(np.argmax(np.where(ok, J, -np.inf))) if self.cfg.step_rule != 'adam' else 0
+        ok, k = self._accept(gen, results, J)
+        if self.cfg.step_rule == 'adam':
+            k = 0
         mine = np.arange(k * M, (k + 1) * M)
         res, grads = results[mine], grads.subset(mine)
         protect = res[:, 2] > 0.5 if self.cfg.criterion == 'protect' else None
         g, info = combine(grads, self.dim // (grads.grad.shape[1] * grads.grad.shape[2]),
                           protect)
         self.J_mu = float(J[0])
-        for v in np.flatnonzero(ok):   # the best policy so far is an admissible one
-            self._consider(gen.theta(int(v)), float(J[v]), gen.iteration)
         self.last = {'surrogate': float(np.mean(grads.surrogate)),
                      'reached': float(np.mean(res[:, 2])),
                      'grad_norm': float(np.linalg.norm(g) / M), **info}
@@ -222,6 +217,20 @@ class GradientAscent(_SearchBase):
         self.direction = g / n if n > 0 else np.zeros_like(g)
         self._finish(step)
 
+    def _accept(self, gen: Generation, results: np.ndarray, J: np.ndarray
+                ) -> tuple[np.ndarray, int]:
+        """The variants (N,) bool a step may take (accept 'protect' on a generation with
+        steps: `admissible`; else all) and the best of them by J (N,); the admissible ones
+        compete for the best policy so far."""
+        M = self.cfg.M
+        ok = np.ones(gen.N, bool)
+        if gen.steps is not None and self.cfg.accept == 'protect':
+            ok = admissible(results[:, 1].reshape(gen.N, M),
+                            results[:, 2].reshape(gen.N, M) > 0.5, self.cfg.protect_tol)
+        for v in np.flatnonzero(ok):
+            self._consider(gen.theta(int(v)), float(J[v]), gen.iteration)
+        return ok, int(np.argmax(np.where(ok, J, -np.inf)))
+
     # -- distill rule
     def tell_results(self, results: np.ndarray) -> None:
         """The distill rule's first generation (played only): results (N M, 5) = (episode id,
@@ -236,17 +245,10 @@ class GradientAscent(_SearchBase):
         if results.shape != (gen.N * M, 5) or \
                 not np.array_equal(results[:, 0], np.arange(gen.N * M)):
             raise ValueError(f"need the result rows of episodes 0..{gen.N * M - 1} in order")
-        J_trials = results[:, 1].reshape(gen.N, M)
         J = sample_means(results[:, 0], results[:, 1], gen.N, M)   # as the evaluator's mean
-        ok = np.ones(gen.N, bool)
-        if self.cfg.accept == 'protect':
-            ok = admissible(J_trials, results[:, 2].reshape(gen.N, M) > 0.5,
-                            self.cfg.protect_tol)
         self._episodes += gen.N * M
-        k = int(np.argmax(np.where(ok, J, -np.inf)))
+        ok, k = self._accept(gen, results, J)
         self.J_mu = float(J[0])
-        for v in np.flatnonzero(ok):   # the best policy so far is an admissible one
-            self._consider(gen.theta(int(v)), float(J[v]), gen.iteration)
         self.mu, self._step = gen.theta(k), float(gen.steps[k])
         self.last = {'line_J': J.tolist(), 'admissible': ok.tolist(), 'step': self._step}
         self._replay, self._pending = True, None
