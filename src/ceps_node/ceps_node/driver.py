@@ -205,16 +205,17 @@ class SystemDriver:
             if len(keep):
                 blocks.append(keep.copy())
 
-        pub = self.node.create_publisher(Float64MultiArray, f"{ns}/arm/batch/request", RELIABLE)
+        topic = f"{ns}/arm/batch/request"
+        pub = self.node.create_publisher(Float64MultiArray, topic, RELIABLE)
         sub_r = self.node.create_subscription(Float64MultiArray, f"{ns}/arm/batch/result", on_result, RELIABLE)
         sub_s = self.node.create_subscription(Float64MultiArray, f"{ns}/arm/batch/states", on_states,
                                               RECORD) if len(rec_ids) else None
         ids = req[:, 0]
         try:
             subs = [sub for sub in (sub_r, sub_s) if sub is not None]
-            self.spin_until(lambda: pub.get_subscription_count() > 0 and all(
-                sub.get_publisher_count() > 0 for sub in subs), 30.0,
-                f"the simulator on {ns}/arm/batch/request", check=check)
+            self.spin_until(lambda: pub.get_subscription_count() > 0 and bool(
+                sim_readers(self.node, topic)) and all(sub.get_publisher_count() > 0 for sub in subs),
+                min(30.0, timeout), f"the simulator on {topic}", check=check)
             self.executor.spin_once(timeout_sec=0.2)  # the sim's side of the match, too
             pub.publish(bp.to_msg(Float64MultiArray, req))
             want = set(int(i) for i in ids)
@@ -237,6 +238,14 @@ class SystemDriver:
             if sub_s is not None:
                 self.node.destroy_subscription(sub_s)
         return table
+
+
+def sim_readers(node, request_topic: str) -> list:
+    """The readers of a batch request topic that are a simulator's (node arm_sim): the
+    xcsf_policy node reads the requests too (gradients), so a request sent when only its
+    reader is there is lost to the sim (volatile QoS)."""
+    return [e for e in node.get_subscriptions_info_by_topic(request_topic)
+            if e.node_name == 'arm_sim']
 
 
 def first_answer(cli, request, timeout: float, idempotent: bool, wait, on_resend=None):

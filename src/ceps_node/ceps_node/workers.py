@@ -35,6 +35,7 @@ from std_msgs.msg import Float64MultiArray, Int64
 from std_srvs.srv import Trigger
 
 from .dispatch import AllWorkersFailed, Dispatcher, TrialCosts
+from .driver import sim_readers
 from .search import Cancelled, by_trial, request_table, sample_means
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -112,8 +113,7 @@ class WorkerLink:
     def _sim_readers(self) -> list:
         """The request topic's readers that are the worker's sim (the policy node reads the
         requests too, for gradients)."""
-        return [e for e in self.node.get_subscriptions_info_by_topic(self.request_topic)
-                if e.node_name == 'arm_sim']
+        return sim_readers(self.node, self.request_topic)
 
     def alive(self) -> bool:
         """Both processes on the graph: the sim listens for requests, the policy is ready."""

@@ -1,6 +1,7 @@
 """SystemDriver.call against a real service in another rclpy context (own DDS participant):
 an unanswered idempotent request is sent again, a non-idempotent one never is; recorded
-states grouped by episode and checked complete."""
+states grouped by episode and checked complete; a batch request waits for the sim itself,
+not any reader of its topic."""
 from __future__ import annotations
 
 import threading
@@ -11,6 +12,7 @@ import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
 from ceps_node import driver as drv_mod
@@ -92,3 +94,29 @@ def test_recorded_states_are_grouped_once_per_step_and_checked_complete():
     # episode 2 took 3 steps (t = 2 missing), episode 3 was never recorded
     assert incomplete(rec, results, [1, 2, 3]) == {2, 3} and incomplete(rec, results, [1]) == set()
     assert by_episode([]) == {}
+
+
+def test_a_batch_request_waits_for_the_sim_not_the_policy_reading_it():
+    """The xcsf_policy node reads arm/batch/request too (gradients): a request sent when
+    only its reader is there would be lost to the sim. Here a node named xcsf_policy reads
+    the requests and a result writer is up, but no arm_sim: nothing is sent."""
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('xcsf_policy', namespace='/drv_nosim', context=ctx)
+    got = []
+    node.create_subscription(Float64MultiArray, 'arm/batch/request', got.append, 10)
+    node.create_publisher(Float64MultiArray, 'arm/batch/result', 10)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    thread = threading.Thread(target=ex.spin, daemon=True)
+    thread.start()
+    try:
+        with SystemDriver('driver_test_batch') as d:
+            with pytest.raises(DriverError, match='the simulator on /drv_nosim/arm/batch/request'):
+                d.run_batch('/drv_nosim', np.zeros((2, 2)), 0, timeout=4.0)
+        assert got == []
+    finally:
+        ex.shutdown()
+        thread.join(5)
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
