@@ -7,8 +7,9 @@ every active episode at the current step have arrived on arm/batch/muscle_activa
 the end the result table goes out on arm/batch/result and a JSON summary on arm/episode.
 A batch that gets no commands for `batch_resend_s` sends its states again (a table
 published before the controller's subscription had matched is lost: volatile QoS), then
-after twice that wait, and so on until the step is taken (a slow controller gets few
-duplicates). No result changes: a controller answers a state the same way twice, and
+after twice that wait, and so on up to MAX_BACKOFF times it, until the step is taken (a
+slow controller gets few duplicates; one that comes up late is answered within
+MAX_BACKOFF x batch_resend_s). No result changes: a controller answers a state the same way twice, and
 rows for a step already taken are ignored. Counters live in the owner node's `count` dict;
 `~/cancel_batch` drops a running batch.
 """
@@ -28,6 +29,8 @@ MAX_PARTS = 8
 """A table goes out in at most this many messages."""
 STALL_CHECK_S = 0.25
 """Period of the check for a batch without commands [s]."""
+MAX_BACKOFF = 8.0
+"""The wait between resends grows to at most this many times batch_resend_s."""
 
 
 class BatchEndpoint:
@@ -111,12 +114,13 @@ class BatchEndpoint:
 
     def check_stall(self) -> None:
         """Timer: send the states again when the running batch has waited batch_resend_s
-        x backoff for the commands of its step (0: never); the back-off doubles."""
+        x backoff for the commands of its step (0: never); the back-off doubles, up to
+        MAX_BACKOFF."""
         sess, wait = self.session, float(self.node.p['batch_resend_s']) * self.backoff
         if sess is None or wait <= 0 or time.monotonic() - self.t_progress < wait:
             return
         self.t_progress = time.monotonic()
-        self.backoff *= 2.0
+        self.backoff = min(2.0 * self.backoff, MAX_BACKOFF)
         self.count['batch_resends'] += 1
         missing = int(len(sess.active_ids) - np.count_nonzero(sess.have))
         self.node.warn('resend', f"batch step {sess.t}: no commands for {wait:g} s "

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -118,6 +120,30 @@ def test_batch_states_sent_again_when_no_command_comes(ros, policy):
     ref = run_episodes(policy, q, keys=np.array([episode_keys(4, [i])[0] for i in ids],
                                                 dtype=np.uint64), horizon=200)
     assert res[:, 1] == pytest.approx(ref.J, rel=1e-12)
+
+
+def test_batch_resends_back_off_to_at_most_max_backoff(ros, monkeypatch):
+    """Unanswered states are sent again after 1, 2, 4, 8, 8, ... x batch_resend_s (the sim's
+    clock stepped by hand): a controller that comes up late waits at most MAX_BACKOFF x it."""
+    from arm_sim_node import batch_endpoint
+    sim = ros.sim(mode='lockstep', batch_resend_s=1.0)
+    cl = ros.client()
+    connect(ros, sim, cl)
+    q = grid_targets().q[:2]
+    cl.pub_req.publish(bp.to_msg(Float64MultiArray, np.column_stack([[0, 1], [4, 4], q])))
+    assert ros.until(lambda: sim.batch.active() == 2, 5.0)   # nobody answers
+    t0 = now = sim.batch.t_progress
+    monkeypatch.setattr(batch_endpoint, 'time', SimpleNamespace(
+        monotonic=lambda: now, perf_counter=time.perf_counter))
+    sent = []
+    while now < t0 + 50.0:   # 50 s in steps of 0.25 s
+        now += 0.25
+        before = sim.count['batch_resends']
+        sim.batch.check_stall()
+        if sim.count['batch_resends'] > before:
+            sent.append(now - t0)
+    assert np.diff([0.0] + sent)[:7] == pytest.approx([1, 2, 4, 8, 8, 8, 8])
+    assert batch_endpoint.MAX_BACKOFF == 8.0
 
 
 def test_batch_bad_requests_and_stale_rows(ros, policy):
