@@ -24,10 +24,31 @@ def pytest_sessionstart(session):
         raise pytest.UsageError(str(e)) from e
 
 
+LOG_TAIL_LINES = 25
+"""Lines of each node process's log shown with a failed test."""
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A failed test's report shows the last lines of its node processes' logs (the reason a
+    worker failed, a resend, ...): CI keeps only the test output."""
+    outcome = yield
+    rep = outcome.get_result()
+    procs = getattr(item, 'node_processes', None)
+    if rep.failed and procs:
+        tails = []
+        for p in procs:
+            lines = p.log_path.read_text(errors="replace").splitlines()[-LOG_TAIL_LINES:]
+            tails.append(f"--- {p.log_path.name}\n" + '\n'.join(lines))
+        rep.sections.append(('node process logs (last lines)', '\n'.join(tails)))
+
+
 @pytest.fixture
-def start_node(tmp_path):
-    """start_node(pkg, exe, *ros_args) -> NodeProcess; every process is stopped at teardown."""
+def start_node(tmp_path, request):
+    """start_node(pkg, exe, *ros_args) -> NodeProcess; every process is stopped at teardown.
+    A failed test's report shows the end of each process's log."""
     started: list[NodeProcess] = []
+    request.node.node_processes = started
 
     def _start(pkg: str, exe: str, *args: str) -> NodeProcess:
         p = NodeProcess(pkg, exe, *args, log=tmp_path / f'{exe}-{len(started)}.log')

@@ -151,7 +151,8 @@ def test_small_run_through_processes_equals_in_process(start_node, client, popul
     wait_for(lambda: len(progress) >= 2, 5, spin=lambda t: rclpy.spin_once(client, timeout_sec=t))
     assert [p['iteration'] for p in progress] == [1, 2]
     assert progress[1]['faults'] == {'worker_failures': 0, 'worker_rejoins': 0, 'requeued_shares': 0,
-                                     'requeued_episodes': 0, 'retried_shares': 0}
+                                     'requeued_episodes': 0, 'retried_shares': 0}, \
+        (st.get('stats') or {}).get('failed_workers')
     assert progress[1]['best_J'] >= progress[0]['best_J']
 
 
