@@ -25,8 +25,9 @@ sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the popul
 'hosts' runs searches of HOSTS_T iterations (N = CEPS_BENCH_HOSTS_N, default 32, M = 121,
 H = CEPS_BENCH_H; the iterations after the first HOSTS_SETTLE timed) on one worker pair in
 one network-namespace host and on two pairs in two hosts, in the order 1, 2, 2, 1 (each
-host pinned to its own core, the ceps node in a third; tests/netns.py); it needs root and
-`ip netns`, and says why where they are missing. Its baseline (`core_ceiling`) plays the first generation's
+host pinned to its own core, the ceps node in a third; each host its own /dev/shm, so a
+host's sim and policy share memory and the hosts talk UDPv4; CEPS_BENCH_HOSTS_SHM=0: UDPv4
+only; tests/netns.py); it needs root and `ip netns`, and says why where they are missing. Its baseline (`core_ceiling`) plays the first generation's
 episodes in process on one core, then split as the 2-host search split its last
 iteration, a part on each of the two cores at once.
 """
@@ -409,7 +410,8 @@ def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
     logs = work / 'hosts'
     logs.mkdir(exist_ok=True)
     load = [os.getloadavg()[0]]
-    with netns.NetnsLab(['c', 'h1', 'h2']) as lab:
+    shm = os.environ.get('CEPS_BENCH_HOSTS_SHM', '1') != '0'
+    with netns.NetnsLab(['c', 'h1', 'h2'], shm=shm) as lab:
         cl = netns.HostCluster(lab, population, logs, ceps_cores=ceps_core)
         cl.add_worker('h1', '/w0', pin[0])
         cl.add_worker('h2', '/w1', pin[1])
@@ -448,8 +450,10 @@ def two_hosts(population: str, work: Path, h: int, n: int) -> dict | str:
             'iteration': f'N={n}, M=121, H={h}, eval_mean false; T={HOSTS_T}, timed: iterations '
                          f'{HOSTS_SETTLE + 1}-{HOSTS_T} (the ceiling: the first generation)',
             'ceps_core': ceps_core,
-            'dds': 'Fast DDS UDPv4 only (XCSF_ARM_DDS_PROFILE=udp), SUBNET discovery + '
-                   'ROS_STATIC_PEERS, a veth cable per host to a bridge',
+            'dds': ('Fast DDS, the project profile: shared memory within a host (each its own '
+                    '/dev/shm), UDPv4 between hosts' if shm else
+                    'Fast DDS UDPv4 only (XCSF_ARM_DDS_PROFILE=udp)') +
+                   ', SUBNET discovery + ROS_STATIC_PEERS, a veth cable per host to a bridge',
             'cores': len(cores),
             'load_average_1min': {'before': load[0], 'after': os.getloadavg()[0],
                                   'note': 'above ~0.5 per core other work shares the pinned '

@@ -5,14 +5,20 @@ them: host k gets a veth pair, `eth0` in its namespace with the address 10.<a>.<
 (a private test subnet that exists only inside these namespaces: the root namespace gets no
 address and no route, so no traffic leaves them), the other end on a bridge in the bridge
 namespace; `lo` is up in each, and the multicast range is routed to eth0 (for Fast DDS's
-SUBNET discovery). `popen(host, cmd, cores=...)` runs a command in a host namespace, pinned
-with `taskset -c` (and as many numba / OpenMP threads as cores), in its own process group.
-`close()` stops every process it started (SIGINT, then SIGKILL to the group) and deletes
-every namespace (their links go with them); use the lab as a context manager or from a
-fixture finaliser.
+SUBNET discovery). Each host has its own shared memory, as a machine does: a directory of
+the machine's /dev/shm (tmpfs) per host, bind-mounted on /dev/shm in the private mount
+namespace of every process started there, so Fast DDS uses shared memory between the
+processes of one host (its sim and policy) and UDPv4 over the cable between hosts, and two
+hosts never meet in each other's segments. `popen(host, cmd, cores=...)` runs a command in
+a host namespace, pinned with `taskset -c` (and as many numba / OpenMP threads as cores),
+in its own process group. `close()` stops every process it started (SIGINT, then SIGKILL to
+the group), deletes every namespace (their links go with them) and the hosts' shared-memory
+directories; use the lab as a context manager or from a fixture finaliser.
 
-Which DDS settings make the processes talk across the namespaces: `dds_env()` (UDPv4 only,
-SUBNET discovery, the hosts' addresses as ROS_STATIC_PEERS).
+Which DDS settings make the processes talk across the namespaces: `dds_env()` (the
+project's profile, shared memory + UDPv4; `NetnsLab(..., shm=False)`: UDPv4 only, one copy
+through the kernel also between the processes of a host; SUBNET discovery, the hosts'
+addresses as ROS_STATIC_PEERS).
 """
 from __future__ import annotations
 
@@ -24,6 +30,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+SHM_ROOT = '/dev/shm'
+"""Where the hosts' shared-memory directories are made (a tmpfs: segments stay in memory)."""
 
 _PROBE = """
 import json, sys, time
@@ -81,9 +90,11 @@ def _ip(*args: str) -> None:
 class NetnsLab:
     """Host namespaces on one bridge (see the module docstring)."""
 
-    def __init__(self, hosts: list[str], tag: str | None = None):
+    def __init__(self, hosts: list[str], tag: str | None = None, shm: bool = True):
         tag = tag or f'{os.getpid() % 100000}'
         self.prefix = f'xa{tag}'
+        self.shm = shm
+        self.shm_dir = {h: Path(SHM_ROOT) / f'{self.prefix}{h}-shm' for h in hosts} if shm else {}
         self.hosts = list(hosts)
         n = os.getpid()
         self.subnet = f'10.{200 + n % 50}.{(n // 50) % 250}'
@@ -96,6 +107,8 @@ class NetnsLab:
 
     def up(self) -> 'NetnsLab':
         try:
+            for d in self.shm_dir.values():
+                d.mkdir(mode=0o1777, exist_ok=True)
             for ns in [self.bridge_ns, *self.ns.values()]:
                 _ip('netns', 'add', ns)
                 self.made.append(ns)
@@ -117,27 +130,35 @@ class NetnsLab:
         return self
 
     def dds_env(self, base: dict | None = None) -> dict:
-        """Environment of a node on these hosts: Fast DDS on UDPv4 only (the project's UDP
-        profile: no shared-memory shortcut between namespaces), discovery over the subnet,
-        every host address a static peer."""
+        """Environment of a node on these hosts: the project's Fast DDS profile (shared memory
+        within a host, UDPv4 between hosts; UDPv4 only without `shm`), discovery over the
+        subnet, every host address a static peer."""
         env = dict(os.environ if base is None else base)
         for k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
-                  'FASTDDS_BUILTIN_TRANSPORTS'):
+                  'FASTDDS_BUILTIN_TRANSPORTS', 'XCSF_ARM_DDS_PROFILE'):
             env.pop(k, None)
-        env.update(XCSF_ARM_DDS_PROFILE='udp', ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET',
+        if not self.shm:
+            env['XCSF_ARM_DDS_PROFILE'] = 'udp'
+        env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET',
                    ROS_STATIC_PEERS=';'.join(self.addr.values()), OPENBLAS_NUM_THREADS='1')
         return env
 
+    def host_cmd(self, host: str, cmd: list, cores: str | None = None) -> list[str]:
+        """cmd as run in host: its network namespace, its own /dev/shm, pinned to `cores`."""
+        pre = ['ip', 'netns', 'exec', self.ns[host]]
+        if self.shm:   # ip netns exec gives the process a mount namespace of its own
+            pre += ['sh', '-c', 'mount --bind "$0" /dev/shm && exec "$@"', str(self.shm_dir[host])]
+        return pre + (['taskset', '-c', cores] if cores else []) + [str(c) for c in cmd]
+
     def popen(self, host: str, cmd: list[str], log: Path, cores: str | None = None,
               env: dict | None = None) -> subprocess.Popen:
-        """Start cmd in host's namespace (pinned to `cores`, e.g. '0' or '0,1'), own group."""
-        pre = ['ip', 'netns', 'exec', self.ns[host]] + (['taskset', '-c', cores] if cores else [])
+        """Start cmd in host (see host_cmd: pinned to `cores`, e.g. '0' or '0,1'), own group."""
         env = self.dds_env() if env is None else dict(env)
         if cores:   # as many numba / OpenMP threads as the host has cores (numba counts the
             n = str(len(_cpu_list(cores)))   # machine's, not the affinity's)
             env.update(NUMBA_NUM_THREADS=n, OMP_NUM_THREADS=n)
         f = open(log, 'wb')
-        p = subprocess.Popen(pre + [str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT,
+        p = subprocess.Popen(self.host_cmd(host, cmd, cores), stdout=f, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, start_new_session=True, env=env)
         self.procs.append((p, f))
         self.host_of[p.pid] = host
@@ -185,8 +206,8 @@ class NetnsLab:
               linger: float = 0.0) -> set[str]:
         """Fully qualified node names that a participant in `host` sees: it waits until it
         sees every name in `want` (or `timeout` s), then `linger` s more."""
-        out = subprocess.run(['ip', 'netns', 'exec', self.ns[host], sys.executable, '-c', _PROBE,
-                              json.dumps(sorted(want)), str(timeout), str(linger)],
+        out = subprocess.run(self.host_cmd(host, [sys.executable, '-c', _PROBE,
+                                                  json.dumps(sorted(want)), str(timeout), str(linger)]),
                              capture_output=True, text=True, env=self.dds_env(),
                              timeout=timeout + linger + 60)
         if out.returncode != 0:
@@ -230,6 +251,8 @@ class NetnsLab:
         for ns in reversed(self.made):
             subprocess.run(['ip', 'netns', 'del', ns], capture_output=True)
         self.made.clear()
+        for d in self.shm_dir.values():   # segments of killed processes go too
+            shutil.rmtree(d, ignore_errors=True)
 
     def __enter__(self) -> 'NetnsLab':
         return self.up()

@@ -1,6 +1,7 @@
 """CEPS with its evaluation workers on two hosts: network namespaces made by the test
 (tests/netns.py: a veth cable per host to a bridge, a private subnet that exists only inside
-them, Fast DDS on UDPv4 only, discovery over the subnet and ROS_STATIC_PEERS), each worker
+them, each host its own /dev/shm: Fast DDS uses shared memory within a host and UDPv4
+between hosts, discovery over the subnet and ROS_STATIC_PEERS), each worker
 host pinned to its own core; the workers get the population over /ceps/population, not from
 a file. The search must give the one-host result bit for bit. Needs root and `ip netns`:
 skipped with the reason elsewhere."""
@@ -92,13 +93,15 @@ def test_workers_on_two_hosts_give_the_one_host_result(lab, start_node, tmp_path
     for k in a:
         assert a[k].dtype == b[k].dtype and a[k].tobytes() == b[k].tobytes(), k
     # every worker host received the population file and each generation over its cable
-    # (UDPv4 through the bridge: the namespaces share no network, and the UDP profile no
-    # shared memory)
+    # (UDPv4 through the bridge: the namespaces share no network and no /dev/shm)
     need = os.path.getsize(population) + SEARCH['T'] * 8 * two['D']
     for h in ('h1', 'h2'):
         rx = after[h]['rx_bytes'] - before[h]['rx_bytes']
         tx = after[h]['tx_bytes'] - before[h]['tx_bytes']
         assert rx > need and tx > 0, (h, rx, tx, need)
+    # and within a host its sim and policy share memory: segments in that host's /dev/shm
+    for h in ('h1', 'h2'):
+        assert any(f.name.startswith('fastrtps_') for f in lab.shm_dir[h].iterdir()), h
     # named workers are the run's workers, also when an earlier run had more (and the
     # population, unchanged, is not sent again)
     one = cl.search(dict(T=1, N=2, M=2, H=20, eval_mean=False), ['/w0'])
