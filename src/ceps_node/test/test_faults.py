@@ -48,3 +48,42 @@ def test_a_restart_is_a_new_endpoint_not_a_late_dropped_one():
     assert restarted(((a,), (b,)), ((a, c), (b,)))     # a new sim beside the dead one
     assert restarted(((a,), (b,)), ((a,), (c,)))       # a new policy
     assert not restarted(((a, c), (b,)), ((c,), (b,)))  # the dead one's endpoint dropped
+
+
+class Graph:
+    """What a WorkerLink asks of its node and its ready subscription: endpoints on the
+    graph by topic, and how many ready writers have matched."""
+
+    def __init__(self):
+        self.readers, self.writers, self.matched = [], [], 0
+
+    def get_subscriptions_info_by_topic(self, topic):
+        return self.readers
+
+    def get_publishers_info_by_topic(self, topic):
+        return self.writers
+
+    def get_publisher_count(self):
+        return self.matched
+
+
+def test_a_worker_is_alive_only_with_the_endpoints_of_its_incarnation():
+    """The policy's ready writer can match the ceps node's reader before the graph lists
+    it: a worker alive then had an incarnation without it, and the writer's listing a
+    moment later read as a restart (both workers failed in a CI run, nothing restarted)."""
+    from types import SimpleNamespace as E
+    from ceps_node.workers import WorkerLink
+    g = Graph()
+    link = WorkerLink.__new__(WorkerLink)
+    link.node, link.sub_ready = g, g
+    link.request_topic, link.ready_topic = '/w0/arm/batch/request', '/w0/xcsf_policy/generation_ready'
+    g.readers = [E(node_name='arm_sim', endpoint_gid=b's'), E(node_name='xcsf_policy', endpoint_gid=b'r')]
+    g.matched = 1                  # matched, not listed yet
+    assert not link.alive()
+    g.writers = [E(node_name='xcsf_policy', endpoint_gid=b'p')]
+    assert link.alive()
+    before = link.incarnation()
+    assert before == ((b's',), (b'p',))   # the policy's request reader is not the sim's
+    assert not restarted(before, link.incarnation())
+    g.matched = 0                  # listed, not matched: no ready can reach us yet
+    assert not link.alive()
