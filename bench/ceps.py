@@ -53,7 +53,7 @@ TARGETS = {
     'ceps_distill_iteration_s': 'one iteration of the distill rule through the processes, '
                                 'beside the same in-process (baseline)',
     'ceps_two_hosts_throughput_ratio': '>= 1.8: episodes/s with worker pairs on 2 network-'
-                                       'namespace hosts (a core each, UDPv4) over 1 host',
+                                       'namespace hosts (a core each, UDPv4 between them) over 1 host',
 }
 ROOT = Path(__file__).resolve().parent.parent
 
