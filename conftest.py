@@ -24,6 +24,13 @@ def pytest_sessionstart(session):
         raise pytest.UsageError(str(e)) from e
 
 
+def pytest_sessionfinish(session, exitstatus):
+    """The shared-memory files of the node processes the tests killed (SIGKILL leaves them
+    in /dev/shm, ~75 MB a run) go; live participants' are kept (arm_sim_node.dds)."""
+    from arm_sim_node.dds import clean_dead_segments
+    clean_dead_segments()
+
+
 LOG_TAIL_LINES = 25
 """Lines of each node process's log shown with a failed test."""
 

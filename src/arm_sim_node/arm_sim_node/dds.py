@@ -8,10 +8,16 @@ fastdds_udp_profile.xml instead (UDPv4 only, 4 MiB socket buffers: hosts that mu
 share memory, e.g. network namespaces standing in for hosts). A user's own FASTRTPS_/
 FASTDDS_DEFAULT_PROFILES_FILE or FASTDDS_BUILTIN_TRANSPORTS, another RMW, or
 XCSF_ARM_DDS_PROFILE=0 leaves the environment as it is.
+
+`clean_dead_segments()` removes the shared-memory files of Fast DDS participants that died
+without cleaning up (SIGKILL: the fault tests, a killed experiment): each segment and port
+has a `<name>_el` file its live owner holds an exclusive flock on.
 """
 from __future__ import annotations
 
+import fcntl
 import os
+import time
 from pathlib import Path
 from typing import MutableMapping
 
@@ -36,3 +42,37 @@ def use_project_profile(environ: MutableMapping[str, str] = os.environ) -> str |
         return None
     environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
     return str(profile)
+
+
+def clean_dead_segments(root: str | os.PathLike = '/dev/shm', min_age_s: float = 60.0) -> int:
+    """Remove Fast DDS's files under root whose owner is gone: `fastrtps_<name>` with its
+    `fastrtps_<name>_el` lock file (and a port's `sem.fastrtps_<name>_mutex`) where the lock
+    can be taken and the lock file is older than min_age_s (a starting process creates its
+    files, then locks them at once). Returns the number of names removed."""
+    root, removed = Path(root), 0
+    try:
+        locks = [p for p in root.iterdir() if p.name.startswith('fastrtps_') and p.name.endswith('_el')]
+    except OSError:
+        return 0
+    now = time.time()
+    for el in locks:
+        try:
+            if now - el.stat().st_mtime < min_age_s:
+                continue
+            fd = os.open(el, os.O_RDWR)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:   # held: its participant is alive
+            os.close(fd)
+            continue
+        name = el.name[:-len('_el')]
+        for p in (root / name, root / f'sem.{name}_mutex', el):
+            try:
+                p.unlink()
+            except OSError:
+                pass
+        os.close(fd)
+        removed += 1
+    return removed

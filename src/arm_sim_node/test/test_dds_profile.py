@@ -68,3 +68,27 @@ def test_udp_profile_has_no_shared_memory_and_is_selected_on_request():
     assert dds.use_project_profile(env) == str(dds.UDP_PROFILE)     # a child asks for UDP
     env = {'XCSF_ARM_DDS_PROFILE': 'udp', 'FASTDDS_BUILTIN_TRANSPORTS': 'SHM'}
     assert dds.use_project_profile(env) is None                      # the user's own choice
+
+
+def test_dead_participants_segments_are_removed_live_and_young_ones_kept(tmp_path):
+    import fcntl
+    old = 1_000_000_000
+    names = {'dead': 'fastrtps_0123456789abcdef', 'live': 'fastrtps_fedcba9876543210',
+             'young': 'fastrtps_port7411'}
+    for n in names.values():
+        (tmp_path / n).write_bytes(b'segment')
+        (tmp_path / f'{n}_el').write_bytes(b'')
+    (tmp_path / 'sem.fastrtps_port7411_mutex').write_bytes(b'')
+    (tmp_path / 'other_el').write_bytes(b'')
+    for n in ('dead', 'live'):
+        os.utime(tmp_path / f'{names[n]}_el', (old, old))
+    held = os.open(tmp_path / f"{names['live']}_el", os.O_RDWR)
+    fcntl.flock(held, fcntl.LOCK_EX)   # as a live participant holds it
+    try:
+        assert dds.clean_dead_segments(tmp_path) == 1
+    finally:
+        os.close(held)
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert names['dead'] not in left and f"{names['dead']}_el" not in left
+    assert {names['live'], names['young'], 'sem.fastrtps_port7411_mutex', 'other_el'} <= set(left)
+    assert dds.clean_dead_segments(tmp_path / 'missing') == 0
