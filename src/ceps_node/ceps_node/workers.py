@@ -115,24 +115,20 @@ class WorkerLink:
         requests too, for gradients)."""
         return sim_readers(self.node, self.request_topic)
 
-    def _policy_writers(self) -> list:
-        """The ready topic's writers that are the worker's policy."""
-        return [e for e in self.node.get_publishers_info_by_topic(self.ready_topic)
-                if e.node_name == 'xcsf_policy']
-
     def alive(self) -> bool:
         """Both processes on the graph: the sim listens for requests, the policy's ready
-        writer has matched our reader. The graph entries are those of incarnation(): the
-        match alone can come before the graph lists the writer, and an incarnation taken
-        then, without it, would read the writer's arrival as a restart."""
-        return (self.sub_ready.get_publisher_count() > 0 and bool(self._policy_writers())
-                and bool(self._sim_readers()))
+        writer has matched our reader. Read from incarnation(): the match alone can come
+        before the graph lists the writer, and an incarnation taken then, without it, would
+        read the writer's arrival as a restart."""
+        sim, pol = self.incarnation()
+        return self.sub_ready.get_publisher_count() > 0 and bool(sim) and bool(pol)
 
     def incarnation(self) -> tuple:
         """Endpoint ids of the worker's sim (request reader) and policy (ready writer): a
         restarted process has new ones, even before the graph forgets the dead one."""
         sim = [bytes(e.endpoint_gid) for e in self._sim_readers()]
-        pol = [bytes(e.endpoint_gid) for e in self._policy_writers()]
+        pol = [bytes(e.endpoint_gid) for e in self.node.get_publishers_info_by_topic(
+            self.ready_topic) if e.node_name == 'xcsf_policy']
         return tuple(sorted(sim)), tuple(sorted(pol))
 
     def send(self, rows: np.ndarray) -> None:
