@@ -39,6 +39,8 @@ from ceps_node.policies import XCSFVariantPolicy, load_population
 from ceps_node.provenance import machine
 from ceps_node.search import InProcessEvaluator, run_search, trial_targets
 
+from study_output import write_table
+
 EVAL_SEED, EVAL_DRAWS = 7, 10
 """The experiment's evaluation (experiment_config: eval_seed, eval_repeats)."""
 SELECT_SEED0 = 1000
@@ -182,13 +184,11 @@ def main(argv=None) -> None:
             f"{r['d_full_se']:.2f}) | {r['eval_reduced']:.2f} ({r['d_reduced']:+.2f} ± "
             f"{r['d_reduced_se']:.2f}) | {r['reached_full']:.0%} / {r['reached_reduced']:.0%} | "
             f"{pick_of.get(i, '')} |")
-    lines += ['', f"`python studies/distill_selection.py --checkpoint .../"
-              f"{Path(a.checkpoint).parent.name}/checkpoint.npz --population .../"
-              f"{Path(a.population).name} --select-draws {S}` "
-              f"({time.perf_counter() - t_all:.0f} s; {mc['cpu']}, {mc['simd']}, "
-              f"{mc['cores']} cores)."]
-    (out / 'table.md').write_text('\n'.join(lines) + '\n')
-    log(f"[study] wrote {out / 'table.md'}")
+    path = write_table(out, lines, f"python studies/distill_selection.py --checkpoint .../"
+                       f"{Path(a.checkpoint).parent.name}/checkpoint.npz --population .../"
+                       f"{Path(a.population).name} --select-draws {S}",
+                       time.perf_counter() - t_all, mc)
+    log(f"[study] wrote {path}")
 
 
 if __name__ == '__main__':

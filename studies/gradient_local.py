@@ -37,6 +37,8 @@ from xcsf_policy_node.distill import distill
 from xcsf_policy_node.episode_records import EpisodeRecorder, Recorded
 from xcsf_policy_node.policy_gradient import episode_gradients
 
+from study_output import write_table
+
 NOISE_STD = 0.02
 EVAL_SEEDS = tuple(range(1000, 1010))
 SCALES = (0.5, 1.0, 2.0)
@@ -225,12 +227,10 @@ def main(argv=None) -> None:
              '| mode | what | J | dJ | reached | s |', '|---|---|---|---|---|---|']
     lines += [f"| {r['mode']} | {what[r['mode']]} | {r['J']:.2f} | {r['dJ']:+.2f} | "
               f"{r['reached']:.2f} | {r['seconds']:.0f} |" for r in rows]
-    lines += ['', f"`python studies/gradient_local.py --population {Path(a.population).name} "
-              f"--iterations {a.iterations} --mode {' '.join(a.mode)}` "
-              f"({time.perf_counter() - t_all:.0f} s; {mc['cpu']}, {mc['simd']}, "
-              f"{mc['cores']} cores)."]
-    (out / 'table.md').write_text('\n'.join(lines) + '\n')
-    log(f"[study] wrote {out / 'table.md'}")
+    path = write_table(out, lines, f"python studies/gradient_local.py --population "
+                       f"{Path(a.population).name} --iterations {a.iterations} --mode "
+                       f"{' '.join(a.mode)}", time.perf_counter() - t_all, mc)
+    log(f"[study] wrote {path}")
 
 
 if __name__ == '__main__':
