@@ -68,7 +68,8 @@ def draws(ev: InProcessEvaluator, theta: np.ndarray, q: np.ndarray, seed: int, K
     return r[:, 1].reshape(K, n), r[:, 2].reshape(K, n) > 0.5
 
 
-def replay(cfg: CEPSConfig, theta0, ev, model, log, limit: int | None = None) -> list[dict]:
+def replay(cfg: CEPSConfig, theta0, ev, model, log, limit: int | None = None
+           ) -> tuple[list[dict], np.ndarray]:
     """The search again, iteration by iteration (resumed from a checkpoint of its own):
     [{iteration, J_train, mu (D,)}], best_theta of the end. mu is the iteration's new mu
     (the winning scale of its first generation), J_train its J on the iteration's draw,
@@ -129,22 +130,29 @@ def main(argv=None) -> None:
                             horizon=cfg.H, noise_std=cfg.noise_std)
     log = lambda m: print(m, flush=True)
     t_all = time.perf_counter()
-    path, best = replay(cfg, theta0, ev, model, log, a.max_iterations)
+    iterates, best = replay(cfg, theta0, ev, model, log, a.max_iterations)
     same = float(np.max(np.abs(best - z['best_theta'])))
-    log(f"[study] replayed {len(path)} iterations; best differs from the checkpoint's by {same:g}")
-    cands = [{'iteration': -1, 'J_train': float('nan'), 'mu': theta0}] + path
+    log(f"[study] replayed {len(iterates)} iterations; best differs from the checkpoint's by {same:g}")
+    cands = [{'iteration': -1, 'J_train': float('nan'), 'mu': theta0}] + iterates
     S = a.select_draws
-    Je0, _ = draws(ev, theta0, q, EVAL_SEED, EVAL_DRAWS)
-    Js0, Rs0 = draws(ev, theta0, q, SELECT_SEED0, S)
+    played: dict[str, tuple] = {}   # policy -> its draws: a mu kept by an iteration is played once
+
+    def play(theta: np.ndarray) -> tuple[str, tuple]:
+        key = hashlib.sha1(theta.tobytes()).hexdigest()[:12]
+        if key not in played:
+            played[key] = (draws(ev, theta, q, SELECT_SEED0, S)
+                           + draws(ev, theta, q, EVAL_SEED, EVAL_DRAWS))
+        return key, played[key]
+
+    _, (_, Rs0, Je0, _) = play(theta0)
     prot = np.flatnonzero(Rs0.mean(axis=0) > 0.5)      # theta0 reaches them in most draws
     rows = []
     for cnd in cands:
-        Js, _ = draws(ev, cnd['mu'], q, SELECT_SEED0, S)
-        Je, Re = draws(ev, cnd['mu'], q, EVAL_SEED, EVAL_DRAWS)
+        key, (Js, _, Je, Re) = play(cnd['mu'])
         d_full = (Je - Je0).mean(axis=1)                  # paired, per eval draw
         d_red = (Je[:, red] - Je0[:, red]).mean(axis=1)
         rows.append({'iteration': cnd['iteration'], 'J_train': cnd['J_train'],
-                     'policy': hashlib.sha1(cnd['mu'].tobytes()).hexdigest()[:12],
+                     'policy': key,
                      'sel_full': float(Js.mean()), 'sel_protected': float(Js[:, prot].mean()),
                      'eval_full': float(Je.mean()), 'eval_reduced': float(Je[:, red].mean()),
                      'd_full': float(d_full.mean()),
@@ -168,7 +176,7 @@ def main(argv=None) -> None:
     pick_of = {i: ', '.join(k for k, v in picks.items() if v == i) for i in set(picks.values())}
     lines = [f"# Which mu of a distill search to return ({Path(a.population).name}, "
              f"{model.pop.size} classifiers)", '',
-             f"The search replayed in process ({len(path)} iterations; its best differs from "
+             f"The search replayed in process ({len(iterates)} iterations; its best differs from "
              f"the checkpoint's by {same:g}). Every iteration's mu on {S} selection draws "
              f"(seeds {SELECT_SEED0}..) and on the experiment's {EVAL_DRAWS} evaluation draws "
              f"(eval seed {EVAL_SEED}), paired against theta0 (± se over the draws). "
