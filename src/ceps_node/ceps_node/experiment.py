@@ -90,6 +90,7 @@ class SearchRun:
     history: list = field(default_factory=list)    # [{best_J, mean_J}] per iteration
     timings: dict = field(default_factory=dict)    # {ceps_total [s], ceps_total_estimated}
     faults: dict = field(default_factory=dict)     # fault counts (faults.json)
+    selection: dict | None = None      # final 'select': the candidates played (summary.json)
 
     @property
     def seconds(self) -> float | None:
@@ -287,9 +288,7 @@ class Pipeline:
                                                   'output_dir': str(out)})
                 remember_search(self.launch, self.e.workers, population, out, c)
                 progress, sub = self.drv.subscribe_json('/ceps/progress')
-                check = st.follow(progress, lambda pr: 'iteration' in pr and (
-                    f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, "
-                    f"mean J {pr['mean_J']:.3f}, {pr['episodes_per_s']:.0f} episodes/s"))
+                check = st.follow(progress, progress_line)
                 plan = parse_kill(self.e.kill, self.e.workers, int(c.get('T', 40)))
                 arm_in_node(self.drv, plan)
                 self.drv.trigger('/ceps/start', 60.0, st.check, idempotent=False)
@@ -318,7 +317,7 @@ class Pipeline:
         return SearchRun(final, [{'best_J': b, 'mean_J': m} for b, m in zip(
             curve.get('best_J', []), curve.get('mean_J', []))],
             json.loads(final.with_suffix('.json').read_text()),
-            json.loads(fl.read_text()) if fl.exists() else {})
+            json.loads(fl.read_text()) if fl.exists() else {}, summary.get('selection'))
 
     def learn_and_tune(self, demo_path: Path, seed: int | None,
                        tune: bool) -> tuple[dict, SearchRun | None, Path]:
@@ -341,6 +340,17 @@ class Pipeline:
         side = int(np.ceil(np.sqrt(n)))
         g = np.linspace(1, 9, side).round().astype(int)
         return [int(i * 11 + j) for i in g for j in g][:n]
+
+
+def progress_line(pr: dict) -> str | None:
+    """The line an experiment prints for a /ceps/progress message (None: none)."""
+    if 'iteration' in pr:
+        return (f"iteration {pr['iteration']}/{pr['T']}: best J {pr['best_J']:.3f}, "
+                f"mean J {pr['mean_J']:.3f}, {pr['episodes_per_s']:.0f} episodes/s")
+    if 'selection' in pr:
+        return (f"selection {pr['selection']}/{pr['of']}: iteration {pr['policy_iteration']}'s "
+                f"policy, J {pr['J_select']:.3f} on the selection draws")
+    return None
 
 
 def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Path:
@@ -398,6 +408,7 @@ def run(cfg: Config, fresh: bool = False, results_dir: Path | None = None) -> Pa
                for row in ('xcsf', 'ceps') if row in per_target}},
             'ceps_history': search.history if search else [],
             'faults': search.faults if search else {}, **extra,
+            **({'ceps_selection': search.selection} if search and search.selection else {}),
             'provenance': {'machine': machine(), 'commit': commit()},
             'noise_averaged': runs[0]['noise_averaged'], **dagger_extra,
             'timings_extra_s': {**p.timings, **wall_timings(time.monotonic() - t_start, p.cached)}})

@@ -221,7 +221,7 @@ class GradientAscent(_SearchBase):
                 ) -> tuple[np.ndarray, int]:
         """The variants (N,) bool a step may take (accept 'protect' on a generation with
         steps: `admissible`; else all) and the best of them by J (N,); the admissible ones
-        compete for the best policy so far."""
+        compete for the best policy so far, the best is a candidate of `final: select`."""
         M = self.cfg.M
         ok = np.ones(gen.N, bool)
         if gen.steps is not None and self.cfg.accept == 'protect':
@@ -229,7 +229,9 @@ class GradientAscent(_SearchBase):
                             results[:, 2].reshape(gen.N, M) > 0.5, self.cfg.protect_tol)
         for v in np.flatnonzero(ok):
             self._consider(gen.theta(int(v)), float(J[v]), gen.iteration)
-        return ok, int(np.argmax(np.where(ok, J, -np.inf)))
+        k = int(np.argmax(np.where(ok, J, -np.inf)))
+        self._offer(gen.theta(k), float(J[k]), gen.iteration)
+        return ok, k
 
     # -- distill rule
     def tell_results(self, results: np.ndarray) -> None:
@@ -261,6 +263,7 @@ class GradientAscent(_SearchBase):
         if not self._replay:   # the first iteration
             self.J_mu, self._step, self.last = float(results[:, 1].mean()), 0.0, {}
             self._consider(gen.theta(0), self.J_mu, gen.iteration)
+            self._offer(gen.theta(0), self.J_mu, gen.iteration)
         size = self.dim // (grads.grad.shape[1] * grads.grad.shape[2])
         self.last.update({'surrogate': float(np.mean(grads.surrogate)),
                           'reached': float(np.mean(results[:, 2])),
@@ -321,10 +324,6 @@ class GradientAscent(_SearchBase):
                           'distill_s': time.perf_counter() - t0})
         scale, self._trial, self._pending = self._trial['scale'], None, None
         self._finish(scale)
-
-    def _consider(self, theta: np.ndarray, J: float, iteration: int) -> None:
-        if J > self.best_J:
-            self.best_J, self.best_theta, self.best_iteration = J, theta.copy(), iteration
 
     def _finish(self, step: float) -> None:
         self.history_J = np.vstack([self.history_J, [[self.J_mu]]])

@@ -200,6 +200,15 @@ class CepsNode(Node):
             f"{pr['mean_J']:.3f} (mu: {pr['mu_J']}), {pr['episodes_per_s']:.0f} episodes/s on "
             f"{len(pr['workers'])} worker(s)")
 
+    def selection_progress(self, pr: dict) -> None:
+        """final 'select': one candidate played (on ~/progress, with no 'iteration' key)."""
+        self.state['selection'] = pr
+        self.pub_progress.publish(String(data=json.dumps(pr)))
+        self.get_logger().info(
+            f"selection {pr['selection']}/{pr['of']}: the policy of iteration "
+            f"{pr['policy_iteration']} (J {pr['J_train']:.3f} on its draw): J "
+            f"{pr['J_select']:.3f} on the selection draws, {pr['reached_select']:.0%} reached")
+
     def run(self, job: dict) -> None:
         cfg = job['cfg']
         if job['resume'] and job['checkpoint'].exists():
@@ -210,7 +219,8 @@ class CepsNode(Node):
         try:
             opt = run_search(cfg, job['theta0'], self.evaluator, checkpoint=job['checkpoint'],
                              resume=job['resume'], on_progress=self.progress,
-                             should_stop=self.stop_event.is_set, model=job['model'])
+                             should_stop=self.stop_event.is_set, model=job['model'],
+                             on_select=self.selection_progress)
             out = job['out']
             out.mkdir(parents=True, exist_ok=True)
             pop = save_population(job['model'], opt.result_theta, out / 'population_ceps.npz')

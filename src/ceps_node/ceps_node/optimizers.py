@@ -31,7 +31,9 @@ optimistic one, so a final evaluation on fresh noise is the honest figure.
 
 Returned policy (`final`, beyond the paper): 'best' is the best policy so far above (the
 paper's). 'mean' is the mean of the final sampling distribution, the usual
-recommendation of an evolution strategy. When the samples' differences are small next to
+recommendation of an evolution strategy. 'select': the best, by mean J on fresh noise
+draws played after the search, of the `select_candidates` policies with the best J on
+their own iteration's draw (selection.py; `opt.candidates`, kept whatever `final`). When the samples' differences are small next to
 the evaluation noise, the best-of-N choice mostly picks lucky noise (a winner's curse).
 A mean recombined from several parents averages that noise out (sep-CMA-ES: ~N/2
 parents; CEPS: its rho N elites). `final` changes no sample, so a finished search can
@@ -57,13 +59,15 @@ import numpy as np
 from arm_sim_node.generation import Generation
 from arm_sim_node.noise import gaussian_vector
 
+from .selection import Candidates
+
 OPTIMIZERS = ('ceps', 'sep_cma', 'gradient')
 CRITERIA = ('protect', 'sum')
 ACCEPTS = ('mean', 'protect')
 STEP_RULES = ('line', 'adam', 'distill')
 LINE_STEPS = (0.25, 0.5, 1.0, 2.0)
 """Step multipliers of the gradient optimiser's line search (gradient_search.py)."""
-FINALS = ('best', 'mean')
+FINALS = ('best', 'mean', 'select')
 SEED_LIMIT = 2 ** 53
 """Sample and noise seeds are drawn in [0, SEED_LIMIT): exact as float64 on the wire."""
 
@@ -103,8 +107,14 @@ class CEPSConfig:
     activation noise on trial j, so their J differ by their parameters alone (the noise
     still changes from iteration to iteration). False: every episode has its own noise."""
     final: str = 'best'
-    """Policy the search returns: 'best' (the best evaluated policy so far, the paper's) or
-    'mean' (the final sampling distribution's mean; see the module docstring)."""
+    """Policy the search returns: 'best' (the best evaluated policy so far, the paper's),
+    'mean' (the final sampling distribution's mean; see the module docstring) or 'select'
+    (the best of the candidates on select_draws fresh draws: selection.py)."""
+    select_candidates: int = 5
+    """Policies kept for `final: select`: each iteration's best, the best k by J on their
+    own iteration's draw."""
+    select_draws: int = 5
+    """final 'select': noise draws of every trial each candidate plays after the search."""
     patience: int = 0
     """Stop before T once this many iterations in a row found no new best policy (0: never;
     early stopping). It changes no sample: a search stopped this way returns the policy the
@@ -190,6 +200,10 @@ class CEPSConfig:
             raise ValueError(f"criterion must be one of {CRITERIA}, got {self.criterion!r}")
         if self.final not in FINALS:
             raise ValueError(f"final must be one of {FINALS}, got {self.final!r}")
+        for name, hi in (('select_candidates', 100), ('select_draws', 100)):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or not 1 <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [1, {hi}], got {v!r}")
 
     @property
     def n_elite(self) -> int:
@@ -220,9 +234,11 @@ class CEPSConfig:
         return cls(**{k: v for k, v in d.items() if k in known})
 
     def same_search(self, other: 'CEPSConfig') -> bool:
-        """Do both draw the same samples and updates (every setting but `final` and
-        `patience` equal)?"""
-        return replace(self, final=other.final, patience=other.patience) == other
+        """Do both draw the same samples and updates (every setting but `final`,
+        `patience` and the selection's equal)?"""
+        return replace(self, final=other.final, patience=other.patience,
+                       select_candidates=other.select_candidates,
+                       select_draws=other.select_draws) == other
 
 
 def paper() -> CEPSConfig:
@@ -263,6 +279,9 @@ class _SearchBase(ABC):
         self.best_theta = self.theta0.copy()
         self.best_J = -np.inf
         self.best_iteration = -1
+        self.candidates = Candidates(cfg.select_candidates)
+        self.selection: dict | None = None
+        """final 'select': selection.select_policy's result, once played."""
         self.history_J = np.zeros((0, self.width))
         self.history_mean_J = np.zeros(0)
         self.iteration_s = np.zeros(0)
@@ -295,10 +314,25 @@ class _SearchBase(ABC):
 
     @property
     def result_theta(self) -> np.ndarray:
-        """The policy (D,) the search returns: best_theta, or the current mean (cfg.final)."""
+        """The policy (D,) the search returns (cfg.final): best_theta, the current mean, or
+        the selected candidate (raises RuntimeError before select_policy has run)."""
         if self.cfg.final == 'mean':
             return np.array(self._mean_sigma()[0], dtype=np.float64)
+        if self.cfg.final == 'select':
+            if self.selection is None:
+                raise RuntimeError("final 'select': the candidates have not been played yet "
+                                   "(selection.select_policy)")
+            return self.candidates.thetas[self.selection['chosen']].copy()
         return self.best_theta.copy()
+
+    def _consider(self, theta: np.ndarray, J: float, iteration: int) -> None:
+        """An evaluated policy theta (D,) with J on its iteration's draw: the best so far?"""
+        if J > self.best_J:
+            self.best_J, self.best_theta, self.best_iteration = float(J), theta.copy(), iteration
+
+    def _offer(self, theta: np.ndarray, J: float, iteration: int) -> None:
+        """The iteration's best policy theta (D,): a candidate of `final: select`."""
+        self.candidates.offer(theta, J, iteration)
 
     def progress(self) -> dict:
         """Summary of the last iteration: iteration, best J so far, mean and max J."""
@@ -317,7 +351,8 @@ class _SearchBase(ABC):
                 'theta0': self.theta0, 'iteration': np.array(self.iteration),
                 'best_theta': self.best_theta, 'best_J': np.array(self.best_J),
                 'best_iteration': np.array(self.best_iteration), 'history_J': self.history_J,
-                'history_mean_J': self.history_mean_J, 'iteration_s': self.iteration_s}
+                'history_mean_J': self.history_mean_J, 'iteration_s': self.iteration_s,
+                **self.candidates.state_dict(self.dim)}
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         if str(state['kind']) != self.kind:
@@ -334,6 +369,7 @@ class _SearchBase(ABC):
         self.history_mean_J = np.array(state['history_mean_J'], dtype=np.float64).ravel()
         t = np.array(state.get('iteration_s', []), dtype=np.float64).ravel()[:self.iteration]
         self.iteration_s = np.concatenate([np.full(self.iteration - t.size, np.nan), t])
+        self.candidates.load_state(state)
         self._pending = None
 
 
@@ -362,9 +398,9 @@ class _SampleSearch(_SearchBase):
             raise ValueError(f"tell needs {gen.N} finite values, got shape {J.shape}")
         N = self.width
         b = int(np.argmax(J))
-        if J[b] > self.best_J:
-            self.best_J, self.best_theta = float(J[b]), gen.theta(b)
-            self.best_iteration = gen.iteration
+        theta_b = gen.theta(b)
+        self._consider(theta_b, float(J[b]), gen.iteration)
+        self._offer(theta_b, float(J[b]), gen.iteration)
         self._update(gen, J[:N])
         self.history_J = np.vstack([self.history_J, J[None, :N]])
         self.history_mean_J = np.append(self.history_mean_J, J[N] if gen.N > N else np.nan)

@@ -30,7 +30,12 @@ PARAMS: dict[str, Spec] = {
     'common_noise': Spec(False, 'every sample of an iteration meets the same activation '
                          'noise on trial j (common random numbers)'),
     'final': Spec('best', "policy saved at the end: 'best' (best evaluated so far, the "
-                  "paper's) or 'mean' (the final sampling distribution's mean)", choices=FINALS),
+                  "paper's), 'mean' (the final sampling distribution's mean) or 'select' (the "
+                  "best of select_candidates on select_draws fresh draws)", choices=FINALS),
+    'select_candidates': Spec(5, "policies kept for final 'select' (each iteration's best, "
+                              'the best by J on their own draw)', 1, 100),
+    'select_draws': Spec(5, "final 'select': noise draws of every trial each candidate "
+                         'plays after the search', 1, 100),
     'patience': Spec(0, 'stop before T once this many iterations in a row found no new best '
                      'policy (0: never)', 0, 10_000),
     'step_rule': Spec('line', "gradient: 'line' (line search on J along the normalised "

@@ -29,6 +29,7 @@ from arm_sim_node.batch_protocol import request_keys
 from arm_sim_node.task import learning_targets, test_targets
 
 from .optimizers import CEPS, CEPSConfig, SepCMA, make_optimizer
+from .selection import select_policy
 
 Evaluator = Callable[[Generation, int], np.ndarray]
 VariantPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -131,10 +132,12 @@ class InProcessEvaluator:
         r = env.results()
         return np.column_stack([ids, r.J, r.reached, r.steps, r.final_distance])
 
-    def results(self, gen: Generation, noise_seed: int) -> np.ndarray:
+    def results(self, gen: Generation, noise_seed: int,
+                q_trials: np.ndarray | None = None) -> np.ndarray:
         """Result rows (N M, 5) = (id, J, reached, steps, dist) of the generation's
-        episodes, in episode id order."""
-        rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
+        episodes, in episode id order; q_trials (gen.M, 2): other trials than the search's."""
+        rows = request_table(gen, self.q_trials if q_trials is None else q_trials,
+                             noise_seed, self.common_noise)
         thetas = gen.thetas(np.arange(gen.N))
         step = self.max_batch or len(rows)
         return np.concatenate([self.play(rows[a:a + step], gen, thetas)
@@ -213,12 +216,15 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
                checkpoint: str | os.PathLike | None = None, resume: bool = True,
                on_progress: Callable[[dict], None] | None = None,
                should_stop: Callable[[], bool] | None = None,
-               max_iterations: int | None = None, model=None) -> CEPS | SepCMA:
+               max_iterations: int | None = None, model=None,
+               on_select: Callable[[dict], None] | None = None) -> CEPS | SepCMA:
     """Run (or resume from `checkpoint`) a search to the end; checkpoint after every iteration.
 
     max_iterations stops early after that many iterations of this call (to simulate an
     interruption); should_stop() is polled between iterations (raises Cancelled); model:
-    the XCSF population of theta0 (the gradient optimiser's distill rule needs it)."""
+    the XCSF population of theta0 (the gradient optimiser's distill rule needs it). A
+    finished search with `final: select` then plays its candidates (selection.select_policy;
+    on_select gets each one's result)."""
     if checkpoint is not None and resume and Path(checkpoint).exists():
         opt = load_checkpoint(checkpoint, cfg, theta0, model)
     else:
@@ -244,6 +250,8 @@ def run_search(cfg: CEPSConfig, theta0: np.ndarray, evaluate: Evaluator, *,
         if on_progress is not None:
             on_progress({**opt.progress(), 'seconds': dt,
                          'episodes_per_s': (opt.episodes - e0) / dt if dt > 0 else None})
+    if opt.stop() and opt.cfg.final == 'select':
+        select_policy(opt, evaluate, on_select, should_stop)
     return opt
 
 
@@ -261,7 +269,7 @@ def summary(opt: CEPS | SepCMA, **extra) -> dict:
                                                   for v in opt.history_mean_J],
                       'best_J': np.maximum(best, np.fmax.accumulate(np.nan_to_num(
                           opt.history_mean_J, nan=-np.inf))).tolist() if len(h) else []},
-            'episodes': opt.episodes,
+            'episodes': opt.episodes, 'selection': opt.selection,
             'iteration_s': [None if np.isnan(v) else float(v) for v in opt.iteration_s],
             **search_seconds(opt.iteration_s, opt.cfg.T), **extra}
 

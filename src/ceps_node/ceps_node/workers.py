@@ -321,10 +321,11 @@ class DistributedEvaluator:
         res = self._play(gen, noise_seed)
         return sample_means(res[:, 0], res[:, 1], gen.N, gen.M)
 
-    def results(self, gen: Generation, noise_seed: int) -> np.ndarray:
+    def results(self, gen: Generation, noise_seed: int,
+                q_trials: np.ndarray | None = None) -> np.ndarray:
         """Result rows (N M, 5) of the generation's episodes over the workers, in episode
-        id order."""
-        res = self._play(gen, noise_seed)
+        id order; q_trials (gen.M, 2): other trials than the search's."""
+        res = self._play(gen, noise_seed, q_trials)
         return res[np.argsort(res[:, 0], kind='stable')]
 
     def gradient(self, gen: Generation, noise_seed: int) -> tuple:
@@ -344,22 +345,24 @@ class DistributedEvaluator:
         first = {int(e): k for k, e in reversed(list(enumerate(ids)))}   # a retried share: once
         return res, grads.subset(np.array([first[int(e)] for e in res[:, 0]], np.int64))
 
-    def _trial_costs(self, M: int) -> TrialCosts:
-        """What the current targets' rows cost (for the split): kept while the targets stay
+    def _trial_costs(self, M: int, q_trials: np.ndarray) -> TrialCosts:
+        """What the rows of these targets cost (for the split): kept while the targets stay
         the same, new when they change."""
-        key = self.q_trials.tobytes()
+        key = q_trials.tobytes()
         if self._costs is None or self._costs[0] != key:
             self._costs = (key, TrialCosts(M))
         return self._costs[1]
 
-    def _play(self, gen: Generation, noise_seed: int) -> np.ndarray:
+    def _play(self, gen: Generation, noise_seed: int,
+              q_trials: np.ndarray | None = None) -> np.ndarray:
         """Result rows (N M, 5) of a generation's episodes (request order)."""
+        q = self.q_trials if q_trials is None else np.asarray(q_trials, dtype=np.float64)
         live = self._usable()
         self.stats['workers'] = [lk.ns for lk in live]
         # shares by target (8 variants x 15 targets cost half of 1 variant x 121): 2 workers
         # with half the targets each do less than 2 with every target; results by episode id
-        rows = by_trial(request_table(gen, self.q_trials, noise_seed, self.common_noise), gen.M)
-        costs = self._trial_costs(gen.M)
+        rows = by_trial(request_table(gen, q, noise_seed, self.common_noise), gen.M)
+        costs = self._trial_costs(gen.M, q)
         disp = Dispatcher(rows, [lk.ns for lk in live], self.timeout_s,
                           weights=costs.weights(rows[:, 0]))
         with self.cv:

@@ -157,15 +157,17 @@ def test_small_run_through_processes_equals_in_process(start_node, client, popul
 
 
 @needs_policy_node
-@pytest.mark.parametrize('rule', ['line', 'distill'])
+@pytest.mark.parametrize('rule, final', [('line', 'mean'), ('distill', 'mean'),
+                                         ('distill', 'select')])
 def test_gradient_search_through_processes_equals_in_process(start_node, client, population,
-                                                             tmp_path, rule):
+                                                             tmp_path, rule, final):
     """optimizer gradient: each worker's policy node backpropagates through its share and
     publishes the gradients (distill: also plays each trial's own line and sends its
-    states); the ceps node's steps equal the in-process search's."""
+    states); the ceps node's steps equal the in-process search's (final select: its
+    candidates' replay on the selection draws, through the workers, too)."""
     for ns in ('/w0', '/w1'):
         start_worker(start_node, ns, population)
-    kw = dict(optimizer='gradient', step0=0.3, final='mean', step_rule=rule)
+    kw = dict(optimizer='gradient', step0=0.3, final=final, step_rule=rule)
     ceps = start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0', '/w1'],
                                                       **kw))
     assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request(),
@@ -180,7 +182,15 @@ def test_gradient_search_through_processes_equals_in_process(start_node, client,
     assert summ['episodes'] == (6 if rule == 'line' else 1 + 4 + 4 + 1 + 4) * SMALL['M']
     assert np.allclose(summ['curve']['mean_J'], ref.history_J[:, 0], rtol=0, atol=1e-9)
     _, theta = load_population(summ['population_file'])
-    assert np.allclose(theta, ref.mu, rtol=0, atol=1e-9) and not np.allclose(theta, ref.theta0)
+    assert np.allclose(theta, ref.result_theta, rtol=0, atol=1e-9)
+    if final == 'select':
+        sel = summ['selection']
+        assert sel['chosen'] == ref.selection['chosen'] and len(sel['J_select']) >= 2
+        assert np.allclose(sel['J_select'], ref.selection['J_select'], rtol=0, atol=1e-9)
+        assert sel['episodes'] == len(sel['J_select']) * 5 * SMALL['M']
+    else:
+        assert np.allclose(theta, ref.mu, rtol=0, atol=1e-9)
+        assert not np.allclose(theta, ref.theta0)
     for ns in ('/w0', '/w1'):
         ok, info = trigger(client, f'{ns}/xcsf_policy/info')
         assert info['gradient']['gradient_errors'] == 0
