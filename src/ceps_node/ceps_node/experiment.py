@@ -308,7 +308,9 @@ class Pipeline:
                 (out / 'population_ceps.npz').replace(final)
                 (out / 'summary.json').replace(summary_file)
                 summary = json.loads(summary_file.read_text())
-                self.remember(final, {'ceps_total': summary.get('seconds', st.elapsed),
+                sel = (summary.get('selection') or {}).get('seconds', 0.0)  # final 'select'
+                self.remember(final, {'ceps_total': summary['seconds'] + sel
+                                      if summary.get('seconds') is not None else st.elapsed,
                                       'ceps_total_estimated': summary.get('seconds_estimated',
                                                                           False)}, keep=False)
         summary = json.loads(summary_file.read_text())
