@@ -170,6 +170,9 @@ def test_gradient_search_through_processes_equals_in_process(start_node, client,
     kw = dict(optimizer='gradient', step0=0.3, final=final, step_rule=rule)
     ceps = start_node('ceps_node', 'ceps', *ceps_args(population, tmp_path, ['/w0', '/w1'],
                                                       **kw))
+    progress = []
+    client.create_subscription(__import__('std_msgs.msg').msg.String, '/ceps/progress',
+                               lambda m: progress.append(json.loads(m.data)), 10)
     assert wait_for(lambda: call(client, Trigger, '/ceps/start', Trigger.Request(),
                                  idempotent=False).success, 30, period=1.0)
     st = wait_done(client, proc=ceps)
@@ -188,6 +191,11 @@ def test_gradient_search_through_processes_equals_in_process(start_node, client,
         assert sel['chosen'] == ref.selection['chosen'] and len(sel['J_select']) >= 2
         assert np.allclose(sel['J_select'], ref.selection['J_select'], rtol=0, atol=1e-9)
         assert sel['episodes'] == len(sel['J_select']) * 5 * SMALL['M']
+        K = len(sel['J_select'])
+        wait_for(lambda: sum('selection' in p for p in progress) >= K, 5,
+                 spin=lambda t: rclpy.spin_once(client, timeout_sec=t))
+        assert [p['J_select'] for p in progress if 'selection' in p] == sel['J_select']
+        assert st['selection']['selection'] == K
     else:
         assert np.allclose(theta, ref.mu, rtol=0, atol=1e-9)
         assert not np.allclose(theta, ref.theta0)
