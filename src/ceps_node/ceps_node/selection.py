@@ -95,6 +95,10 @@ def select_policy(opt, evaluate, on_candidate: Callable[[dict], None] | None = N
     policy_iteration, J_train, J_select, reached_select} after each candidate."""
     from .search import Cancelled
     cands, S = opt.candidates, opt.cfg.select_draws
+    if not (hasattr(evaluate, 'results') and hasattr(evaluate, 'q_trials')):
+        raise ValueError("final 'select' needs an evaluator that plays trials (results(gen, "
+                         "noise_seed, q_trials=...) and q_trials): InProcessEvaluator or the "
+                         "ceps node's")
     if not len(cands):
         raise ValueError("final 'select': the search kept no candidate policies (a "
                          "checkpoint written before they were kept); rerun the search")

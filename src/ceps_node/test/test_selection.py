@@ -89,6 +89,9 @@ def test_select_needs_the_candidates(population, tmp_path):
         run_search(cfg, theta0, ev, checkpoint=ck, model=model)
     with pytest.raises(RuntimeError, match='not been played'):
         load_checkpoint(ck, cfg, theta0, model).result_theta
+    with pytest.raises(ValueError, match='plays trials'):
+        run_search(CEPSConfig(T=1, N=2, M=1, final='select'), np.zeros(3),
+                   lambda gen, seed: np.zeros(gen.N))
 
 
 @pytest.mark.parametrize('bad', [dict(select_draws=0), dict(select_candidates=101),
