@@ -37,7 +37,7 @@ from qops_node import labels as qlabels
 from qops_node.labels import subsample
 from xcsf_policy_node.run_selection import workspace_targets
 
-from .driver import RELIABLE, DriverError
+from .driver import RELIABLE, DriverError, matched_all
 
 ROUND_KEYS = ('round', 'states', 'labelled_total', 'plans', 'val_J', 'seconds')
 PROGRESS_TOPIC = '/experiment/dagger'
@@ -84,7 +84,8 @@ def label_states(drv, ns: str, table: np.ndarray, timeout: float, check=None
             drv.node.create_subscription(Float64MultiArray, f"{ns}/qops/label/trajectories",
                                          on_traj, RELIABLE)]
     try:
-        drv.spin_until(lambda: pub.get_subscription_count() > 0 and all(
+        drv.spin_until(lambda: pub.get_subscription_count() > 0 and matched_all(
+            drv.node, pub, f"{ns}/qops/label/request") and all(
             s.get_publisher_count() > 0 for s in subs[:2]), 30.0, f"{ns}/qops/label/request",
             check=check)
         drv.executor.spin_once(timeout_sec=0.2)

@@ -14,7 +14,8 @@ import rclpy
 from rcl_interfaces.srv import SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+from rclpy.qos import (QoSCompatibility, QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy,
+                       qos_check_compatible)
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
@@ -213,8 +214,8 @@ class SystemDriver:
         ids = req[:, 0]
         try:
             subs = [sub for sub in (sub_r, sub_s) if sub is not None]
-            self.spin_until(lambda: pub.get_subscription_count() > 0 and bool(
-                sim_readers(self.node, topic)) and all(sub.get_publisher_count() > 0 for sub in subs),
+            self.spin_until(lambda: bool(sim_readers(self.node, topic)) and matched_all(
+                self.node, pub, topic) and all(sub.get_publisher_count() > 0 for sub in subs),
                 min(30.0, timeout), f"the simulator on {topic}", check=check)
             self.executor.spin_once(timeout_sec=0.2)  # the sim's side of the match, too
             pub.publish(bp.to_msg(Float64MultiArray, req))
@@ -246,6 +247,20 @@ def sim_readers(node, request_topic: str) -> list:
     reader is there is lost to the sim (volatile QoS)."""
     return [e for e in node.get_subscriptions_info_by_topic(request_topic)
             if e.node_name == 'arm_sim']
+
+
+def matched_all(node, pub, topic: str) -> bool:
+    """Has pub matched every reader the graph lists on topic that its QoS can serve? A
+    listed reader not matched yet would miss a volatile message published now (the graph
+    and the match are told apart); one with incompatible QoS never matches and is not
+    waited for. False while pub's own entry is not on the graph yet."""
+    mine = [e for e in node.get_publishers_info_by_topic(topic)
+            if e.node_name == node.get_name() and e.node_namespace == node.get_namespace()]
+    if not mine:
+        return False
+    served = sum(qos_check_compatible(mine[0].qos_profile, e.qos_profile)[0] !=
+                 QoSCompatibility.ERROR for e in node.get_subscriptions_info_by_topic(topic))
+    return pub.get_subscription_count() >= served
 
 
 def first_answer(cli, request, timeout: float, idempotent: bool, wait, on_resend=None):

@@ -120,3 +120,38 @@ def test_a_batch_request_waits_for_the_sim_not_the_policy_reading_it():
         thread.join(5)
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def test_a_request_waits_for_every_reader_it_can_serve_not_the_incompatible_one():
+    """matched_all: every QoS-compatible reader the graph lists is matched by our writer
+    (a volatile message reaches each), a TRANSIENT_LOCAL reader (never matched by a
+    volatile writer) is not waited for."""
+    from rclpy.qos import QoSDurabilityPolicy, QoSProfile
+    ctx = Context()
+    rclpy.init(context=ctx)
+    other = rclpy.create_node('readers', namespace='/drv_match', context=ctx)
+    latched = QoSProfile(depth=1, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+    other.create_subscription(Float64MultiArray, 'topic', lambda m: None, latched)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(other)
+    thread = threading.Thread(target=ex.spin, daemon=True)
+    thread.start()
+    try:
+        with SystemDriver('driver_test_match') as d:
+            pub = d.node.create_publisher(Float64MultiArray, '/drv_match/topic', drv_mod.RELIABLE)
+            d.spin_until(lambda: len(d.node.get_subscriptions_info_by_topic(
+                '/drv_match/topic')) == 1, 10.0, 'the latched reader on the graph')
+            d.spin_until(lambda: drv_mod.matched_all(d.node, pub, '/drv_match/topic'), 10.0,
+                         'our own writer on the graph')
+            assert pub.get_subscription_count() == 0     # nothing to serve: not waited for
+            other.create_subscription(Float64MultiArray, 'topic', lambda m: None, 10)
+            d.spin_until(lambda: len(d.node.get_subscriptions_info_by_topic(
+                '/drv_match/topic')) == 2, 10.0, 'the second reader on the graph')
+            d.spin_until(lambda: drv_mod.matched_all(d.node, pub, '/drv_match/topic'), 10.0,
+                         'the match')
+            assert pub.get_subscription_count() == 1
+    finally:
+        ex.shutdown()
+        thread.join(5)
+        other.destroy_node()
+        rclpy.try_shutdown(context=ctx)
