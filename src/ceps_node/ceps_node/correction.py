@@ -273,7 +273,7 @@ def correction_rows(pipeline, pop: Path, demo_path: Path) -> tuple[dict, dict]:
     """Run the correction stage, its baseline and the searches from their policies
     (experiment.dagger_tune, wide_tune): (per_target rows 'dagger', 'dagger_tuned',
     'wide_demos', 'wide_tuned' (Pipeline.evaluate results), report extras {'dagger_rounds':
-    [...], 'dagger_tune' and 'wide_tune': {seconds, history, faults}})."""
+    [...], 'dagger_tune' and 'wide_tune': {seconds, history, faults, selection}})."""
     c, e = Correction(pipeline), pipeline.cfg.experiment
     final, rounds = c.run(pop, demo_path)
     rows = {'dagger': pipeline.evaluate('dagger', final)}
@@ -282,7 +282,7 @@ def correction_rows(pipeline, pop: Path, demo_path: Path) -> tuple[dict, dict]:
     def tuned(flag: str, row: str, start: Path) -> None:   # the ceps section's search
         search = pipeline.run_ceps(start)
         extra[flag] = {'seconds': search.seconds, 'history': search.history,
-                       'faults': search.faults}
+                       'faults': search.faults, 'selection': search.selection}
         pipeline.timings[f'{flag}_s'] = search.seconds
         rows[row] = pipeline.evaluate(row, search.population)
     if e.dagger_tune:
