@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import threading
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -45,6 +46,25 @@ class SlowServer:
         self.thread.join(5)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
+
+
+@contextmanager
+def spinning_node(name: str, namespace: str):
+    """A node in an rclpy context of its own (its own DDS participant), spun on a thread."""
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node(name, namespace=namespace, context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    thread = threading.Thread(target=ex.spin, daemon=True)
+    thread.start()
+    try:
+        yield node
+    finally:
+        ex.shutdown()
+        thread.join(5)
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
 
 
 @pytest.fixture
@@ -100,26 +120,14 @@ def test_a_batch_request_waits_for_the_sim_not_the_policy_reading_it():
     """The xcsf_policy node reads arm/batch/request too (gradients): a request sent when
     only its reader is there would be lost to the sim. Here a node named xcsf_policy reads
     the requests and a result writer is up, but no arm_sim: nothing is sent."""
-    ctx = Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node('xcsf_policy', namespace='/drv_nosim', context=ctx)
     got = []
-    node.create_subscription(Float64MultiArray, 'arm/batch/request', got.append, 10)
-    node.create_publisher(Float64MultiArray, 'arm/batch/result', 10)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    thread = threading.Thread(target=ex.spin, daemon=True)
-    thread.start()
-    try:
+    with spinning_node('xcsf_policy', '/drv_nosim') as node:
+        node.create_subscription(Float64MultiArray, 'arm/batch/request', got.append, 10)
+        node.create_publisher(Float64MultiArray, 'arm/batch/result', 10)
         with SystemDriver('driver_test_batch') as d:
             with pytest.raises(DriverError, match='the simulator on /drv_nosim/arm/batch/request'):
                 d.run_batch('/drv_nosim', np.zeros((2, 2)), 0, timeout=4.0)
-        assert got == []
-    finally:
-        ex.shutdown()
-        thread.join(5)
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    assert got == []
 
 
 def test_a_request_waits_for_every_reader_it_can_serve_not_the_incompatible_one():
@@ -127,16 +135,9 @@ def test_a_request_waits_for_every_reader_it_can_serve_not_the_incompatible_one(
     (a volatile message reaches each), a TRANSIENT_LOCAL reader (never matched by a
     volatile writer) is not waited for."""
     from rclpy.qos import QoSDurabilityPolicy, QoSProfile
-    ctx = Context()
-    rclpy.init(context=ctx)
-    other = rclpy.create_node('readers', namespace='/drv_match', context=ctx)
     latched = QoSProfile(depth=1, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-    other.create_subscription(Float64MultiArray, 'topic', lambda m: None, latched)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(other)
-    thread = threading.Thread(target=ex.spin, daemon=True)
-    thread.start()
-    try:
+    with spinning_node('readers', '/drv_match') as other:
+        other.create_subscription(Float64MultiArray, 'topic', lambda m: None, latched)
         with SystemDriver('driver_test_match') as d:
             pub = d.node.create_publisher(Float64MultiArray, '/drv_match/topic', drv_mod.RELIABLE)
             d.spin_until(lambda: len(d.node.get_subscriptions_info_by_topic(
@@ -150,8 +151,3 @@ def test_a_request_waits_for_every_reader_it_can_serve_not_the_incompatible_one(
             d.spin_until(lambda: drv_mod.matched_all(d.node, pub, '/drv_match/topic'), 10.0,
                          'the match')
             assert pub.get_subscription_count() == 1
-    finally:
-        ex.shutdown()
-        thread.join(5)
-        other.destroy_node()
-        rclpy.try_shutdown(context=ctx)
