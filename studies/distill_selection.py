@@ -38,6 +38,7 @@ from ceps_node.optimizers import CEPSConfig
 from ceps_node.policies import XCSFVariantPolicy, load_population
 from ceps_node.provenance import machine
 from ceps_node.search import InProcessEvaluator, run_search, trial_targets
+from ceps_node.selection import play_draws
 
 from study_output import write_table
 
@@ -47,25 +48,12 @@ SELECT_SEED0 = 1000
 TOP_K = 5
 
 
-class _One:
-    """A generation shim: every episode plays row 0 of the thetas."""
-
-    trial_dirs, N, M = None, 1, 1
-
-    @staticmethod
-    def variant_of(ids: np.ndarray) -> np.ndarray:
-        return np.zeros(len(ids), np.int64)
-
-
 def draws(ev: InProcessEvaluator, theta: np.ndarray, q: np.ndarray, seed: int, K: int
           ) -> tuple[np.ndarray, np.ndarray]:
     """J and reached (K, n) of theta (D,) toward q (n, 2) on K draws of seed, as the
-    experiment's evaluation plays them (episode id k n + j, noise by id and seed)."""
-    n = len(q)
-    ids = np.arange(K * n)
-    rows = np.column_stack([ids, np.full(K * n, float(seed)), np.tile(q, (K, 1))])
-    r = ev.play(rows, _One(), theta[None])
-    return r[:, 1].reshape(K, n), r[:, 2].reshape(K, n) > 0.5
+    experiment's evaluation plays them (selection.play_draws)."""
+    r = play_draws(ev, theta, q, seed, K)
+    return r[:, 1].reshape(K, len(q)), r[:, 2].reshape(K, len(q)) > 0.5
 
 
 def replay(cfg: CEPSConfig, theta0, ev, model, log, limit: int | None = None

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -30,6 +31,14 @@ def _digest(theta: np.ndarray) -> str:
     return hashlib.sha1(np.ascontiguousarray(theta, dtype=np.float64).tobytes()).hexdigest()
 
 
+@dataclass
+class _Candidate:
+    theta: np.ndarray
+    J: float
+    iteration: int
+    key: str      # digest of theta: the same policy offered again is known
+
+
 class Candidates:
     """The k best distinct policies of a search: at most one per iteration (its best),
     ranked by J on that iteration's draw; a policy offered again (a kept mu evaluated on a
@@ -37,34 +46,36 @@ class Candidates:
 
     def __init__(self, k: int):
         self.k = int(k)
-        self.thetas: list[np.ndarray] = []
-        self.J: list[float] = []
-        self.iterations: list[int] = []
-        self._keys: list[str] = []
+        self._kept: list[_Candidate] = []     # best J first
 
     def __len__(self) -> int:
-        return len(self.thetas)
+        return len(self._kept)
+
+    @property
+    def thetas(self) -> list[np.ndarray]:
+        return [c.theta for c in self._kept]
+
+    @property
+    def J(self) -> list[float]:
+        return [c.J for c in self._kept]
+
+    @property
+    def iterations(self) -> list[int]:
+        return [c.iteration for c in self._kept]
 
     def offer(self, theta: np.ndarray, J: float, iteration: int) -> None:
         """Iteration's best policy theta (D,) with its J on that iteration's draw."""
         key = _digest(theta)
-        if key in self._keys:
-            i = self._keys.index(key)
-            self.J[i] = max(self.J[i], float(J))
-        elif iteration in self.iterations:
-            i = self.iterations.index(iteration)
-            if J <= self.J[i]:
-                return
-            self.thetas[i], self.J[i], self._keys[i] = np.array(theta, np.float64), float(J), key
-        else:
-            self.thetas.append(np.array(theta, dtype=np.float64))
-            self.J.append(float(J))
-            self.iterations.append(int(iteration))
-            self._keys.append(key)
-        order = sorted(range(len(self.J)), key=lambda i: -self.J[i])[:self.k]
-        for name in ('thetas', 'J', 'iterations', '_keys'):
-            v = getattr(self, name)
-            setattr(self, name, [v[i] for i in order])
+        same = next((c for c in self._kept if c.key == key), None) or \
+            next((c for c in self._kept if c.iteration == iteration), None)
+        if same is None:
+            self._kept.append(_Candidate(np.array(theta, dtype=np.float64), float(J),
+                                         int(iteration), key))
+        elif same.key == key:
+            same.J = max(same.J, float(J))
+        elif J > same.J:   # a better policy of the same iteration
+            same.theta, same.J, same.key = np.array(theta, dtype=np.float64), float(J), key
+        self._kept = sorted(self._kept, key=lambda c: -c.J)[:self.k]
 
     def state_dict(self, dim: int) -> dict[str, np.ndarray]:
         return {'cand_theta': np.array(self.thetas).reshape(len(self), dim),
@@ -76,14 +87,22 @@ class Candidates:
         th = np.asarray(state.get('cand_theta', np.zeros((0, 0))), dtype=np.float64)
         J = np.asarray(state.get('cand_J', []), dtype=np.float64).ravel()
         it = np.asarray(state.get('cand_iteration', []), dtype=np.int64).ravel()
-        self.thetas, self.J, self.iterations = list(th[:self.k]), J[:self.k].tolist(), \
-            it[:self.k].tolist()
-        self._keys = [_digest(t) for t in self.thetas]
+        self._kept = [_Candidate(t, float(j), int(i), _digest(t))
+                      for t, j, i in zip(th[:self.k], J[:self.k], it[:self.k])]
 
 
 def selection_noise_seed(seed: int) -> int:
     """Noise seed of the selection draws of a run with this seed."""
     return int(np.random.default_rng([int(seed), SELECT_STREAM]).integers(2 ** 53))
+
+
+def play_draws(evaluate, theta: np.ndarray, q: np.ndarray, noise_seed: int, draws: int,
+               iteration: int = 0) -> np.ndarray:
+    """Result rows (K n, 5) of policy theta (D,) on K = draws noise draws of each target of
+    q (n, 2), in id order: episode k n + j is draw k of target j (noise by id and seed, as
+    the experiment's evaluation plays them), one generation of one policy."""
+    gen = Generation(iteration, draws * len(q), np.array([-1]), theta, np.zeros(1))
+    return evaluate.results(gen, noise_seed, q_trials=np.tile(q, (draws, 1)))
 
 
 def select_policy(opt, evaluate, on_candidate: Callable[[dict], None] | None = None,
@@ -102,14 +121,13 @@ def select_policy(opt, evaluate, on_candidate: Callable[[dict], None] | None = N
     if not len(cands):
         raise ValueError("final 'select': the search kept no candidate policies (a "
                          "checkpoint written before they were kept); rerun the search")
-    q = np.tile(np.asarray(evaluate.q_trials, dtype=np.float64), (S, 1))
+    q = np.asarray(evaluate.q_trials, dtype=np.float64)
     seed, t0 = selection_noise_seed(opt.cfg.seed), time.perf_counter()
     J, reached = [], []
     for c, theta in enumerate(cands.thetas):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped during the selection (candidate {c + 1}/{len(cands)})")
-        gen = Generation(opt.iteration, len(q), np.array([-1]), theta, np.zeros(1))
-        res = evaluate.results(gen, seed, q_trials=q)
+        res = play_draws(evaluate, theta, q, seed, S, opt.iteration)
         J.append(float(res[:, 1].mean()))
         reached.append(float(res[:, 2].mean()))
         if on_candidate is not None:
@@ -119,6 +137,6 @@ def select_policy(opt, evaluate, on_candidate: Callable[[dict], None] | None = N
     chosen = int(np.argmax(J))   # ties: the better J on its own draw
     opt.selection = {'iterations': list(cands.iterations), 'J_train': list(cands.J),
                      'J_select': J, 'reached_select': reached, 'chosen': chosen,
-                     'noise_seed': seed, 'draws': S, 'episodes': len(cands) * len(q),
+                     'noise_seed': seed, 'draws': S, 'episodes': len(cands) * S * len(q),
                      'seconds': time.perf_counter() - t0}
     return opt.selection
