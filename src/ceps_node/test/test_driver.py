@@ -20,36 +20,8 @@ from ceps_node import driver as drv_mod
 from ceps_node.driver import DriverError, SystemDriver
 
 
-class SlowServer:
-    """A SetBool service `/driver_test/slow` whose first answer takes `first_s`."""
-
-    def __init__(self, first_s: float):
-        self.first_s, self.requests = first_s, []
-        self.ctx = Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('driver_test_server', context=self.ctx)
-        self.node.create_service(SetBool, '/driver_test/slow', self.on_request)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
-
-    def on_request(self, req, resp):
-        self.requests.append(req.data)
-        if len(self.requests) == 1:
-            time.sleep(self.first_s)
-        resp.success, resp.message = True, f'{{"n": {len(self.requests)}}}'
-        return resp
-
-    def close(self):
-        self.executor.shutdown()
-        self.thread.join(5)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.ctx)
-
-
 @contextmanager
-def spinning_node(name: str, namespace: str):
+def spinning_node(name: str, namespace: str | None = None):
     """A node in an rclpy context of its own (its own DDS participant), spun on a thread."""
     ctx = Context()
     rclpy.init(context=ctx)
@@ -67,11 +39,27 @@ def spinning_node(name: str, namespace: str):
         rclpy.try_shutdown(context=ctx)
 
 
+class SlowServer:
+    """A SetBool service `/driver_test/slow` (on a spinning_node) whose first answer takes
+    `first_s`."""
+
+    def __init__(self, first_s: float):
+        self.first_s, self.requests = first_s, []
+
+    def on_request(self, req, resp):
+        self.requests.append(req.data)
+        if len(self.requests) == 1:
+            time.sleep(self.first_s)
+        resp.success, resp.message = True, f'{{"n": {len(self.requests)}}}'
+        return resp
+
+
 @pytest.fixture
 def server():
     s = SlowServer(first_s=1.5)
-    yield s
-    s.close()
+    with spinning_node('driver_test_server') as node:
+        node.create_service(SetBool, '/driver_test/slow', s.on_request)
+        yield s
 
 
 def test_unanswered_idempotent_request_is_sent_again(server, monkeypatch):
