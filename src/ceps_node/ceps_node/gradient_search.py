@@ -43,7 +43,8 @@ Step rules:
   a_j, by J if one of its variants reached the target, else by J minus the surrogate's
   distance cost (J cannot tell two misses apart). Delta = the one change that
   reproduces, at the states each trial visited under its own step, that step's outputs
-  (least squares; a trial with a_j = 0 asks to keep its outputs: the local criterion).
+  (least squares; a trial with a_j = 0 asks to keep its outputs: the local criterion; the
+  states of the trials mu reached weigh reached_weight, 1 by default).
   9 M episodes per iteration, M of them differentiated.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
@@ -314,8 +315,10 @@ class GradientAscent(_SearchBase):
         rows = [np.arange(soff[e], soff[e + 1] - 1) for e in ids]   # decision states
         trial = np.concatenate([np.full(len(r), j) for j, r in enumerate(rows)])
         t0 = time.perf_counter()
+        w = None if self.cfg.reached_weight == 1.0 else \
+            np.where(reached[0][trial], self.cfg.reached_weight, 1.0)
         delta, info = distill(self.model, S[np.concatenate(rows)], trial,
-                              self._trial['dirs'], steps[best])
+                              self._trial['dirs'], steps[best], weight=w)
         self.direction = delta
         self.last.update({'trials_moved': int(np.sum(best > 0)),
                           'trial_gain': float(np.mean(score[best, np.arange(M)] - score[0])),

@@ -149,6 +149,10 @@ class CEPSConfig:
     protect_tol: float = 0.0
     """gradient, accept 'protect': the mean J the trials mu reached may lose in an accepted
     step [J]."""
+    reached_weight: float = 1.0
+    """gradient, distill: weight of the states of the trials mu reached in the distillation's
+    least squares (1: every state alike; above 1 their own steps, or their wish to keep
+    their outputs, are reproduced more closely at the others' expense)."""
 
     def __post_init__(self):
         self.validate()
@@ -191,6 +195,8 @@ class CEPSConfig:
             raise ValueError(f"leak must be in [0, 1], got {self.leak}")
         if not (np.isfinite(self.protect_tol) and self.protect_tol >= 0):
             raise ValueError(f"protect_tol must be >= 0, got {self.protect_tol}")
+        if not (np.isfinite(self.reached_weight) and 0 < self.reached_weight <= 1e6):
+            raise ValueError(f"reached_weight must be in (0, 1e6], got {self.reached_weight}")
         if self.accept not in ACCEPTS:
             raise ValueError(f"accept must be one of {ACCEPTS}, got {self.accept!r}")
         if self.accept != 'mean' and self.optimizer == 'gradient' and \

@@ -97,7 +97,8 @@ def test_bad_gradient_settings_are_rejected():
     for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'},
                {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5},
                {'protect_tol': -0.1}, {'protect_tol': float('inf')},
-               {'leak': -0.1}, {'leak': 1.5}, {'step_min': 0.2}, {'step_min': -1.0},
+               {'leak': -0.1}, {'leak': 1.5}, {'reached_weight': 0.0},
+               {'reached_weight': float('nan')}, {'step_min': 0.2}, {'step_min': -1.0},
                {'accept': 'median'}, {'step_rule': 'adam', 'accept': 'protect'}):
         with pytest.raises(ValueError):
             CEPSConfig(optimizer='gradient', **kw)
@@ -249,3 +250,28 @@ def test_step_length_never_drops_below_step_min():
         J[0] = 0.0
         opt.tell_gradient(line_results(J, np.zeros((gen.N, M)), M), grads)
     assert opt.s == 0.02
+
+
+def test_reached_weight_weighs_the_states_of_the_trials_mu_reached(population, monkeypatch):
+    """The distillation gets weight reached_weight on the rows of the trials mu reached on
+    the iteration's draw, 1 on the others; at 1 it gets no weights at all (the plain fit)."""
+    import xcsf_policy_node.distill as distill_module
+    seen, plain = [], distill_module.distill
+
+    def spy(model, states, trial, dirs, scale, **kw):
+        seen.append((trial, kw.get('weight')))
+        return plain(model, states, trial, dirs, scale, **kw)
+
+    monkeypatch.setattr(distill_module, 'distill', spy)
+    for w in (1.0, 7.0):
+        cfg = CEPSConfig(**{**SMALL, 'M': 8, 'T': 1, 'H': 400}, step_rule='distill',
+                         reached_weight=w)
+        ev, theta0 = evaluator(population, cfg)
+        opt = run_search(cfg, theta0, ev, model=ev.policy.model)
+    (t1, w1), (t7, w7) = seen
+    assert w1 is None and np.array_equal(t1, t7)
+    assert set(np.unique(w7)) <= {1.0, 7.0}
+    reached = opt.last['reached'] * cfg.M                # trials mu reached on the draw
+    assert reached > 0 and len(np.unique(t7[w7 == 7.0])) == round(reached)
+    per_trial = [np.unique(w7[t7 == j]) for j in np.unique(t7)]
+    assert all(len(u) == 1 for u in per_trial)           # one weight per trial

@@ -1,5 +1,6 @@
 """Distillation of per-target steps (xcsf_policy_node.distill): the CG solution is the
-least-squares one, and a trial that asks to keep its outputs is kept."""
+least-squares one (weighted when rows are weighted), and a trial that asks to keep its
+outputs is kept."""
 from __future__ import annotations
 
 import numpy as np
@@ -37,7 +38,8 @@ def design(model, S):
     return P
 
 
-def test_distill_is_the_least_squares_step(model):
+@pytest.mark.parametrize('weighted', [False, True])
+def test_distill_is_the_least_squares_step(model, weighted):
     rng = np.random.default_rng(3)
     size, n1, m = model.pop.size, 7, 6
     S = np.concatenate([states(rng, 60, [0.3, 1.2]), states(rng, 50, [-0.2, 1.8])])
@@ -48,18 +50,24 @@ def test_distill_is_the_least_squares_step(model):
     dirs = (np.array([0, 12, 21]), np.concatenate(cls), val)
     scale = np.array([0.5, 2.0])
     lam = 1e-3
-    delta, info = distill(model, S, trial, dirs, scale, lam=lam, iterations=400)
+    w = np.where(trial == 1, 10.0, 1.0) if weighted else None
+    delta, info = distill(model, S, trial, dirs, scale, lam=lam, iterations=400, weight=w)
     P = design(model, S)
     dense = np.zeros((2, size, n1, m))
     for j in range(2):
         dense[j][dirs[1][dirs[0][j]:dirs[0][j + 1]]] = scale[j] * val[dirs[0][j]:dirs[0][j + 1]]
     Y = np.concatenate([P[trial == j] @ dense[j].reshape(size * n1, m) for j in range(2)])
+    sw = np.sqrt(w)[:, None] if weighted else 1.0       # weighted rows: sqrt(w) Phi, sqrt(w) y
+    P, Y = sw * P, sw * Y
     ref = np.linalg.solve(P.T @ P + lam * np.eye(size * n1), P.T @ Y)   # (size n1, m)
     got = delta.reshape(size, n1, m).reshape(size * n1, m)
     assert np.linalg.norm(got - ref) <= 1e-6 * np.linalg.norm(ref)
     assert info['rows'] == 110 and info['residual'] < 1e-6
     assert info['misfit'] == pytest.approx(np.linalg.norm(P @ ref - Y) / np.linalg.norm(Y),
                                            rel=1e-6)
+    if weighted:
+        with pytest.raises(ValueError, match='weight'):
+            distill(model, S, trial, dirs, scale, weight=np.zeros(len(S)))
 
 
 def test_a_trial_with_scale_zero_is_kept(model):
@@ -75,6 +83,9 @@ def test_a_trial_with_scale_zero_is_kept(model):
     P = design(model, S)
     moved = lambda d: np.linalg.norm(P[80:] @ d.reshape(size * 7, 6))
     assert moved(both) < 0.6 * moved(alone)      # the kept trial holds its outputs
+    heavy, _ = distill(model, S, trial, dirs, np.array([1.0, 0.0]),
+                       weight=np.where(trial == 1, 20.0, 1.0))
+    assert moved(heavy) < 0.5 * moved(both)      # weighed more, it holds them closer
     none, info = distill(model, S, trial, dirs, np.zeros(2))
     assert not none.any() and info['misfit'] == 0.0
     with pytest.raises(ValueError, match='scale per trial'):

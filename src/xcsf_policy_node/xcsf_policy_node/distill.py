@@ -6,11 +6,12 @@ classifiers) and the states it visits under it. The prediction is linear in the 
 with the match sets and fitness weights held (they depend on the state only):
 u(s) = Phi(s) theta, Phi(s) = [a_i (x0, z(s))]_{i in M(s)}. The shared step is
 
-    Delta = argmin  sum_r |Phi_r (Delta - delta_j(r))|^2 + lam |Delta|^2
+    Delta = argmin  sum_r w_r |Phi_r (Delta - delta_j(r))|^2 + lam |Delta|^2
 
 over every row r (state, its trial j(r)): the one change of the population that reproduces,
 at the states each target visits, the outputs of that target's own step (a trial whose
-scale is 0 asks to keep its outputs: the local criterion). Solved by conjugate gradients on
+scale is 0 asks to keep its outputs: the local criterion). The row weights w_r (1 unless
+given) let some trials' wishes count more, e.g. those of the targets already reached. Solved by conjugate gradients on
 the normal equations, preconditioned by each classifier's (n+1) x (n+1) diagonal block; the
 m outputs are independent problems solved together.
 """
@@ -94,14 +95,15 @@ def _targets(moff, mcls, ma, Xt, order, roff, doff, dcls, dval, scale, scratch, 
 
 
 def distill(model: XCSF, states: np.ndarray, trial: np.ndarray, dirs: tuple, scale: np.ndarray,
-            lam: float = LAMBDA, iterations: int = CG_ITERATIONS) -> tuple[np.ndarray, dict]:
+            lam: float = LAMBDA, iterations: int = CG_ITERATIONS,
+            weight: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Shared step Delta (D,) (module docstring) and info {rows, residual, misfit}.
 
     states (R, 6) policy rows (q*, x_t) the trials visit; trial (R,) their trial indices;
     dirs (off (M+1,), classifiers (K,), blocks (K, n+1, m) or (K, (n+1) m)) the per-trial
     directions; scale (M,) each trial's step length along its direction (0: keep its
-    outputs). residual: |r| / |b| of the normal equations at the end; misfit:
-    |Phi Delta - y| / |y| over the rows."""
+    outputs); weight (R,) > 0 the rows' weights w_r (None: all 1). residual: |r| / |b| of
+    the normal equations at the end; misfit: |Phi Delta - y| / |y| over the rows (weighted)."""
     size, n1, m = model.pop.size, model.n_in + 1, model.n_out
     states = np.ascontiguousarray(states, dtype=np.float64)
     trial = np.asarray(trial, np.int64)
@@ -113,11 +115,17 @@ def distill(model: XCSF, states: np.ndarray, trial: np.ndarray, dirs: tuple, sca
         raise ValueError("states must be (R, 6) with one trial index per row")
     if len(scale) != M or (len(trial) and (trial.min() < 0 or trial.max() >= M)):
         raise ValueError(f"need a scale per trial ({M}) and trial indices below it")
+    if weight is not None:
+        weight = np.asarray(weight, np.float64)
+        if weight.shape != trial.shape or not np.all(np.isfinite(weight) & (weight > 0)):
+            raise ValueError("weight must hold one finite weight > 0 per row")
     Z = normalise_states(states)
     active = None if model.support is None else model.support.inside(Z)
     moff, mcls, ma = match_sets(model, Z, active)
     Xt = np.column_stack([np.full(len(Z), float(model.config.prediction_offset)), Z])
     row_of = np.repeat(np.arange(len(Z)), np.diff(moff))
+    if weight is not None:          # Phi_r scaled by sqrt(w_r): so are its targets and fits
+        ma = ma * np.sqrt(weight)[row_of]
     csc = np.argsort(mcls, kind='stable')
     coff = np.r_[0, np.cumsum(np.bincount(mcls, minlength=size))].astype(np.int64)
     crow, ca = row_of[csc].astype(np.int64), ma[csc]
@@ -151,6 +159,8 @@ def distill(model: XCSF, states: np.ndarray, trial: np.ndarray, dirs: tuple, sca
             r -= alpha * Ap
             z = Pinv @ r
             rz, rz_old = float(np.sum(r * z)), rz
+            if rz == 0.0:                   # solved exactly
+                break
             p = z + (rz / rz_old) * p
     _apply(moff, mcls, ma, Xt, x, y)
     y2 = float(np.sum(Y * Y))
