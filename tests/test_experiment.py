@@ -94,6 +94,21 @@ def test_config_errors_are_clear(tmp_path):
     written = load_config(cfg.params_file(tmp_path / 'out'))
     assert written.nodes == cfg.nodes and written.experiment == cfg.experiment
     assert load_config(good).params_file(tmp_path / 'out') == good.resolve()
+    # an integer for a double parameter (rclpy would refuse it and the node use its default)
+    # reaches the nodes as a float, from --set and from the file; a bad file value is refused
+    assert load_config(good, overrides=['ceps.reached_weight=3']).node('ceps')['reached_weight'] \
+        == 3.0
+    ints = tmp_path / 'ints.yaml'
+    ints.write_text(TINY.replace('ros__parameters:\n    T: 2', 'ros__parameters:\n    T: 2\n'
+                                 '    reached_weight: 4', 1))
+    as_float = load_config(ints)
+    w = as_float.node('ceps')['reached_weight']
+    assert w == 4.0 and isinstance(w, float)
+    f = as_float.params_file(tmp_path / 'out_ints')
+    assert f != ints.resolve() and load_config(f).node('ceps')['reached_weight'] == 4.0
+    ints.write_text(TINY.replace('ros__parameters:\n    T: 2', 'ros__parameters:\n    T: 0', 1))
+    with pytest.raises(ValueError, match=r'ceps.T must be in'):
+        load_config(ints)
     rc = subprocess.run([sys.executable, '-m', 'ceps_node.experiment', '--config', str(tmp_path / 'x.yaml')],
                         capture_output=True, text=True, timeout=60)
     assert rc.returncode == 2 and 'not found' in rc.stderr

@@ -165,12 +165,14 @@ class Config:
         sections with the overrides applied, written to out/config.yaml (removed otherwise,
         so that it always describes the last run)."""
         f = out / 'config.yaml'
-        if not self.overrides:
+        same = yaml.safe_dump(self.raw) == yaml.safe_dump(yaml.safe_load(self.path.read_text()))
+        if not self.overrides and same:      # (dumped: 4 == 4.0, but not as text)
             f.unlink(missing_ok=True)
             return self.path
         out.mkdir(parents=True, exist_ok=True)
-        f.write_text(f"# {self.display_path} with --set {' '.join(self.overrides)}\n"
-                     + yaml.safe_dump(self.raw, sort_keys=False))
+        how = f"with --set {' '.join(self.overrides)}" if self.overrides else \
+            "with integers of double parameters written as floats"
+        f.write_text(f"# {self.display_path} {how}\n" + yaml.safe_dump(self.raw, sort_keys=False))
         return f
 
     @property
@@ -217,11 +219,36 @@ def apply_overrides(raw: dict, overrides: tuple[str, ...] | list[str]) -> dict:
                 why += " (YAML reads 1e-5 as text: write 1.0e-5)"
             if why:
                 raise ValueError(f"--set {item!r}: {section}.{key} {why}")
+            parsed = as_declared(table[key], parsed)
         keys = [k for k in raw if str(k).split('/')[-1] == section]
         name = keys[0] if keys else (section if section == 'experiment' else f'/**/{section}')
         sec = raw.setdefault(name, {'ros__parameters': {}})
         sec['ros__parameters'][key] = parsed
     return raw
+
+
+def as_declared(spec, value):
+    """value as the node declares it: an integer given to a double parameter becomes a float
+    (rclpy refuses an integer override of a double parameter, and the node falls back to the
+    default)."""
+    if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def check_nodes(raw: dict, path: Path) -> None:
+    """Check the node sections' values against their tables (ValueError with the reason) and
+    write integers of double parameters as floats, in place."""
+    for key, sec in raw.items():
+        short = str(key).split('/')[-1]
+        if short not in NODE_SECTIONS:
+            continue
+        table, params = node_parameters(short), sec['ros__parameters']
+        for name, v in params.items():
+            if name in table:
+                if (why := check_value(table[name], v)):
+                    raise ValueError(f"{path}: {short}.{name} {why}")
+                params[name] = as_declared(table[name], v)
 
 
 def load_config(path: str | Path, name: str | None = None,
@@ -242,6 +269,7 @@ def load_config(path: str | Path, name: str | None = None,
             raise ValueError(f"{path}: section {key!r} has no ros__parameters mapping")
     overrides = tuple(overrides)
     raw = apply_overrides(raw, overrides)
+    check_nodes(raw, path)
     nodes, exp = {}, {}
     for key, sec in raw.items():
         short = str(key).split('/')[-1]
