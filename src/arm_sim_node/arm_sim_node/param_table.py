@@ -22,6 +22,14 @@ class Spec:
     """Set at start-up only (the ROS descriptor's read_only: a later set is refused)."""
 
 
+def as_declared(spec: Spec, v):
+    """v as the parameter declares it: an int given to a float parameter becomes a float
+    (rclpy refuses an int override of a double parameter); anything else unchanged."""
+    if isinstance(spec.default, float) and isinstance(v, int) and not isinstance(v, bool):
+        return float(v)
+    return v
+
+
 def check_value(spec: Spec, v) -> str | None:
     """Why value v does not fit spec (type, choices, range), or None if it does.
 
@@ -31,9 +39,7 @@ def check_value(spec: Spec, v) -> str | None:
     each in [lo, hi] if the spec has a range."""
     if isinstance(spec.default, list):
         return _check_list(spec, v)
-    want = type(spec.default)
-    if want is float and isinstance(v, int) and not isinstance(v, bool):
-        v = float(v)
+    want, v = type(spec.default), as_declared(spec, v)
     if not isinstance(v, want) or (isinstance(v, bool) and want is not bool):
         return f"must be a {want.__name__}, got {v!r}"
     if spec.choices and v not in spec.choices:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
-from arm_sim_node.param_table import check_value
+from arm_sim_node.param_table import as_declared, check_value
 
 from .faults import KILL_FORMAT, parse_kill
 
@@ -156,6 +156,8 @@ class Config:
     """The `--set SECTION.KEY=VALUE` settings applied over the file."""
     raw: dict = dataclasses.field(default_factory=dict)
     """The file's sections with the overrides applied (what params_file() writes)."""
+    coerced: bool = False
+    """Whether a node value in raw was rewritten as declared (an int as a float)."""
 
     def node(self, name: str) -> dict:
         return dict(self.nodes.get(name, {}))
@@ -165,8 +167,7 @@ class Config:
         sections with the overrides applied, written to out/config.yaml (removed otherwise,
         so that it always describes the last run)."""
         f = out / 'config.yaml'
-        same = yaml.safe_dump(self.raw) == yaml.safe_dump(yaml.safe_load(self.path.read_text()))
-        if not self.overrides and same:      # (dumped: 4 == 4.0, but not as text)
+        if not self.overrides and not self.coerced:
             f.unlink(missing_ok=True)
             return self.path
         out.mkdir(parents=True, exist_ok=True)
@@ -219,7 +220,6 @@ def apply_overrides(raw: dict, overrides: tuple[str, ...] | list[str]) -> dict:
                 why += " (YAML reads 1e-5 as text: write 1.0e-5)"
             if why:
                 raise ValueError(f"--set {item!r}: {section}.{key} {why}")
-            parsed = as_declared(table[key], parsed)
         keys = [k for k in raw if str(k).split('/')[-1] == section]
         name = keys[0] if keys else (section if section == 'experiment' else f'/**/{section}')
         sec = raw.setdefault(name, {'ros__parameters': {}})
@@ -227,28 +227,18 @@ def apply_overrides(raw: dict, overrides: tuple[str, ...] | list[str]) -> dict:
     return raw
 
 
-def as_declared(spec, value):
-    """value as the node declares it: an integer given to a double parameter becomes a float
-    (rclpy refuses an integer override of a double parameter, and the node falls back to the
-    default)."""
-    if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    return value
-
-
-def check_nodes(raw: dict, path: Path) -> None:
-    """Check the node sections' values against their tables (ValueError with the reason) and
-    write integers of double parameters as floats, in place."""
-    for key, sec in raw.items():
-        short = str(key).split('/')[-1]
-        if short not in NODE_SECTIONS:
-            continue
-        table, params = node_parameters(short), sec['ros__parameters']
-        for name, v in params.items():
-            if name in table:
-                if (why := check_value(table[name], v)):
-                    raise ValueError(f"{path}: {short}.{name} {why}")
-                params[name] = as_declared(table[name], v)
+def check_node(section: str, params: dict, path: Path) -> bool:
+    """Check a node section's values against its table (ValueError with the reason) and
+    write them as declared (an int of a double parameter as a float: rclpy would refuse it
+    and the node run with its default), in place; True if a value was rewritten."""
+    table, coerced = node_parameters(section), False
+    for name, v in params.items():
+        if name in table:
+            if (why := check_value(table[name], v)):
+                raise ValueError(f"{path}: {section}.{name} {why}")
+            params[name] = as_declared(table[name], v)
+            coerced |= type(params[name]) is not type(v)
+    return coerced
 
 
 def load_config(path: str | Path, name: str | None = None,
@@ -269,14 +259,14 @@ def load_config(path: str | Path, name: str | None = None,
             raise ValueError(f"{path}: section {key!r} has no ros__parameters mapping")
     overrides = tuple(overrides)
     raw = apply_overrides(raw, overrides)
-    check_nodes(raw, path)
-    nodes, exp = {}, {}
+    nodes, exp, coerced = {}, {}, False
     for key, sec in raw.items():
         short = str(key).split('/')[-1]
         params = sec['ros__parameters']
         if short == 'experiment':
             exp = params
         elif short in NODE_SECTIONS:
+            coerced |= check_node(short, params, path)
             nodes[short] = params
         else:
             raise ValueError(f"{path}: unknown section {key!r} (expected experiment or one of "
@@ -290,4 +280,4 @@ def load_config(path: str | Path, name: str | None = None,
     cfg = ExperimentConfig(**exp)
     cfg.validate()
     parse_kill(cfg.kill, cfg.workers, int(nodes.get('ceps', {}).get('T', 40)))
-    return Config(path.resolve(), cfg, nodes, overrides, raw)
+    return Config(path.resolve(), cfg, nodes, overrides, raw, coerced)
