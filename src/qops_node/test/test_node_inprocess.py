@@ -39,6 +39,7 @@ def connect(ros, sim, q, cl):
     assert ros.until(lambda: q.pub_u.get_subscription_count() > 0
                      and sim.pub_js.get_subscription_count() > 0
                      and q.pub_bu.get_subscription_count() > 0
+                     and sim.pub_ep.get_subscription_count() > 0   # (one volatile summary)
                      and cl.pub_goal.get_subscription_count() >= 2), "no discovery"
 
 
