@@ -31,6 +31,10 @@ experiment:
   ros__parameters:
     mode: lockstep
     horizon: 300
+    # a killed policy respawns and is ready in ~2 s: with the default 2 s the sim's resend
+    # could let the new process finish the share before the ceps node sees the restart (the
+    # same result, but no re-queue to test); the restart is seen well within 20 s
+    batch_resend_s: 20.0
 /**/qops:
   ros__parameters:
     horizon: 300
