@@ -1,4 +1,10 @@
-"""Test helpers: one rclpy context whose multi-threaded executor spins in a thread."""
+"""Test helpers: one rclpy context whose executor spins in a thread.
+
+A single-threaded executor, as the nodes' own main()s spin: rclpy's MultiThreadedExecutor
+wakes again at once while a ready message waits for a worker thread to take it, and that
+busy loop holds the GIL from the worker for Python's 5 ms switch interval each time. A
+lock-step episode of sim + qops took ~20 s there (150 ms a step) against 0.2 s here, and
+ran past its 30 s wait on a loaded machine."""
 from __future__ import annotations
 
 import json
@@ -7,7 +13,7 @@ import threading
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -67,12 +73,12 @@ class Client(Node):
 
 
 class Ros:
-    """rclpy context + MultiThreadedExecutor spinning in a background thread."""
+    """rclpy context + SingleThreadedExecutor spinning in a background thread."""
 
     def __init__(self):
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx)
-        self.ex = MultiThreadedExecutor(num_threads=4, context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
         self.nodes: list[Node] = []
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
