@@ -5,10 +5,13 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
 
 from ceps_node.driver import first_answer
 
@@ -125,3 +128,44 @@ def call_service(cli, req=None, timeout: float = 20.0, spin=None, ready_timeout:
     return first_answer(cli, req, timeout, idempotent,
                         lambda done, t: wait_for(done, t, period=0.02 if spin else 0.002,
                                                  spin=spin)).result()
+
+
+class SpunContext:
+    """An rclpy context of its own (its own DDS participant) whose executor spins in a
+    background thread; nodes added with add() are destroyed by close().
+
+    A SingleThreadedExecutor, as the nodes' own main()s spin: rclpy's MultiThreadedExecutor
+    wakes again at once while a ready message waits for a worker thread to take it, and that
+    busy loop holds the GIL from the worker for Python's 5 ms switch interval each time (a
+    lock-step episode of sim + qops took ~20 s there, 0.2 s here)."""
+
+    def __init__(self):
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.nodes: list = []
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.ex.spin()
+        except Exception:   # shutdown races end the thread
+            pass
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.ex.add_node(node)
+        return node
+
+    @staticmethod
+    def until(pred, timeout: float = 10.0) -> bool:
+        return wait_for(pred, timeout)
+
+    def close(self) -> None:
+        for n in reversed(self.nodes):
+            self.ex.remove_node(n)
+            n.destroy_node()
+        self.ex.shutdown(timeout_sec=2.0)
+        rclpy.try_shutdown(context=self.ctx)
+        self.thread.join(5.0)

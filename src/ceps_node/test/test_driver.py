@@ -4,39 +4,28 @@ states grouped by episode and checked complete; a batch request waits for the si
 not any reader of its topic."""
 from __future__ import annotations
 
-import threading
 import time
 from contextlib import contextmanager
 
 import numpy as np
 import pytest
 import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
 from ceps_node import driver as drv_mod
 from ceps_node.driver import DriverError, SystemDriver
+from tests.support import SpunContext
 
 
 @contextmanager
 def spinning_node(name: str, namespace: str | None = None):
     """A node in an rclpy context of its own (its own DDS participant), spun on a thread."""
-    ctx = Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node(name, namespace=namespace, context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    thread = threading.Thread(target=ex.spin, daemon=True)
-    thread.start()
+    spun = SpunContext()
     try:
-        yield node
+        yield spun.add(rclpy.create_node(name, namespace=namespace, context=spun.ctx))
     finally:
-        ex.shutdown()
-        thread.join(5)
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+        spun.close()
 
 
 class SlowServer:

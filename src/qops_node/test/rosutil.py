@@ -1,19 +1,10 @@
-"""Test helpers: one rclpy context whose executor spins in a thread.
-
-A single-threaded executor, as the nodes' own main()s spin: rclpy's MultiThreadedExecutor
-wakes again at once while a ready message waits for a worker thread to take it, and that
-busy loop holds the GIL from the worker for Python's 5 ms switch interval each time. A
-lock-step episode of sim + qops took ~20 s there (150 ms a step) against 0.2 s here, and
-ran past its 30 s wait on a loaded machine."""
+"""Test helpers: the qops test client, and the nodes in one context spun in a thread."""
 from __future__ import annotations
 
 import json
-import threading
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PointStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -21,7 +12,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from arm_sim_node import batch_protocol as bp
-from tests.support import call_service, wait_for
+from tests.support import SpunContext, call_service
 
 
 class Client(Node):
@@ -72,27 +63,8 @@ class Client(Node):
         return self.call('active', SetBool.Request(data=bool(on)))
 
 
-class Ros:
-    """rclpy context + SingleThreadedExecutor spinning in a background thread."""
-
-    def __init__(self):
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.nodes: list[Node] = []
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        try:
-            self.ex.spin()
-        except Exception:   # shutdown races end the thread
-            pass
-
-    def add(self, node: Node) -> Node:
-        self.nodes.append(node)
-        self.ex.add_node(node)
-        return node
+class Ros(SpunContext):
+    """The sim, qops and test client nodes in one SpunContext (tests.support)."""
 
     def sim(self, **params):
         from arm_sim_node.node import ArmSim
@@ -106,15 +78,3 @@ class Ros:
 
     def client(self, **kw) -> Client:
         return self.add(Client(self.ctx, **kw))
-
-    @staticmethod
-    def until(pred, timeout: float = 10.0) -> bool:
-        return wait_for(pred, timeout)
-
-    def close(self) -> None:
-        for n in reversed(self.nodes):
-            self.ex.remove_node(n)
-            n.destroy_node()
-        self.ex.shutdown(timeout_sec=2.0)
-        rclpy.shutdown(context=self.ctx)
-        self.thread.join(5.0)

@@ -2,13 +2,10 @@
 from __future__ import annotations
 
 import json
-import threading
 
 import numpy as np
 import pytest
-import rclpy
 from geometry_msgs.msg import PointStamped
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -21,7 +18,7 @@ from arm_sim_node.episodes import run_episodes
 from arm_sim_node.generation import Generation
 from arm_sim_node.task import targets_from_xy
 from qops_node.dataset import Dataset, save as save_dataset
-from tests.support import call_service, wait_for
+from tests.support import SpunContext, call_service, wait_for
 from xcsf_policy_node import population_file
 from xcsf_policy_node.config import XCSFConfig
 from xcsf_policy_node.merged_runs import merge
@@ -84,38 +81,13 @@ class Client(Node):
         self.pub_bs.publish(bp.to_msg(Float64MultiArray, table))
 
 
-class Ros:
-    def __init__(self):
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.ex = MultiThreadedExecutor(num_threads=4, context=self.ctx)
-        self.nodes = []
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        try:
-            self.ex.spin()
-        except Exception:
-            pass
-
-    def add(self, node):
-        self.nodes.append(node)
-        self.ex.add_node(node)
-        return node
+class Ros(SpunContext):
+    """The policy node (and test clients) in one SpunContext (tests.support)."""
 
     def policy_node(self, **params):
         from xcsf_policy_node.node import XCSFPolicyNode
         return self.add(XCSFPolicyNode(context=self.ctx, parameter_overrides=[
             Parameter(k, value=v) for k, v in params.items()]))
-
-    def close(self):
-        for n in reversed(self.nodes):
-            self.ex.remove_node(n)
-            n.destroy_node()
-        self.ex.shutdown(timeout_sec=2.0)
-        rclpy.shutdown(context=self.ctx)
-        self.thread.join(5.0)
 
 
 @pytest.fixture
