@@ -4,7 +4,10 @@
 iteration K (1-based, as the progress lines "iteration K/T" count), S seconds (default 0)
 after the iteration began for it:
 - /wN/xcsf_policy kills itself (its die_at_iteration, set before the search) at the first
-  batch states of the iteration: a delay-0 kill leaves the share unfinished for certain;
+  batch states of the iteration: a delay-0 kill leaves the share unfinished for certain
+  (its respawn, ready in ~2 s, can still finish it through the sim's resend of those
+  states, batch_resend_s, before the ceps node sees the restart: the same result, no
+  re-queue; tests/test_faults_experiment.py sets a long resend to test the re-queue);
 - /wN/arm_sim is killed by the experiment when worker /wN's first share of the iteration
   was sent (seen on its arm/batch/request while /ceps/generation is the iteration's); a
   short share can be played before the kill lands;
