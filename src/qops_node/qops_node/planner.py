@@ -157,34 +157,49 @@ def _evaluate(x0, tgt, U, X, K, N, p, alpha, beta, gamma, reach, J, hr, dmin):
         dmin[q] = dbest
 
 
-def plan(targets_xy: np.ndarray, x0: np.ndarray | None = None,
-         settings: PlannerSettings = PlannerSettings(), durations=None,
-         params: ArmParams = DEFAULT, task: TaskParams = TASK) -> Plans:
-    """Plan for B targets (B, 2) [m] from start states x0 (B, 4) (default: the start
-    posture), searching the duration over `durations` (default settings.durations)."""
+def _solve(tg: np.ndarray, x0: np.ndarray, N: np.ndarray, U: np.ndarray,
+           settings: PlannerSettings, params: ArmParams, task: TaskParams) -> tuple:
+    """iLQR on P problems (targets tg (P, 2), starts x0 (P, 4), durations N (P,)) from the
+    initial controls U (P, Hp, 6) (overwritten by the plans), then each plan's closed-loop
+    run on the deterministic plant: (U, X, K, J, reach step, closest distance, status)."""
+    P, Hp = U.shape[0], U.shape[1]
+    X = np.zeros((P, Hp + 1, 4))
+    K = np.zeros((P, Hp, 6, 4))
+    cost, iters, status = np.zeros(P), np.zeros(P, np.int64), np.zeros(P, np.int64)
+    p = params.as_vector()
+    solve_batch(x0, tg, N, U, p, settings.solver_config(task), X, K, cost, iters, status)
+    mask = np.arange(Hp)[None, :] >= N[:, None]
+    U[mask] = 0.0
+    K[mask] = 0.0
+    J, hr, dmin = np.zeros(P), np.zeros(P, np.int64), np.zeros(P)
+    _evaluate(x0, tg, U, X, K, N, p, task.alpha, task.beta, task.gamma,
+              task.reach_radius, J, hr, dmin)
+    return U, X, K, J, hr, dmin, status, iters
+
+
+def _checked(targets_xy, x0, params: ArmParams) -> tuple[np.ndarray, np.ndarray]:
     tg = np.ascontiguousarray(np.atleast_2d(targets_xy), dtype=float)
     B = len(tg)
     x0 = start_state(B, params) if x0 is None else np.ascontiguousarray(x0, dtype=float).reshape(B, 4)
     if not (np.all(np.isfinite(tg)) and np.all(np.isfinite(x0))):
         raise ValueError("targets and start states must be finite")
+    return tg, x0
+
+
+def plan(targets_xy: np.ndarray, x0: np.ndarray | None = None,
+         settings: PlannerSettings = PlannerSettings(), durations=None,
+         params: ArmParams = DEFAULT, task: TaskParams = TASK) -> Plans:
+    """Plan for B targets (B, 2) [m] from start states x0 (B, 4) (default: the start
+    posture), searching the duration over `durations` (default settings.durations)."""
+    tg, x0 = _checked(targets_xy, x0, params)
+    B = len(tg)
     durs = np.asarray(settings.durations if durations is None else durations, dtype=np.int64)
     D, Hp = len(durs), int(durs.max())
-    P = B * D
     tgP = np.repeat(tg, D, 0)
     x0P = np.repeat(x0, D, 0)
     NP = np.tile(durs, B)
-    U = np.full((P, Hp, 6), float(settings.u_init))
-    X = np.zeros((P, Hp + 1, 4))
-    K = np.zeros((P, Hp, 6, 4))
-    cost, iters, status = np.zeros(P), np.zeros(P, np.int64), np.zeros(P, np.int64)
-    p = params.as_vector()
-    solve_batch(x0P, tgP, NP, U, p, settings.solver_config(task), X, K, cost, iters, status)
-    mask = np.arange(Hp)[None, :] >= NP[:, None]
-    U[mask] = 0.0
-    K[mask] = 0.0
-    J, hr, dmin = np.zeros(P), np.zeros(P, np.int64), np.zeros(P)
-    _evaluate(x0P, tgP, U, X, K, NP, p, task.alpha, task.beta, task.gamma,
-              task.reach_radius, J, hr, dmin)
+    U0 = np.full((B * D, Hp, 6), float(settings.u_init))
+    U, X, K, J, hr, dmin, status, iters = _solve(tgP, x0P, NP, U0, settings, params, task)
     Jg = np.where(hr >= 0, J, np.nan).reshape(B, D)
     ok = np.isfinite(Jg).any(1)
     best = np.where(ok, np.argmax(np.where(np.isfinite(Jg), Jg, -np.inf), 1),
@@ -203,6 +218,32 @@ def plan(targets_xy: np.ndarray, x0: np.ndarray | None = None,
                  J=np.where(ok, J[sel], np.nan), reach_step=hr[sel], reached=ok,
                  reasons=reasons, J_grid=Jg, iterations=iters.reshape(B, D),
                  status=status.reshape(B, D))
+
+
+def plan_warm(targets_xy: np.ndarray, x0: np.ndarray, N: np.ndarray, U0: np.ndarray,
+              settings: PlannerSettings = PlannerSettings(), params: ArmParams = DEFAULT,
+              task: TaskParams = TASK) -> Plans:
+    """One plan per problem b of duration N[b] from x0[b] (B, 4) toward targets_xy[b] (B, 2),
+    iLQR started from the controls U0[b, :N[b]] (B, >= max N, 6) instead of a constant:
+    the local optimum near a given control sequence (e.g. the rest of a reference plan),
+    where plan's cold start may land in another one of about the same J."""
+    tg, x0 = _checked(targets_xy, x0, params)
+    N = np.asarray(N, dtype=np.int64).reshape(-1)
+    if len(N) != len(tg) or np.any(N < 1):
+        raise ValueError(f"N must be {len(tg)} durations >= 1, got {N.tolist()}")
+    Hp = int(N.max())
+    U0 = np.asarray(U0, dtype=float)
+    if U0.ndim != 3 or U0.shape[0] != len(tg) or U0.shape[1] < Hp or U0.shape[2] != 6 \
+            or not np.all(np.isfinite(U0[:, :Hp])):
+        raise ValueError(f"U0 must be finite ({len(tg)}, >= {Hp}, 6), got {U0.shape}")
+    U = np.ascontiguousarray(U0[:, :Hp]).copy()
+    U, X, K, J, hr, dmin, status, _ = _solve(tg, x0, N, U, settings, params, task)
+    ok = hr >= 0
+    reasons = ['' if ok[b] else f"the plan of {N[b]} steps does not reach within "
+               f"{task.reach_radius} m: closest {dmin[b]:.4f} m (iLQR: {STATUS_TEXT[int(status[b])]})"
+               for b in range(len(tg))]
+    return Plans(targets_xy=tg, x0=x0, N=N, U=U, X=X, K=K, J=np.where(ok, J, np.nan),
+                 reach_step=hr, reached=ok, reasons=reasons)
 
 
 PLANS_SCHEMA, PLANS_VERSION = 'qops_plans', 1

@@ -8,7 +8,7 @@ from arm_sim_node.task import TASK
 from arm_sim_node.plant_derivatives import linearize
 from qops_node.execute import execute
 from qops_node.ilqr import backward_pass
-from qops_node.planner import PlannerSettings, plan
+from qops_node.planner import PlannerSettings, plan, plan_warm
 
 FAST = PlannerSettings(durations=(60, 90, 130), replan_durations=(20, 60, 120))
 
@@ -135,6 +135,28 @@ def test_planner_says_why_it_fails():
     assert not P.reached[0]
     assert 'no duration' in P.reasons[0] and 'closest' in P.reasons[0]
     assert np.isnan(P.J[0])
+
+
+def test_warm_plan_from_a_plans_own_state_continues_it(few):
+    """Started from the rest of a plan's controls, a plan from that plan's state at step t
+    is the rest of the plan (the same local optimum), at about its J; bad input refused."""
+    q, xy = few
+    P = plan(xy, settings=FAST)
+    t = 20
+    n = P.N - t
+    W = plan_warm(xy, P.X[:, t], n, P.U[:, t:], settings=FAST)
+    assert W.reached.all(), W.reasons
+    for b in range(len(n)):
+        np.testing.assert_allclose(W.U[b, :n[b]], P.U[b, t:P.N[b]], atol=1e-3)
+    head = TASK.alpha * np.sum(P.U[:, :t] ** 2, 2) @ TASK.gamma ** np.arange(t)
+    J_left = (P.J + head) / TASK.gamma ** t    # the J still to come, seen from step t
+    np.testing.assert_allclose(W.J, J_left, atol=0.05)
+    with pytest.raises(ValueError, match='durations'):
+        plan_warm(xy, P.X[:, t], np.zeros(len(n), int), P.U[:, t:], settings=FAST)
+    with pytest.raises(ValueError, match='U0'):
+        plan_warm(xy, P.X[:, t], n, P.U[:, t:t + 5], settings=FAST)
+    short = plan_warm(xy[:1], P.X[:1, t], [3], P.U[:1, t:], settings=FAST)
+    assert not short.reached[0] and 'does not reach' in short.reasons[0]
 
 
 def test_replanning_rescues_a_plan_that_ends_short(few):
