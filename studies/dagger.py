@@ -3,7 +3,8 @@ retrain, and the honest baseline of as many plain demonstrations at the same QOP
 
     python studies/dagger.py [--seeds 0 1] [--rounds 3] [--targets 40] [--states 120]
                              [--stride 2] [--iterations 40000]
-                             [--variants traj plan fb retrain wide] [--out DIR]
+                             [--variants traj plan fb warm none retrain wide]
+                             [--near R] [--out DIR]
     python studies/dagger.py --merge DIR... --out results/dagger_study   # one table
     python studies/dagger.py --cost 30 60 120 240 --out DIR             # labelling cost
 
@@ -15,9 +16,12 @@ arm_sim_node.episodes). Per training seed:
   `states` visited states (spread over the episodes, uniform over their steps) are labelled
   by QOPS (plan: first action of a plan from the state, qops_node.labels.plan_labels; traj:
   every `stride`-th step of those plans; fb: the feedback law of the target's plan from the
-  start posture at the state's step), join the
+  start posture at the state's step; warm: traj, each plan started from the rest of the
+  target's own plan from the start posture, warm_labels; none: nothing labelled, the
+  control), join the
   aggregate (demonstrations + every label so far), and the same population learns
-  `iterations` more iterations on the aggregate;
+  `iterations` more iterations on the aggregate; with --near R only visited states within R
+  of the aggregate's inputs are labelled;
 - retrain: a new population (100k + R x iterations) on the final aggregate of the first
   variant;
 - wide: XCSF on demonstrations of 100 + P targets (P: the plans the first variant used beyond the
@@ -41,8 +45,10 @@ from arm_sim_node.episodes import run_episodes
 from arm_sim_node.plant import DEFAULT, forward_kinematics
 from arm_sim_node.task import TargetSet, learning_targets, reduced_indices, test_targets
 from qops_node import dataset as demos
-from qops_node.labels import feedback_labels, plan_labels, subsample, trajectory_labels
-from qops_node.planner import PlannerSettings, plan
+from qops_node.labels import (Labels, feedback_labels, plan_labels, subsample,
+                              trajectory_labels)
+from qops_node.planner import PlannerSettings, Plans, plan, plan_warm
+from scipy.spatial import cKDTree
 from xcsf_policy_node.params import train_config
 from xcsf_policy_node.policy import XCSFPolicy, normalise_states
 from xcsf_policy_node import population_file
@@ -53,6 +59,8 @@ from xcsf_policy_node.xcsf import XCSF
 SETTINGS = PlannerSettings(aim_radius=0.0)   # the experiments' qops.aim_radius
 NOISE = 0.02
 BASE_ITERS = 100_000
+WARM_SCALES = (0.8, 1.0, 1.25)
+"""warm_labels' durations: the reference's remaining steps times these."""
 
 
 def log(*a) -> None:
@@ -79,13 +87,76 @@ def test_row(model: XCSF, test: TargetSet, red: np.ndarray, qops_J: np.ndarray) 
             'reduced_pct': float(100 * J[red].mean() / qops_J[red].mean())}
 
 
-def visited(model: XCSF, q: np.ndarray, n: int, seed: int, rng: np.random.Generator):
+def visited(model: XCSF, q: np.ndarray, n: int, seed: int, rng: np.random.Generator,
+            near: float = 0.0, X: np.ndarray | None = None):
     """n states of the policy's episodes toward q (E, 2), spread over the episodes
-    (qops_node.labels.subsample): rows (n, 8) = (episode, t, state), and the results."""
+    (qops_node.labels.subsample): rows (n, 8) = (episode, t, state), and the results.
+    near > 0: only states whose XCSF input lies within `near` (Euclidean, normalised) of a
+    row of X (the aggregate's inputs)."""
     res = run_episodes(XCSFPolicy(model), q, seed=seed, noise_std=NOISE, record=True)
-    rec = {e: np.column_stack([np.full(k, e), np.arange(k), res.states[e, :k]])
-           for e, k in enumerate(res.steps)}
+    tree = cKDTree(X) if near > 0 else None
+    rec = {}
+    for e, k in enumerate(res.steps):
+        t = np.arange(k)
+        if tree is not None:
+            t = t[tree.query(normalise_states(res.states[e, :k]))[0] < near]
+        if len(t):
+            rec[e] = np.column_stack([np.full(len(t), e), t, res.states[e, t]])
     return subsample(rec, np.arange(len(q)), n, rng), res
+
+
+def resample(U: np.ndarray, n: int) -> np.ndarray:
+    """Controls (m, 6) stretched to (n, 6), linear in normalised time."""
+    s = np.linspace(0, len(U) - 1, n)
+    i = np.floor(s).astype(np.int64)
+    j, f = np.minimum(i + 1, len(U) - 1), (s - i)[:, None]
+    return (1 - f) * U[i] + f * U[j]
+
+
+def warm_plans(S: np.ndarray, E: np.ndarray, ref: Plans, scales: tuple = WARM_SCALES
+               ) -> tuple[Plans, np.ndarray, np.ndarray]:
+    """Plans from states S (n, 6) of episodes E (n,) that continue the mode of QOPS's own
+    plan toward each episode's target (ref, one plan per episode): the state's nearest
+    reference point t' (joint angles, velocities x 0.1 s), then plans of rem x scales steps
+    (rem = N - t') from the state, each started from the rest of the reference's controls
+    stretched to its length (planner.plan_warm); the best J's plan is kept. Returns the
+    plans of the rows `warm` that have one, those rows, and the rows left (rem < 10: past
+    the reference's end, or no warm plan reached)."""
+    w = np.array([1.0, 1.0, 0.1, 0.1])
+    tp = np.array([np.argmin((((ref.X[e, :ref.N[e]] - s[2:6]) * w) ** 2).sum(1))
+                   for s, e in zip(S, E)], dtype=np.int64)
+    rem = ref.N[E] - tp
+    warm = np.flatnonzero(rem >= 10)
+    if not len(warm):
+        return ref.take([]), warm, np.arange(len(S))
+    n = np.array([[max(10, int(round(rem[i] * c))) for c in scales] for i in warm]).ravel()
+    rows = np.repeat(warm, len(scales))
+    U0 = np.zeros((len(n), n.max(), 6))
+    for k, (i, m) in enumerate(zip(rows, n)):
+        U0[k, :m] = resample(ref.U[E[i], tp[i]:ref.N[E[i]]], m)
+    p = plan_warm(forward_kinematics(S[rows, 0:2]), S[rows, 2:6], n, U0, SETTINGS)
+    J = np.where(p.reached, p.J, -np.inf).reshape(len(warm), len(scales))
+    ok = np.isfinite(J.max(1))
+    best = np.arange(len(warm)) * len(scales) + np.argmax(J, 1)
+    return p.take(best[ok]), warm[ok], np.setdiff1d(np.arange(len(S)), warm[ok])
+
+
+def warm_labels(S: np.ndarray, E: np.ndarray, ref: Plans, stride: int
+                ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Labelled pairs (states, actions) of states S (n, 6) of episodes E (n,): every
+    stride-th step of their warm_plans (labels.trajectory_labels); the rows without one get
+    the cold plans of plan_labels. Returns (states, actions, number of cold rows)."""
+    p, warm, cold = warm_plans(S, E, ref)
+    XS, A = [np.zeros((0, 6))], [np.zeros((0, 6))]
+    parts = [] if not len(warm) else [(Labels(np.zeros((len(warm), 6)), np.ones(len(warm), bool),
+                                              plan_set=p), S[warm])]
+    if len(cold):
+        parts.append((plan_labels(S[cold], SETTINGS), S[cold]))
+    for lab, states in parts:
+        x, a = trajectory_labels(lab, states, stride)
+        XS.append(x)
+        A.append(a)
+    return np.concatenate(XS), np.concatenate(A), len(cold)
 
 
 def dagger(base: XCSF, X: np.ndarray, Y: np.ndarray, labels: str, a, seed: int,
@@ -100,10 +171,15 @@ def dagger(base: XCSF, X: np.ndarray, Y: np.ndarray, labels: str, a, seed: int,
     for r in range(1, a.rounds + 1):
         t0 = time.perf_counter()
         q = workspace_targets(a.targets, 100 + r)
-        rows, res = visited(model, q, a.states, 200 + r, rng)
+        rows, res = visited(model, q, a.states, 200 + r, rng, getattr(a, 'near', 0.0), X)
         S, T, E = rows[:, 2:8], rows[:, 1].astype(int), rows[:, 0].astype(int)
         t_play = time.perf_counter() - t0
-        if labels in ('plan', 'traj'):
+        if labels == 'none' or not len(S):   # the control (or no state near the aggregate)
+            XS, A = np.zeros((0, 6)), np.zeros((0, 6))
+        elif labels == 'warm':
+            XS, A, _ = warm_labels(S, E, plan(forward_kinematics(q), settings=SETTINGS), a.stride)
+            plans += len(S) + len(q)
+        elif labels in ('plan', 'traj'):
             lab = plan_labels(S, SETTINGS)
             plans += lab.plans
             XS, A = (S[lab.ok], lab.actions[lab.ok]) if labels == 'plan' else \
@@ -144,6 +220,8 @@ def main(argv=None) -> int:
     ap.add_argument('--stride', type=int, default=2, help='traj: every stride-th plan step')
     ap.add_argument('--iterations', type=int, default=50_000)
     ap.add_argument('--base-iterations', type=int, default=BASE_ITERS)
+    ap.add_argument('--near', type=float, default=0.0,
+                    help='label only visited states within this distance of the aggregate')
     ap.add_argument('--variants', nargs='+', default=['traj', 'plan', 'fb', 'retrain', 'wide'])
     ap.add_argument('--out', type=Path, default=Path('results/dagger_study'))
     ap.add_argument('--cost', type=int, nargs='*', default=None, metavar='B',
@@ -193,7 +271,7 @@ def main(argv=None) -> int:
                         'learn_s': round(time.perf_counter() - t0, 1)}
         log(f"seed {seed} base {rows['base']}")
         plans_used = None
-        for v in [v for v in a.variants if v in ('traj', 'plan', 'fb')]:
+        for v in [v for v in a.variants if v in ('traj', 'plan', 'fb', 'warm', 'none')]:
             model, X, Y, rnd = dagger(base, X0, Y0, v, a, seed, val_q)
             rows[f'dagger_{v}'] = {**test_row(model, test, red, qops.J),
                                    'plans': 100 + rnd[-1]['plans'], 'rounds': rnd}
