@@ -33,7 +33,6 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from arm_sim_node.plant import forward_kinematics
 from arm_sim_node.task import TASK, learning_targets, reduced_indices, test_targets
 from ceps_node.provenance import machine
 from dagger import (BASE_ITERS, SETTINGS, cached_demos, dagger, log, score, warm_labels,
