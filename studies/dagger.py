@@ -141,12 +141,12 @@ def warm_plans(S: np.ndarray, E: np.ndarray, ref: Plans, scales: tuple = WARM_SC
     return p.take(best[ok]), warm[ok], np.setdiff1d(np.arange(len(S)), warm[ok])
 
 
-def warm_labels(S: np.ndarray, E: np.ndarray, ref: Plans, stride: int
+def warm_labels(S: np.ndarray, planned: tuple, stride: int
                 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """Labelled pairs (states, actions) of states S (n, 6) of episodes E (n,): every
-    stride-th step of their warm_plans (labels.trajectory_labels); the rows without one get
-    the cold plans of plan_labels. Returns (states, actions, number of cold rows)."""
-    p, warm, cold = warm_plans(S, E, ref)
+    """Labelled pairs (states, actions) of states S (n, 6): every stride-th step of their
+    warm plans (planned = warm_plans(S, ...); labels.trajectory_labels); the rows without one
+    get the cold plans of plan_labels. Returns (states, actions, number of cold rows)."""
+    p, warm, cold = planned
     XS, A = [np.zeros((0, 6))], [np.zeros((0, 6))]
     parts = [] if not len(warm) else [(Labels(np.zeros((len(warm), 6)), np.ones(len(warm), bool),
                                               plan_set=p), S[warm])]
@@ -177,7 +177,8 @@ def dagger(base: XCSF, X: np.ndarray, Y: np.ndarray, labels: str, a, seed: int,
         if labels == 'none' or not len(S):   # the control (or no state near the aggregate)
             XS, A = np.zeros((0, 6)), np.zeros((0, 6))
         elif labels == 'warm':
-            XS, A, _ = warm_labels(S, E, plan(forward_kinematics(q), settings=SETTINGS), a.stride)
+            ref = plan(forward_kinematics(q), settings=SETTINGS)
+            XS, A, _ = warm_labels(S, warm_plans(S, E, ref), a.stride)
             plans += len(S) + len(q)
         elif labels in ('plan', 'traj'):
             lab = plan_labels(S, SETTINGS)

@@ -1,6 +1,6 @@
 """Are QOPS's labels the demonstrator's actions? (issue 19: why DAgger's labels hurt)
 
-    python studies/label_consistency.py [--seeds 0 1 2] [--parts learn dagger] [--repeats 3]
+    python studies/label_consistency.py [--seeds 0 1 2] [--repeats 3]
                                         [--out results/dagger_study/consistency]
 
 No ROS: the cores the nodes wrap, through studies/dagger.py's helpers (the experiments'
@@ -37,7 +37,7 @@ from arm_sim_node.task import TASK, learning_targets, reduced_indices, test_targ
 from ceps_node.provenance import machine
 from dagger import (BASE_ITERS, SETTINGS, cached_demos, dagger, log, score, warm_labels,
                     warm_plans)
-from qops_node.labels import plan_labels, trajectory_labels
+from qops_node.labels import Labels, plan_labels, trajectory_labels
 from qops_node.planner import plan
 from study_output import write_table
 from xcsf_policy_node import population_file
@@ -69,18 +69,19 @@ def remaining_J(ds, rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def agree(ds, rows: np.ndarray, ref) -> dict:
-    """Per labeller and phase: |du|, |u|, label J - remaining J (see the module docstring)."""
+def agree(ds, rows: np.ndarray, cold: Labels, planned: tuple) -> dict:
+    """Per labeller and phase: |du|, |u|, label J - remaining J (see the module docstring);
+    cold: plan_labels of the states at rows, planned: their warm_plans."""
     S, A, E = ds.states[rows], ds.actions[rows], ds.episode[rows]
     phase = ds.t[rows] / ds.steps[E]
     Jleft = remaining_J(ds, rows)
     out = {}
-    for name, durs in (('cold', None), ('cold, demo durations', SETTINGS.durations)):
-        lab = plan_labels(S, SETTINGS, durations=durs)
+    for name, lab in (('cold', cold), ('cold, demo durations',
+                                       plan_labels(S, SETTINGS, durations=SETTINGS.durations))):
         J = np.full(len(S), np.nan)
         J[lab.ok] = lab.plan_set.J
         out[name] = (lab.actions, J)
-    p, warm, _ = warm_plans(S, E, ref)
+    p, warm, _ = planned
     U, J = np.full((len(S), 6), np.nan), np.full(len(S), np.nan)
     U[warm], J[warm] = np.clip(p.U[:, 0], 0.0, 1.0), p.J
     out['warm'] = (U, J)
@@ -99,8 +100,6 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2])
     ap.add_argument('--out', type=Path, default=Path('results/dagger_study/consistency'))
-    ap.add_argument('--parts', nargs='+', default=['learn', 'dagger'], choices=['learn', 'dagger'],
-                    help='which rows to (re)compute; the others are kept from OUT/study.json')
     ap.add_argument('--repeats', type=int, default=3,
                     help='learn: continuations per seed and row (learning rngs [seed, 1..])')
     a = ap.parse_args(argv)
@@ -111,16 +110,15 @@ def main(argv=None) -> int:
     ds = cached_demos(cache / 'learning.npz', learning_targets(0))
     ref = plan(ds.target_xy, settings=SETTINGS)    # the demonstrations' own plans
     rows = demo_states(ds)
-    old = a.out / 'study.json'
-    study = json.loads(old.read_text()) if old.exists() else {'seeds': {}}
-    study['agree'] = agree(ds, rows, ref)
-    study['command'] = ('python studies/label_consistency.py --seeds ' + ' '.join(map(str, a.seeds))
-                        + ' --parts ' + ' '.join(a.parts) + f' --repeats {a.repeats}')
+    S, E = ds.states[rows], ds.episode[rows]
+    cold_lab, planned = plan_labels(S, SETTINGS), warm_plans(S, E, ref)
+    study = {'agree': agree(ds, rows, cold_lab, planned), 'seeds': {},
+             'command': 'python studies/label_consistency.py --seeds '
+                        + ' '.join(map(str, a.seeds)) + f' --repeats {a.repeats}'}
     log('agree', json.dumps(study['agree']))
     X0, Y0 = normalise_states(ds.states), ds.actions
-    S, E = ds.states[rows], ds.episode[rows]
-    cold = trajectory_labels(plan_labels(S, SETTINGS), S, 2)
-    warm = warm_labels(S, E, ref, 2)[:2]
+    cold = trajectory_labels(cold_lab, S, 2)
+    warm = warm_labels(S, planned, 2)[:2]
     val_q = workspace_targets(100, 77)
     cfg = train_config({'train_iterations': BASE_ITERS, 'train_max_size': 6400,
                         'train_beta': 1.0})
@@ -135,12 +133,9 @@ def main(argv=None) -> int:
         if not bf.exists():
             population_file.save(XCSF(6, 6, cfg).fit(X0, Y0, rng=seed), bf)
         base = population_file.load(bf)
-        rows_s = study['seeds'].setdefault(str(seed), {})
-        rows_s['base'] = scores(base)
+        rows_s = study['seeds'][str(seed)] = {'base': scores(base)}
         for name, (XS, A) in (('demonstrations', (np.zeros((0, 6)), np.zeros((0, 6)))),
                               ('+ cold labels', cold), ('+ warm labels', warm)):
-            if 'learn' not in a.parts:
-                break
             got = [scores(continued(base, np.concatenate([X0, normalise_states(XS)]),
                                     np.concatenate([Y0, A]), ROUNDS.iterations,
                                     np.random.default_rng([seed, k])))
@@ -149,8 +144,6 @@ def main(argv=None) -> int:
                                         'repeats': got, 'pairs': len(XS)}
             log(f"seed {seed} learn {name}: {rows_s[f'learn: {name}']}")
         for name, (labels, near) in DAGGER.items():
-            if 'dagger' not in a.parts:
-                break
             args = SimpleNamespace(**vars(ROUNDS), near=near)
             m, _, _, rnd = dagger(base, X0, Y0, labels, args, seed, val_q)
             rows_s[f'dagger: {name}'] = {**scores(m), 'val_by_round': [r['val_J'] for r in rnd],

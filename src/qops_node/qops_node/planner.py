@@ -161,7 +161,8 @@ def _solve(tg: np.ndarray, x0: np.ndarray, N: np.ndarray, U: np.ndarray,
            settings: PlannerSettings, params: ArmParams, task: TaskParams) -> tuple:
     """iLQR on P problems (targets tg (P, 2), starts x0 (P, 4), durations N (P,)) from the
     initial controls U (P, Hp, 6) (overwritten by the plans), then each plan's closed-loop
-    run on the deterministic plant: (U, X, K, J, reach step, closest distance, status)."""
+    run on the deterministic plant: (U, X, K, J, reach step, closest distance, iLQR status,
+    iLQR iterations), each (P, ...)."""
     P, Hp = U.shape[0], U.shape[1]
     X = np.zeros((P, Hp + 1, 4))
     K = np.zeros((P, Hp, 6, 4))
@@ -178,6 +179,7 @@ def _solve(tg: np.ndarray, x0: np.ndarray, N: np.ndarray, U: np.ndarray,
 
 
 def _checked(targets_xy, x0, params: ArmParams) -> tuple[np.ndarray, np.ndarray]:
+    """Targets (B, 2) and start states (B, 4) (None: the start posture) as finite arrays."""
     tg = np.ascontiguousarray(np.atleast_2d(targets_xy), dtype=float)
     B = len(tg)
     x0 = start_state(B, params) if x0 is None else np.ascontiguousarray(x0, dtype=float).reshape(B, 4)
@@ -236,7 +238,7 @@ def plan_warm(targets_xy: np.ndarray, x0: np.ndarray, N: np.ndarray, U0: np.ndar
     if U0.ndim != 3 or U0.shape[0] != len(tg) or U0.shape[1] < Hp or U0.shape[2] != 6 \
             or not np.all(np.isfinite(U0[:, :Hp])):
         raise ValueError(f"U0 must be finite ({len(tg)}, >= {Hp}, 6), got {U0.shape}")
-    U = np.ascontiguousarray(U0[:, :Hp]).copy()
+    U = np.array(U0[:, :Hp], order='C')     # iLQR overwrites it
     U, X, K, J, hr, dmin, status, _ = _solve(tg, x0, N, U, settings, params, task)
     ok = hr >= 0
     reasons = ['' if ok[b] else f"the plan of {N[b]} steps does not reach within "
