@@ -156,9 +156,10 @@ def first_order(model, theta0, q, ev, T, leak, w_dist, step0, log):
     return mu
 
 
-def by_optimizer(model, theta0, q, ev, T, leak, w_dist, step0, log):
+def by_optimizer(model, theta0, q, ev, T, leak, w_dist, step0, log, w_close=0.0):
     cfg = CEPSConfig(optimizer='gradient', step_rule='distill', T=T, M=len(q), H=ev.horizon,
-                     noise_std=NOISE_STD, leak=leak, w_dist=w_dist, step0=step0)
+                     noise_std=NOISE_STD, leak=leak, w_dist=w_dist, step0=step0,
+                     w_close=w_close)
     opt = run_search(cfg, theta0, ev, model=model, on_progress=lambda p: log(
         f"[study] distill it {p['iteration'] - 1}: best J {p['best_J']:.2f}, scale "
         f"{p.get('scale')}, {p.get('trials_moved')} trials moved"))
@@ -181,10 +182,15 @@ def main(argv=None) -> None:
     ap.add_argument('--leak', type=float, default=0.1)
     ap.add_argument('--w-dist', type=float, default=1.0)
     ap.add_argument('--step0', type=float, default=0.1)
+    ap.add_argument('--w-close', type=float, default=0.0,
+                    help='distill: the surrogate\'s closest-approach weight [J per m]')
     ap.add_argument('--out', default='results/paper_gradient/local_study')
     a = ap.parse_args(argv)
-    if a.iterations < 1 or not 0 <= a.leak <= 1 or a.step0 <= 0 or a.w_dist < 0:
-        ap.error("need iterations >= 1, 0 <= leak <= 1, step0 > 0, w_dist >= 0")
+    if a.iterations < 1 or not 0 <= a.leak <= 1 or a.step0 <= 0 or a.w_dist < 0 \
+            or a.w_close < 0:
+        ap.error("need iterations >= 1, 0 <= leak <= 1, step0 > 0, w_dist >= 0, w_close >= 0")
+    if a.w_close and a.mode != ['distill']:
+        ap.error("--w-close applies to the distill mode only")
     model, theta0 = load_population(a.population)
     q = trial_targets(121, target_set('test'))
     ev = InProcessEvaluator(XCSFVariantPolicy(model), q, noise_std=NOISE_STD)
@@ -200,7 +206,7 @@ def main(argv=None) -> None:
         if mode == 'first-order':
             theta = first_order(*args, a.iterations, **kw)
         elif mode == 'distill':
-            theta = by_optimizer(*args, a.iterations, **kw)
+            theta = by_optimizer(*args, a.iterations, **kw, w_close=a.w_close)
         else:
             theta = per_target(*args, mode, a.iterations, **kw)
         J, R = evaluate(ev, theta, q)
@@ -212,7 +218,7 @@ def main(argv=None) -> None:
     mc = machine()
     (out / 'study.json').write_text(json.dumps({'machine': mc,
         'population': Path(a.population).name, 'iterations': a.iterations, 'leak': a.leak,
-        'w_dist': a.w_dist, 'step0': a.step0, 'eval_seeds': EVAL_SEEDS,
+        'w_dist': a.w_dist, 'step0': a.step0, 'w_close': a.w_close, 'eval_seeds': EVAL_SEEDS,
         'theta0': {'J': J0, 'reached': R0}, 'rows': rows,
         'seconds': time.perf_counter() - t_all}, indent=1))
     what = {'local': 'each target its own weights (not one policy: the ceiling)',
@@ -223,13 +229,14 @@ def main(argv=None) -> None:
              f"({Path(a.population).name}, {model.pop.size} classifiers)", '',
              f"{a.iterations} iterations from theta0 (J {J0:.2f}, reached {R0:.2f}); J on "
              f"{len(EVAL_SEEDS)} fresh noise draws of the 121 test targets; leak {a.leak:g}, "
-             f"w_dist {a.w_dist:g}, step0 {a.step0:g}.", '',
+             f"w_dist {a.w_dist:g}, step0 {a.step0:g}, w_close {a.w_close:g}.", '',
              '| mode | what | J | dJ | reached | s |', '|---|---|---|---|---|---|']
     lines += [f"| {r['mode']} | {what[r['mode']]} | {r['J']:.2f} | {r['dJ']:+.2f} | "
               f"{r['reached']:.2f} | {r['seconds']:.0f} |" for r in rows]
     path = write_table(out, lines, f"python studies/gradient_local.py --population "
                        f"{Path(a.population).name} --iterations {a.iterations} --mode "
-                       f"{' '.join(a.mode)}", time.perf_counter() - t_all, mc)
+                       f"{' '.join(a.mode)}" + (f" --w-close {a.w_close:g}" if a.w_close else ''),
+                       time.perf_counter() - t_all, mc)
     log(f"[study] wrote {path}")
 
 

@@ -26,9 +26,9 @@ import numpy as np
 
 from .noise import gaussian_vector
 
-VERSION = 4
+VERSION = 5
 HEADER_FIELDS = ('version', 'iteration', 'M', 'N', 'D', 'sigma_size', 'gradient',
-                 'w_dist', 'noise_std', 'decay', 'leak', 'states')
+                 'w_dist', 'noise_std', 'decay', 'leak', 'states', 'w_close')
 
 
 LABELS = ['header', 'seeds', 'mu', 'sigma', 'steps', 'doff', 'dcls', 'dval']
@@ -62,7 +62,8 @@ class Generation:
     (xcsf_policy_node.policy_gradient, on xcsf_policy/gradient), the surrogate's distance
     weight w_dist [J per m per step], the activation noise std the sims apply, the
     adjoint's decay per step (1: the exact gradient) and the leak through the clip (0: the
-    exact gradient); states: the gradient answers carry the episodes' states too."""
+    exact gradient); states: the gradient answers carry the episodes' states too; w_close
+    the surrogate's weight of the closest approach [J per m]."""
 
     iteration: int
     M: int
@@ -78,6 +79,7 @@ class Generation:
     trial_dirs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     """(off (M+1,), blocks (K,), values (K, B)) of a trial line generation, else None."""
     states: bool = False
+    w_close: float = 0.0
 
     def __post_init__(self):
         self.seeds = np.asarray(self.seeds, dtype=np.int64).ravel()
@@ -143,7 +145,7 @@ class Generation:
     def to_fields(self) -> tuple[list[tuple[str, int, int]], array.array]:
         head = np.array([VERSION, self.iteration, self.M, self.N, self.D, self.sigma.size,
                          float(self.gradient), self.w_dist, self.noise_std,
-                         self.decay, self.leak, float(self.states)], float)
+                         self.decay, self.leak, float(self.states), self.w_close], float)
         parts = [('header', head), ('seeds', self.seeds.astype(float)), ('mu', self.mu),
                  ('sigma', self.sigma)] + ([] if self.steps is None else [('steps', self.steps)])
         if self.trial_dirs is not None:
@@ -166,7 +168,8 @@ class Generation:
         head = buf[:sizes[0]]
         if int(head[0]) != VERSION:
             raise ValueError(f"generation version {int(head[0])}, expected {VERSION}")
-        _, it, M, N, D, ss, grad = (int(v) for v in head[:-5])
+        h = dict(zip(HEADER_FIELDS, head))
+        it, M, N, D, ss = (int(h[k]) for k in ('iteration', 'M', 'N', 'D', 'sigma_size'))
         if (N, D, ss) != tuple(sizes[1:4]) or (len(sizes) > 4 and sizes[4] != N):
             raise ValueError("generation header disagrees with its layout")
         o = np.cumsum([0] + sizes)
@@ -178,9 +181,10 @@ class Generation:
             dirs = (buf[o[5]:o[6]].astype(np.int64), buf[o[6]:o[7]].astype(np.int64),
                     buf[o[7]:o[8]].reshape(K, -1) if K else np.zeros((0, 1)))
         return cls(it, M, buf[o[1]:o[2]].astype(np.int64), buf[o[2]:o[3]].copy(),
-                   buf[o[3]:o[4]].copy(), bool(grad), *(float(v) for v in head[-5:-1]),
+                   buf[o[3]:o[4]].copy(), bool(h['gradient']),
+                   *(float(h[k]) for k in ('w_dist', 'noise_std', 'decay', 'leak')),
                    steps=buf[o[4]:o[5]].copy() if len(sizes) > 4 else None, trial_dirs=dirs,
-                   states=bool(head[-1]))
+                   states=bool(h['states']), w_close=float(h['w_close']))
 
     def to_msg(self, msg_type):
         from std_msgs.msg import MultiArrayDimension

@@ -41,7 +41,7 @@ Step rules:
   (3) A trial line: every trial j plays mu + a dir_j for a in step0 LINE_STEPS, its own line
   search (a = 0 is mu's episode of (2)), and its states come back; trial j keeps its best
   a_j, by J if one of its variants reached the target, else by J minus the surrogate's
-  distance cost (J cannot tell two misses apart). Delta = the one change that
+  distance costs (J cannot tell two misses apart). Delta = the one change that
   reproduces, at the states each trial visited under its own step, that step's outputs
   (least squares; a trial with a_j = 0 asks to keep its outputs: the local criterion; the
   states of the trials mu reached weigh reached_weight, 1 by default).
@@ -116,6 +116,31 @@ def admissible(J: np.ndarray, reached: np.ndarray, tol: float) -> np.ndarray:
     return (J[:, keep] - J[0, keep]).mean(axis=1) >= -tol
 
 
+def trial_scores(J: np.ndarray, reached: np.ndarray, states: np.ndarray, soff: np.ndarray,
+                 w_dist: float, w_close: float = 0.0) -> np.ndarray:
+    """Score (N, M) of a trial line's variants by which each trial keeps its step: J (N, M)
+    where one of the trial's variants reached its target, else J minus the surrogate's
+    distance costs, w_dist sum_t gamma^t d(x_{t+1}) + w_close min_t d(x_{t+1}) (J cannot tell
+    two misses apart). states (R, 6) rows (q*, x_t), t = 0 .. T_e, of episode e = v M + j,
+    CSR soff (N M + 1,)."""
+    from arm_sim_node.plant import forward_kinematics
+    from arm_sim_node.task import TASK
+    N, M = J.shape
+    E = N * M
+    episode = np.repeat(np.arange(E), np.diff(soff))
+    t = np.arange(len(states)) - soff[episode]      # row t holds x_t, t = 0 .. T_e
+    d = np.linalg.norm(forward_kinematics(states[:, 2:4]) - forward_kinematics(states[:, :2]),
+                       axis=1)
+    later = t > 0                                   # the cost counts d(x_{t+1}), t < T
+    dist = np.bincount(episode[later], TASK.gamma ** (t[later] - 1) * d[later], minlength=E)
+    miss = w_dist * dist
+    if w_close:
+        close = np.full(E, np.inf)
+        np.minimum.at(close, episode[later], d[later])
+        miss = miss + w_close * close
+    return np.where(np.asarray(reached).any(axis=0), J, J - miss.reshape(N, M))
+
+
 class GradientAscent(_SearchBase):
     """Gradient-directed ascent from theta0 (module docstring); history_J holds J of mu
     per iteration, history_step the step taken (0: rejected)."""
@@ -157,7 +182,7 @@ class GradientAscent(_SearchBase):
                 self._pending = Generation(
                     self.iteration, self.cfg.M, np.zeros(len(LINE_STEPS), np.int64),
                     self.mu, np.zeros(1), gradient=True, w_dist=self.cfg.w_dist,
-                    noise_std=self.cfg.noise_std, steps=self.cfg.step0 * np.array(LINE_STEPS),
+                    w_close=self.cfg.w_close, noise_std=self.cfg.noise_std, steps=self.cfg.step0 * np.array(LINE_STEPS),
                     trial_dirs=self._trial['dirs'])
                 return self._pending
             distill = self.cfg.step_rule == 'distill'
@@ -173,7 +198,8 @@ class GradientAscent(_SearchBase):
             self._pending = Generation(
                 self.iteration, self.cfg.M, seeds, self.mu, sigma, gradient=gradient,
                 w_dist=self.cfg.w_dist, noise_std=self.cfg.noise_std, decay=self.cfg.decay,
-                leak=self.cfg.leak, steps=steps, states=distill and gradient)
+                leak=self.cfg.leak, steps=steps, states=distill and gradient,
+                w_close=self.cfg.w_close)
         return self._pending
 
     def tell_gradient(self, results: np.ndarray, grads) -> None:
@@ -290,8 +316,6 @@ class GradientAscent(_SearchBase):
     def _tell_trials(self, gen: Generation, results: np.ndarray, grads) -> None:
         """After the trial line: each trial's step (a = 0: mu's differentiated episode),
         distilled into the next Delta."""
-        from arm_sim_node.plant import forward_kinematics
-        from arm_sim_node.task import TASK
         from xcsf_policy_node.distill import distill
         if grads.states is None:
             raise ValueError("a trial line's answer needs the episodes' states")
@@ -303,13 +327,7 @@ class GradientAscent(_SearchBase):
         J = results[:, 1].reshape(N, M)
         reached = results[:, 2].reshape(N, M) > 0.5
         S, soff = np.concatenate([S0, grads.states]), np.r_[soff0, grads.soff[1:] + soff0[-1]]
-        E = N * M
-        episode = np.repeat(np.arange(E), np.diff(soff))
-        t = np.arange(len(S)) - soff[episode]         # row t holds x_t, t = 0 .. T_e
-        d = np.linalg.norm(forward_kinematics(S[:, 2:4]) - forward_kinematics(S[:, :2]), axis=1)
-        later = t > 0                                 # the cost counts d(x_{t+1}), t < T
-        dist = np.bincount(episode[later], TASK.gamma ** (t[later] - 1) * d[later], minlength=E)
-        score = np.where(reached.any(axis=0), J, J - self.cfg.w_dist * dist.reshape(N, M))
+        score = trial_scores(J, reached, S, soff, self.cfg.w_dist, self.cfg.w_close)
         best = np.argmax(score, axis=0)                       # each trial's own line search
         ids = best * M + np.arange(M)
         rows = [np.arange(soff[e], soff[e + 1] - 1) for e in ids]   # decision states

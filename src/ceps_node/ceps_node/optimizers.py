@@ -132,6 +132,9 @@ class CEPSConfig:
     """gradient, adam: step size at iteration 0 (cosine decay to lr / 10 at T)."""
     w_dist: float = 1.0
     """gradient: weight of the surrogate's distance cost [J per m per step]."""
+    w_close: float = 0.0
+    """gradient: weight of the surrogate's closest approach, -w_close min_t d(x_{t+1}) [J per
+    m] (policy_gradient; distill: also in the score of a trial that misses)."""
     decay: float = 1.0
     """gradient: the adjoint is multiplied by this per step back (1: the exact gradient;
     below 1 the credit of a cost reaches back ~1 / (1 - decay) steps)."""
@@ -183,6 +186,8 @@ class CEPSConfig:
         if not (np.isfinite(self.lr) and self.lr > 0) or not (np.isfinite(self.w_dist)
                                                               and self.w_dist >= 0):
             raise ValueError(f"lr must be > 0 and w_dist >= 0, got {self.lr}, {self.w_dist}")
+        if not (np.isfinite(self.w_close) and self.w_close >= 0):
+            raise ValueError(f"w_close must be >= 0, got {self.w_close}")
         if self.step_rule not in STEP_RULES:
             raise ValueError(f"step_rule must be one of {STEP_RULES}, got {self.step_rule!r}")
         if not (np.isfinite(self.step_min) and 0 <= self.step_min <= self.step0):

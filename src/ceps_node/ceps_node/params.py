@@ -48,6 +48,8 @@ PARAMS: dict[str, Spec] = {
     'lr': Spec(1e-3, "gradient, adam: step size at iteration 0 (cosine decay to lr/10 at T)",
                1e-12, 10.0),
     'w_dist': Spec(1.0, "gradient: the surrogate's distance cost [J per m per step]", 0.0, 1e6),
+    'w_close': Spec(0.0, "gradient: the surrogate's cost of the closest approach, "
+                    "w_close min_t d [J per m]", 0.0, 1e6),
     'decay': Spec(1.0, 'gradient: adjoint decay per step back (1: the exact gradient; d < 1: '
                   'credit reaches back ~1/(1-d) steps)', 0.0, 1.0),
     'leak': Spec(0.1, 'gradient: pseudo-gradient through the activation clip at 0 and 1, this '

@@ -94,7 +94,8 @@ def test_distill_raises_J_on_the_closed_loop(population):
 
 
 def test_bad_gradient_settings_are_rejected():
-    for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'criterion': 'none'},
+    for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'w_close': -1.0},
+               {'w_close': float('nan')}, {'criterion': 'none'},
                {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5},
                {'protect_tol': -0.1}, {'protect_tol': float('inf')},
                {'leak': -0.1}, {'leak': 1.5}, {'reached_weight': 0.0},
@@ -107,11 +108,12 @@ def test_bad_gradient_settings_are_rejected():
 def test_gradient_and_line_generations_on_the_wire():
     from arm_sim_node.generation import Generation
     cfg = CEPSConfig(optimizer='gradient', T=2, M=3, w_dist=2.5, decay=0.9, noise_std=0.01,
-                     leak=0.1)
+                     leak=0.1, w_close=300.0)
     opt = GradientAscent(cfg, np.linspace(0, 1, 84))
     gen = Generation.from_fields(*opt.ask().to_fields())
     assert gen.gradient and gen.N == 1
-    assert (gen.w_dist, gen.decay, gen.noise_std, gen.leak) == (2.5, 0.9, 0.01, 0.1)
+    assert (gen.w_dist, gen.decay, gen.noise_std, gen.leak, gen.w_close) == \
+        (2.5, 0.9, 0.01, 0.1, 300.0)
     assert gen.steps is None and np.array_equal(gen.theta(0), opt.mu)
     grads = EpisodeGradients(np.zeros(3), np.array([0, 1, 2, 3]), np.array([0, 1, 1]),
                              np.ones((3, 7, 6)))
@@ -275,3 +277,33 @@ def test_reached_weight_weighs_the_states_of_the_trials_mu_reached(population, m
     assert reached > 0 and len(np.unique(t7[w7 == 7.0])) == round(reached)
     per_trial = [np.unique(w7[t7 == j]) for j in np.unique(t7)]
     assert all(len(u) == 1 for u in per_trial)           # one weight per trial
+
+
+def test_a_miss_is_scored_by_its_closest_approach_when_w_close_is_set():
+    """Two variants of a trial that misses: one stays 5 cm off all along, the other passes
+    1.5 cm off once and is 20 cm off otherwise. The discounted distance prefers the first;
+    with w_close the closest approach decides, for the second. A trial one of whose variants
+    reached its target is scored by J alone."""
+    from arm_sim_node.plant import inverse_kinematics
+    from ceps_node.gradient_search import trial_scores
+    target = np.array([-0.05, 0.45])
+    q_star = inverse_kinematics(target)[0]
+
+    def episode(offsets):
+        q = inverse_kinematics(target + np.c_[np.asarray(offsets), np.zeros(len(offsets))])[0]
+        return np.column_stack([np.tile(q_star, (len(q), 1)), q, np.zeros((len(q), 2))])
+
+    steady, passing = np.full(50, 0.05), np.full(50, 0.2)
+    passing[20] = 0.015
+    S = np.concatenate([episode(steady), episode(passing)])
+    soff = np.array([0, 50, 100])
+    J = np.zeros((2, 1))
+    missed = np.zeros((2, 1), bool)
+    assert np.argmax(trial_scores(J, missed, S, soff, 1.0)[:, 0]) == 0
+    s = trial_scores(J, missed, S, soff, 1.0, w_close=1000.0)[:, 0]
+    assert np.argmax(s) == 1
+    plain = trial_scores(J, missed, S, soff, 1.0)[:, 0]
+    assert np.allclose(plain - s, 1000.0 * np.array([0.05, 0.015]))
+    J2 = np.array([[1.0], [2.0]])
+    assert np.array_equal(trial_scores(J2, np.array([[False], [True]]), S, soff, 1.0,
+                                       w_close=1000.0), J2)

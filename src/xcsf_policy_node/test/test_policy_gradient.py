@@ -29,31 +29,34 @@ def play(model, theta, q, keys, H):
         model.set_theta(saved)
 
 
-def played_gradients(model, theta, q, keys, H):
+def played_gradients(model, theta, q, keys, H, w_close=0.0):
     """(the episodes played with theta, their gradients)."""
     r = play(model, theta, q, keys, H)
-    return r, pg.episode_gradients(model, theta, pg.Recorded.from_arrays(r.states, r.steps, keys))
+    return r, pg.episode_gradients(model, theta, pg.Recorded.from_arrays(r.states, r.steps, keys),
+                                   w_close=w_close)
 
 
-def surrogate_sum(model, theta, q, keys, H):
+def surrogate_sum(model, theta, q, keys, H, w_close=0.0):
     r = play(model, theta, q, keys, H)
-    return pg.surrogate(r.states, r.actions, r.steps).sum()
+    return pg.surrogate(r.states, r.actions, r.steps, w_close=w_close).sum()
 
 
-@pytest.mark.parametrize('H', [50, 300])
-def test_gradient_matches_finite_differences(model, H):
+@pytest.mark.parametrize('H, w_close', [(50, 0.0), (300, 0.0), (300, 500.0)])
+def test_gradient_matches_finite_differences(model, H, w_close):
     """Directional derivative along a random direction over every weight the episodes touch:
-    relative error below 1e-6 (measured 2e-10 at H = 50, 7e-10 at H = 300 with h = 1e-6)."""
+    relative error below 1e-6 (measured 2e-10 at H = 50, 7e-10 at H = 300 with h = 1e-6),
+    with the closest approach's cost too."""
     q = grid_targets().q[::20]
     keys = episode_keys(3, np.arange(len(q)))
     th0 = model.get_theta()
-    r, grads = played_gradients(model, th0, q, keys, H)
-    assert np.allclose(grads.surrogate, pg.surrogate(r.states, r.actions, r.steps), atol=1e-9)
+    r, grads = played_gradients(model, th0, q, keys, H, w_close)
+    assert np.allclose(grads.surrogate, pg.surrogate(r.states, r.actions, r.steps,
+                                                     w_close=w_close), atol=1e-9)
     g = grads.total(model.pop.size)
     v = np.where(g != 0, np.random.default_rng(0).standard_normal(g.size), 0.0)
     h = 1e-6
-    fd = (surrogate_sum(model, th0 + h * v, q, keys, H)
-          - surrogate_sum(model, th0 - h * v, q, keys, H)) / (2 * h)
+    fd = (surrogate_sum(model, th0 + h * v, q, keys, H, w_close)
+          - surrogate_sum(model, th0 - h * v, q, keys, H, w_close)) / (2 * h)
     assert abs(g @ v - fd) <= 1e-6 * abs(fd)
 
 

@@ -5,9 +5,11 @@ The paper's J rewards reaching with a step (the bonus beta gamma^t when the end-
 first comes within 1 cm), which has no useful gradient. The surrogate of an episode that
 played T steps keeps J's effort term and replaces the bonus by a discounted distance cost:
 
-    S = sum_{t<T} gamma^t (-alpha ||clip(u_t)||^2 - w_dist d(x_{t+1}))      [J units]
+    S = sum_{t<T} gamma^t (-alpha ||clip(u_t)||^2 - w_dist d(x_{t+1})) - w_close d_min   [J]
 
-d the end-effector distance to the target [m], w_dist [J per m per step]. The episode length T
+d the end-effector distance to the target [m], w_dist [J per m per step]; d_min = min_{t<T}
+d(x_{t+1}), the closest approach, weighs w_close [J per m] (0 by default): a miss that passes
+near the target is told where it was closest, not only to stay near all along. The episode length T
 (the reaching step) and the match sets are held fixed: both are piecewise constant in the
 weights, so this is the exact derivative almost everywhere.
 
@@ -19,7 +21,7 @@ x_{t+1} = f(x_t, .) with the joint clamp. Where the support (support.py) puts a 
 outside, or nothing matches, u_t = 0 and no gradient passes through the policy.
 
 Backward pass (adjoint lambda_t = dS_{>=t}/dx_t, 4-vector), t = T-1 .. 0:
-    g_x = lambda_{t+1} - w_dist gamma^t dd/dx_{t+1}
+    g_x = lambda_{t+1} - w_dist gamma^t dd/dx_{t+1}   (- w_close dd/dx_{t+1} at the closest t)
     g_u = (1 + sigma e_t) * (B_t^T g_x) - 2 alpha gamma^t clip(u_t),  0 where u_t is clipped
           (times `leak` there instead, for a straight-through pseudo-gradient; default 0)
     dS/dW_i += a_i (x0, z_t) g_u^T                 (i in M(z_t))
@@ -142,9 +144,10 @@ def _touched(off, moff, mcls, size):
 
 @njit(parallel=True, cache=True)
 def _backward(X, Z, off, final_x, keys, tgt, moff, mcls, ma, W, x0, p, noise_std, zscale,
-              alpha, gamma, w_dist, decay, leak, eoff, ecls, G, S_out):
+              alpha, gamma, w_dist, decay, leak, eoff, ecls, w_close, closest, G, S_out):
     """Surrogate S_out (E,) and dS/dW rows G (K, n+1, m) (K = eoff[-1], row k the
-    classifier ecls[k]) of every episode; X (R, 4) plant states, Z (R, n) inputs."""
+    classifier ecls[k]) of every episode; X (R, 4) plant states, Z (R, n) inputs; closest
+    (E,) the step t of each episode's closest approach."""
     E = len(off) - 1
     n1, m = W.shape[1], W.shape[2]
     lo0, lo1, hi0, hi1 = p[9], p[10], p[11], p[12]
@@ -206,11 +209,15 @@ def _backward(X, Z, off, final_x, keys, tgt, moff, mcls, ma, W, x0, p, noise_std
                 uc = min(max(u[o], 0.0), 1.0)
                 eff += uc * uc
             s_e += g * (-alpha * eff - w_dist * d)
+            wd = w_dist * g
+            if t == closest[e]:
+                s_e -= w_close * d
+                wd += w_close
             for c in range(4):
                 gx[c] = lam[c]
             if d > 1e-12:
-                gx[0] -= w_dist * g * (Jq[0, 0] * ex + Jq[1, 0] * ey) / d
-                gx[1] -= w_dist * g * (Jq[0, 1] * ex + Jq[1, 1] * ey) / d
+                gx[0] -= wd * (Jq[0, 0] * ex + Jq[1, 0] * ey) / d
+                gx[1] -= wd * (Jq[0, 1] * ex + Jq[1, 1] * ey) / d
             for o in range(m):
                 inside = u[o] > 0.0 and u[o] < 1.0
                 if moff[r + 1] > moff[r] and (inside or leak > 0.0):
@@ -245,7 +252,7 @@ def _backward(X, Z, off, final_x, keys, tgt, moff, mcls, ma, W, x0, p, noise_std
 
 def episode_gradients(model: XCSF, theta: np.ndarray, rec: Recorded, *,
                       noise_std: float = 0.02, w_dist: float = W_DIST, decay: float = 1.0,
-                      leak: float = 0.0, params: ArmParams = DEFAULT,
+                      leak: float = 0.0, w_close: float = 0.0, params: ArmParams = DEFAULT,
                       task: TaskParams = TASK) -> EpisodeGradients:
     """Surrogate and dS/dtheta of each recorded episode played by the population with
     prediction weights theta (D,) (the same matching, fitness and support). leak > 0 lets
@@ -271,16 +278,39 @@ def episode_gradients(model: XCSF, theta: np.ndarray, rec: Recorded, *,
     lo, hi = np.asarray(params.q_min), np.asarray(params.q_max)
     zscale = np.r_[2.0 / (hi - lo), 1.0 / VELOCITY_BOUND, 1.0 / VELOCITY_BOUND]
     tgt = forward_kinematics(S[off[:-1], :2], params)
+    closest = closest_steps(S, off, rec.final_x, params)
     _backward(np.ascontiguousarray(S[:, 2:]), Z, off, np.ascontiguousarray(rec.final_x, float),
               np.asarray(rec.keys, np.uint64), np.ascontiguousarray(tgt), moff, mcls, ma, W,
               float(model.config.prediction_offset), params.as_vector(), float(noise_std),
               zscale, task.alpha, task.gamma, float(w_dist), float(decay), float(leak), eoff,
-              ecls, G, S_out)
+              ecls, float(w_close), closest, G, S_out)
     return EpisodeGradients(S_out, eoff, ecls, G)
 
 
+def next_distances(states: np.ndarray, off: np.ndarray, final_x: np.ndarray,
+                   params: ArmParams = DEFAULT) -> np.ndarray:
+    """d(x_{t+1}) (R,) [m] of every recorded step: states (R, 6) rows (q*, x_t), off (E+1,)
+    CSR over episodes, final_x (E, 4) the state after each episode's last step."""
+    off = np.asarray(off, np.int64)
+    nxt = np.empty((len(states), 2))
+    nxt[:-1] = states[1:, 2:4]
+    nxt[off[1:] - 1] = np.asarray(final_x)[:, :2]
+    return np.linalg.norm(forward_kinematics(nxt, params)
+                          - forward_kinematics(states[:, :2], params), axis=1)
+
+
+def closest_steps(states: np.ndarray, off: np.ndarray, final_x: np.ndarray,
+                  params: ArmParams = DEFAULT) -> np.ndarray:
+    """Step t (E,) of each episode's closest approach, argmin_t d(x_{t+1}) (the first)."""
+    off = np.asarray(off, np.int64)
+    d = next_distances(states, off, final_x, params)
+    episode = np.repeat(np.arange(len(off) - 1), np.diff(off))
+    order = np.lexsort((np.arange(len(d)), d, episode))
+    return (order[off[:-1]] - off[:-1]).astype(np.int64)
+
+
 def surrogate(states: np.ndarray, actions: np.ndarray, steps: np.ndarray, *,
-              w_dist: float = W_DIST, params: ArmParams = DEFAULT,
+              w_dist: float = W_DIST, w_close: float = 0.0, params: ArmParams = DEFAULT,
               task: TaskParams = TASK) -> np.ndarray:
     """S of played episodes from run_episodes(record=True) arrays: states (E, H+1, 6),
     actions (E, H, 6) clipped, steps (E,) -> (E,). The reference the gradient is checked
@@ -290,7 +320,8 @@ def surrogate(states: np.ndarray, actions: np.ndarray, steps: np.ndarray, *,
         d = np.linalg.norm(forward_kinematics(states[e, 1:T + 1, 2:4], params)
                            - forward_kinematics(states[e, 0, :2], params), axis=1)
         g = task.gamma ** np.arange(T)
-        out[e] = np.sum(g * (-task.alpha * np.sum(actions[e, :T] ** 2, 1) - w_dist * d))
+        out[e] = np.sum(g * (-task.alpha * np.sum(actions[e, :T] ** 2, 1) - w_dist * d)) \
+            - w_close * d.min()
     return out
 
 
@@ -326,7 +357,8 @@ def generation_gradients(model: XCSF, gen, recorder: EpisodeRecorder, ids: np.nd
         sel = np.flatnonzero(var == v)
         rec = recorder.take(ids[sel], keys[sel], gen.noise_std)
         g = episode_gradients(model, gen.theta(int(v)), rec, noise_std=gen.noise_std,
-                              w_dist=gen.w_dist, decay=gen.decay, leak=gen.leak)
+                              w_dist=gen.w_dist, decay=gen.decay, leak=gen.leak,
+                              w_close=gen.w_close)
         if gen.states:
             played = played_states(rec)
             g.soff, g.states = played.soff, played.states
