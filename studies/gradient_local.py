@@ -11,11 +11,13 @@ Modes (each from the same population, on the 121 test targets, T iterations):
   whose episodes touch it;
 - first-order: one line generation an iteration along the distilled step, the distillation
   taken at mu's own states with every target's step fixed at step0 (no per-target line);
-- distill: the optimiser itself, `step_rule: distill` (ceps_node.gradient_search), in process.
+- distill: the optimiser itself, `step_rule: distill` (ceps_node.gradient_search), in process,
+  a row for each of --w-close's closest-approach weights.
 Every result is the policy's mean J on 10 fresh noise draws against the start's.
 
     python studies/gradient_local.py --population <results/paper's seed-0 XCSF cache file>
         [--iterations 8] [--mode local sum fedavg first-order distill] [--out DIR]
+        [--w-close 0 1000 ...]
 
 No ROS: the cores the nodes wrap. Writes OUT/table.md and OUT/study.json.
 """
@@ -182,14 +184,16 @@ def main(argv=None) -> None:
     ap.add_argument('--leak', type=float, default=0.1)
     ap.add_argument('--w-dist', type=float, default=1.0)
     ap.add_argument('--step0', type=float, default=0.1)
-    ap.add_argument('--w-close', type=float, default=0.0,
-                    help='distill: the surrogate\'s closest-approach weight [J per m]')
+    ap.add_argument('--w-close', type=float, nargs='+', default=[0.0],
+                    help='distill: the surrogate\'s closest-approach weights [J per m], a '
+                         'row each')
     ap.add_argument('--out', default='results/paper_gradient/local_study')
     a = ap.parse_args(argv)
     if a.iterations < 1 or not 0 <= a.leak <= 1 or a.step0 <= 0 or a.w_dist < 0 \
-            or a.w_close < 0:
+            or min(a.w_close) < 0:
         ap.error("need iterations >= 1, 0 <= leak <= 1, step0 > 0, w_dist >= 0, w_close >= 0")
-    if a.w_close and a.mode != ['distill']:
+    tuned = a.w_close != [0.0]
+    if tuned and a.mode != ['distill']:
         ap.error("--w-close applies to the distill mode only")
     model, theta0 = load_population(a.population)
     q = trial_targets(121, target_set('test'))
@@ -199,26 +203,29 @@ def main(argv=None) -> None:
     J0, R0 = evaluate(ev, theta0, q)
     log(f"[study] theta0: J {J0:.2f}, reached {R0:.2f} ({len(EVAL_SEEDS)} fresh draws)")
     rows = []
-    for mode in a.mode:
+    runs = [(m, w) for m in a.mode for w in (a.w_close if m == 'distill' else [None])]
+    for mode, w in runs:
         t0 = time.perf_counter()
         args = (model, theta0, q, ev)
         kw = dict(leak=a.leak, w_dist=a.w_dist, step0=a.step0, log=log)
         if mode == 'first-order':
             theta = first_order(*args, a.iterations, **kw)
         elif mode == 'distill':
-            theta = by_optimizer(*args, a.iterations, **kw, w_close=a.w_close)
+            theta = by_optimizer(*args, a.iterations, **kw, w_close=w)
         else:
             theta = per_target(*args, mode, a.iterations, **kw)
         J, R = evaluate(ev, theta, q)
         rows.append({'mode': mode, 'J': J, 'dJ': J - J0, 'reached': R,
-                     'seconds': time.perf_counter() - t0})
-        log(f"[study] {mode}: J {J:.2f} (dJ {J - J0:+.2f}), reached {R:.2f}")
+                     'seconds': time.perf_counter() - t0,
+                     **({'w_close': w} if tuned and w is not None else {})})
+        log(f"[study] {mode}{f' w_close {w:g}' if tuned and w is not None else ''}: J {J:.2f} "
+            f"(dJ {J - J0:+.2f}), reached {R:.2f}")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     mc = machine()
     (out / 'study.json').write_text(json.dumps({'machine': mc,
         'population': Path(a.population).name, 'iterations': a.iterations, 'leak': a.leak,
-        'w_dist': a.w_dist, 'step0': a.step0, 'w_close': a.w_close, 'eval_seeds': EVAL_SEEDS,
+        'w_dist': a.w_dist, 'step0': a.step0, 'eval_seeds': EVAL_SEEDS,
         'theta0': {'J': J0, 'reached': R0}, 'rows': rows,
         'seconds': time.perf_counter() - t_all}, indent=1))
     what = {'local': 'each target its own weights (not one policy: the ceiling)',
@@ -229,13 +236,15 @@ def main(argv=None) -> None:
              f"({Path(a.population).name}, {model.pop.size} classifiers)", '',
              f"{a.iterations} iterations from theta0 (J {J0:.2f}, reached {R0:.2f}); J on "
              f"{len(EVAL_SEEDS)} fresh noise draws of the 121 test targets; leak {a.leak:g}, "
-             f"w_dist {a.w_dist:g}, step0 {a.step0:g}, w_close {a.w_close:g}.", '',
+             f"w_dist {a.w_dist:g}, step0 {a.step0:g}.", '',
              '| mode | what | J | dJ | reached | s |', '|---|---|---|---|---|---|']
-    lines += [f"| {r['mode']} | {what[r['mode']]} | {r['J']:.2f} | {r['dJ']:+.2f} | "
+    label = lambda r: what[r['mode']] + (f", w_close {r['w_close']:g}" if 'w_close' in r else '')
+    lines += [f"| {r['mode']} | {label(r)} | {r['J']:.2f} | {r['dJ']:+.2f} | "
               f"{r['reached']:.2f} | {r['seconds']:.0f} |" for r in rows]
+    tuning = f" --w-close {' '.join(f'{w:g}' for w in a.w_close)}" if tuned else ''
     path = write_table(out, lines, f"python studies/gradient_local.py --population "
                        f"{Path(a.population).name} --iterations {a.iterations} --mode "
-                       f"{' '.join(a.mode)}" + (f" --w-close {a.w_close:g}" if a.w_close else ''),
+                       f"{' '.join(a.mode)}{tuning} --out {a.out}",
                        time.perf_counter() - t_all, mc)
     log(f"[study] wrote {path}")
 

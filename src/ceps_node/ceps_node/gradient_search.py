@@ -182,8 +182,8 @@ class GradientAscent(_SearchBase):
                 self._pending = Generation(
                     self.iteration, self.cfg.M, np.zeros(len(LINE_STEPS), np.int64),
                     self.mu, np.zeros(1), gradient=True, w_dist=self.cfg.w_dist,
-                    w_close=self.cfg.w_close, noise_std=self.cfg.noise_std, steps=self.cfg.step0 * np.array(LINE_STEPS),
-                    trial_dirs=self._trial['dirs'])
+                    w_close=self.cfg.w_close, noise_std=self.cfg.noise_std,
+                    steps=self.cfg.step0 * np.array(LINE_STEPS), trial_dirs=self._trial['dirs'])
                 return self._pending
             distill = self.cfg.step_rule == 'distill'
             gradient = True

@@ -9,9 +9,10 @@ played T steps keeps J's effort term and replaces the bonus by a discounted dist
 
 d the end-effector distance to the target [m], w_dist [J per m per step]; d_min = min_{t<T}
 d(x_{t+1}), the closest approach, weighs w_close [J per m] (0 by default): a miss that passes
-near the target is told where it was closest, not only to stay near all along. The episode length T
-(the reaching step) and the match sets are held fixed: both are piecewise constant in the
-weights, so this is the exact derivative almost everywhere.
+near the target is told where it was closest, not only to stay near all along. The episode
+length T (the reaching step), the step of the closest approach and the match sets are held
+fixed: all are piecewise constant in the weights, so this is the exact derivative almost
+everywhere.
 
 Closed loop, per step: z_t = normalise(q*, x_t) (policy.normalise_states);
 u_t = sum_{i in M(z_t)} a_i W_i^T (x0, z_t) with a_i = F_i / sum_M F (Eq. 2, the match set
