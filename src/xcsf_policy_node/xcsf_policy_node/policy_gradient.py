@@ -279,7 +279,8 @@ def episode_gradients(model: XCSF, theta: np.ndarray, rec: Recorded, *,
     lo, hi = np.asarray(params.q_min), np.asarray(params.q_max)
     zscale = np.r_[2.0 / (hi - lo), 1.0 / VELOCITY_BOUND, 1.0 / VELOCITY_BOUND]
     tgt = forward_kinematics(S[off[:-1], :2], params)
-    closest = closest_steps(S, off, rec.final_x, params)
+    closest = closest_steps(S, off, rec.final_x, params) if w_close else \
+        np.full(len(off) - 1, -1, np.int64)   # no step is the closest: the term is off
     _backward(np.ascontiguousarray(S[:, 2:]), Z, off, np.ascontiguousarray(rec.final_x, float),
               np.asarray(rec.keys, np.uint64), np.ascontiguousarray(tgt), moff, mcls, ma, W,
               float(model.config.prediction_offset), params.as_vector(), float(noise_std),
@@ -306,7 +307,7 @@ def closest_steps(states: np.ndarray, off: np.ndarray, final_x: np.ndarray,
     off = np.asarray(off, np.int64)
     d = next_distances(states, off, final_x, params)
     episode = np.repeat(np.arange(len(off) - 1), np.diff(off))
-    order = np.lexsort((np.arange(len(d)), d, episode))
+    order = np.lexsort((d, episode))   # stable: the first of equal distances
     return (order[off[:-1]] - off[:-1]).astype(np.int64)
 
 
