@@ -44,7 +44,8 @@ Step rules:
   distance costs (J cannot tell two misses apart). Delta = the one change that
   reproduces, at the states each trial visited under its own step, that step's outputs
   (least squares; a trial with a_j = 0 asks to keep its outputs: the local criterion; the
-  states of the trials mu reached weigh reached_weight, 1 by default).
+  states of the trials mu reached weigh reached_weight, those of the trials mu missed whose
+  line kept a_j = 0 missed_weight, 0 leaving them out; 1 by default).
   9 M episodes per iteration, M of them differentiated.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
@@ -139,6 +140,18 @@ def trial_scores(J: np.ndarray, reached: np.ndarray, states: np.ndarray, soff: n
         np.minimum.at(close, episode[later], d[later])
         miss = miss + w_close * close
     return np.where(np.asarray(reached).any(axis=0), J, J - miss.reshape(N, M))
+
+
+def trial_weights(best: np.ndarray, reached: np.ndarray, reached_weight: float = 1.0,
+                  missed_weight: float = 1.0) -> np.ndarray:
+    """Weight (M,) of each trial's states in the distillation: reached_weight where mu
+    reached (M,) bool, missed_weight where mu missed and the trial's line kept mu (best
+    (M,) its chosen variant, 0 = mu), 1 for a miss that moved (0: the trial's states are
+    left out)."""
+    reached = np.asarray(reached, bool)
+    w = np.where(reached, float(reached_weight), 1.0)
+    w[(np.asarray(best) == 0) & ~reached] = float(missed_weight)
+    return w
 
 
 class GradientAscent(_SearchBase):
@@ -330,11 +343,12 @@ class GradientAscent(_SearchBase):
         score = trial_scores(J, reached, S, soff, self.cfg.w_dist, self.cfg.w_close)
         best = np.argmax(score, axis=0)                       # each trial's own line search
         ids = best * M + np.arange(M)
-        rows = [np.arange(soff[e], soff[e + 1] - 1) for e in ids]   # decision states
+        tw = trial_weights(best, reached[0], self.cfg.reached_weight, self.cfg.missed_weight)
+        rows = [np.arange(soff[e], soff[e + 1] - 1) if tw[j] > 0 else np.arange(0)
+                for j, e in enumerate(ids)]                         # decision states
         trial = np.concatenate([np.full(len(r), j) for j, r in enumerate(rows)])
         t0 = time.perf_counter()
-        w = None if self.cfg.reached_weight == 1.0 else \
-            np.where(reached[0][trial], self.cfg.reached_weight, 1.0)
+        w = None if np.all(tw[tw > 0] == 1.0) else tw[trial]
         delta, info = distill(self.model, S[np.concatenate(rows)], trial,
                               self._trial['dirs'], steps[best], weight=w)
         self.direction = delta

@@ -156,6 +156,10 @@ class CEPSConfig:
     """gradient, distill: weight of the states of the trials mu reached in the distillation's
     least squares (1: every state alike; above 1 their own steps, or their wish to keep
     their outputs, are reproduced more closely at the others' expense)."""
+    missed_weight: float = 1.0
+    """gradient, distill: weight of the states of the trials mu missed whose own line kept
+    mu (a_j = 0): such a trial asks to keep outputs that miss its target anyway; 0 leaves
+    its states out of the least squares, freeing the classifiers it shares for the others."""
 
     def __post_init__(self):
         self.validate()
@@ -202,6 +206,8 @@ class CEPSConfig:
             raise ValueError(f"protect_tol must be >= 0, got {self.protect_tol}")
         if not (np.isfinite(self.reached_weight) and 0 < self.reached_weight <= 1e6):
             raise ValueError(f"reached_weight must be in (0, 1e6], got {self.reached_weight}")
+        if not (np.isfinite(self.missed_weight) and 0 <= self.missed_weight <= 1e6):
+            raise ValueError(f"missed_weight must be in [0, 1e6], got {self.missed_weight}")
         if self.accept not in ACCEPTS:
             raise ValueError(f"accept must be one of {ACCEPTS}, got {self.accept!r}")
         if self.accept != 'mean' and self.optimizer == 'gradient' and \

@@ -64,6 +64,9 @@ PARAMS: dict[str, Spec] = {
                         'lose in an accepted step [J]', 0.0, 1e6),
     'reached_weight': Spec(1.0, 'gradient, distill: weight of the states of the trials mu '
                            'reached in the distillation (1: all alike)', 1e-6, 1e6),
+    'missed_weight': Spec(1.0, 'gradient, distill: weight of the states of the trials mu '
+                          'missed whose own line kept mu (0: left out of the distillation)',
+                          0.0, 1e6),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
               1, 1_000_000),
     'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),

@@ -98,7 +98,8 @@ def test_bad_gradient_settings_are_rejected():
                {'w_close': float('nan')}, {'criterion': 'none'},
                {'step_rule': 'newton'}, {'step0': 0.0}, {'decay': 1.5},
                {'protect_tol': -0.1}, {'protect_tol': float('inf')},
-               {'leak': -0.1}, {'leak': 1.5}, {'reached_weight': 0.0},
+               {'leak': -0.1}, {'leak': 1.5}, {'reached_weight': 0.0}, {'missed_weight': -1.0},
+               {'missed_weight': float('inf')},
                {'reached_weight': float('nan')}, {'step_min': 0.2}, {'step_min': -1.0},
                {'accept': 'median'}, {'step_rule': 'adam', 'accept': 'protect'}):
         with pytest.raises(ValueError):
@@ -277,6 +278,42 @@ def test_reached_weight_weighs_the_states_of_the_trials_mu_reached(population, m
     assert reached > 0 and len(np.unique(t7[w7 == 7.0])) == round(reached)
     per_trial = [np.unique(w7[t7 == j]) for j in np.unique(t7)]
     assert all(len(u) == 1 for u in per_trial)           # one weight per trial
+
+
+def test_missed_weight_weighs_the_misses_whose_line_kept_mu():
+    """A trial mu missed whose line kept mu (variant 0) weighs missed_weight, one mu reached
+    reached_weight, a miss that moved 1."""
+    from ceps_node.gradient_search import trial_weights
+    best = np.array([0, 2, 0, 1, 0])
+    reached = np.array([True, True, False, False, False])
+    assert trial_weights(best, reached).tolist() == [1, 1, 1, 1, 1]
+    assert trial_weights(best, reached, 3.0, 0.0).tolist() == [3, 3, 0, 1, 0]
+    assert trial_weights(best, reached, 1.0, 0.5).tolist() == [1, 1, 0.5, 1, 0.5]
+
+
+def test_missed_weight_0_leaves_their_states_out_of_the_distillation(population,
+                                                                       monkeypatch):
+    """With missed_weight = 0 (and over two iterations) the distillation gets only the rows
+    of trials whose weight is not 0, unweighted, and the search runs on."""
+    import xcsf_policy_node.distill as distill_module
+    from ceps_node import gradient_search
+    seen, plain_d, plain_w = [], distill_module.distill, gradient_search.trial_weights
+
+    def spy(model, states, trial, dirs, scale, **kw):
+        seen.append((trial, kw.get('weight')))
+        return plain_d(model, states, trial, dirs, scale, **kw)
+
+    weights = []
+    monkeypatch.setattr(distill_module, 'distill', spy)
+    monkeypatch.setattr(gradient_search, 'trial_weights',
+                        lambda *a: weights.append(plain_w(*a)) or weights[-1])
+    cfg = CEPSConfig(**{**SMALL, 'M': 8, 'T': 2, 'H': 400}, step_rule='distill',
+                     missed_weight=0.0)
+    ev, theta0 = evaluator(population, cfg)
+    opt = run_search(cfg, theta0, ev, model=ev.policy.model)
+    assert len(seen) == len(weights) == 2 and opt.iteration == 2
+    for (trial, w), tw in zip(seen, weights):
+        assert w is None and set(np.unique(trial)) == set(np.flatnonzero(tw > 0))
 
 
 def test_a_miss_is_scored_by_its_closest_approach_when_w_close_is_set():
