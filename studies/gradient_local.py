@@ -12,12 +12,12 @@ Modes (each from the same population, on the 121 test targets, T iterations):
 - first-order: one line generation an iteration along the distilled step, the distillation
   taken at mu's own states with every target's step fixed at step0 (no per-target line);
 - distill: the optimiser itself, `step_rule: distill` (ceps_node.gradient_search), in process,
-  a row for each of --w-close's closest-approach weights.
+  a row for each of --w-close's closest-approach weights and --missed-weight's weights.
 Every result is the policy's mean J on 10 fresh noise draws against the start's.
 
     python studies/gradient_local.py --population <results/paper's seed-0 XCSF cache file>
         [--iterations 8] [--mode local sum fedavg first-order distill] [--out DIR]
-        [--w-close 0 1000 ...]
+        [--w-close 0 1000 ...] [--missed-weight 1 0 ...]
 
 No ROS: the cores the nodes wrap. Writes OUT/table.md and OUT/study.json.
 """
@@ -158,10 +158,11 @@ def first_order(model, theta0, q, ev, T, leak, w_dist, step0, log):
     return mu
 
 
-def by_optimizer(model, theta0, q, ev, T, leak, w_dist, step0, log, w_close=0.0):
+def by_optimizer(model, theta0, q, ev, T, leak, w_dist, step0, log, w_close=0.0,
+                 missed_weight=1.0):
     cfg = CEPSConfig(optimizer='gradient', step_rule='distill', T=T, M=len(q), H=ev.horizon,
                      noise_std=NOISE_STD, leak=leak, w_dist=w_dist, step0=step0,
-                     w_close=w_close)
+                     w_close=w_close, missed_weight=missed_weight)
     opt = run_search(cfg, theta0, ev, model=model, on_progress=lambda p: log(
         f"[study] distill it {p['iteration'] - 1}: best J {p['best_J']:.2f}, scale "
         f"{p.get('scale')}, {p.get('trials_moved')} trials moved"))
@@ -187,14 +188,20 @@ def main(argv=None) -> None:
     ap.add_argument('--w-close', type=float, nargs='+', default=[0.0],
                     help='distill: the surrogate\'s closest-approach weights [J per m], a '
                          'row each')
+    ap.add_argument('--missed-weight', type=float, nargs='+', default=[1.0],
+                    help='distill: weights of the misses whose line kept mu (0: left out), a '
+                         'row each')
     ap.add_argument('--out', default='results/paper_gradient/local_study')
     a = ap.parse_args(argv)
     if a.iterations < 1 or not 0 <= a.leak <= 1 or a.step0 <= 0 or a.w_dist < 0 \
-            or min(a.w_close) < 0:
-        ap.error("need iterations >= 1, 0 <= leak <= 1, step0 > 0, w_dist >= 0, w_close >= 0")
-    tuned = a.w_close != [0.0]
-    if tuned and a.mode != ['distill']:
-        ap.error("--w-close applies to the distill mode only")
+            or min(a.w_close) < 0 or min(a.missed_weight) < 0:
+        ap.error("need iterations >= 1, 0 <= leak <= 1, step0 > 0, w_dist >= 0, w_close >= 0, "
+                 "missed_weight >= 0")
+    knobs = {k: v for k, v, default in (('w_close', a.w_close, [0.0]),
+                                        ('missed_weight', a.missed_weight, [1.0]))
+             if v != default}                 # the distill settings varied, a row each
+    if knobs and a.mode != ['distill']:
+        ap.error("--w-close and --missed-weight apply to the distill mode only")
     model, theta0 = load_population(a.population)
     q = trial_targets(121, target_set('test'))
     ev = InProcessEvaluator(XCSFVariantPolicy(model), q, noise_std=NOISE_STD)
@@ -203,22 +210,23 @@ def main(argv=None) -> None:
     J0, R0 = evaluate(ev, theta0, q)
     log(f"[study] theta0: J {J0:.2f}, reached {R0:.2f} ({len(EVAL_SEEDS)} fresh draws)")
     rows = []
-    runs = [(m, w) for m in a.mode for w in (a.w_close if m == 'distill' else [None])]
-    for mode, w in runs:
+    settings = [{'w_close': w, 'missed_weight': m} for w in a.w_close for m in a.missed_weight]
+    runs = [(m, c) for m in a.mode for c in (settings if m == 'distill' else [{}])]
+    for mode, c in runs:
         t0 = time.perf_counter()
         args = (model, theta0, q, ev)
         kw = dict(leak=a.leak, w_dist=a.w_dist, step0=a.step0, log=log)
         if mode == 'first-order':
             theta = first_order(*args, a.iterations, **kw)
         elif mode == 'distill':
-            theta = by_optimizer(*args, a.iterations, **kw, w_close=w)
+            theta = by_optimizer(*args, a.iterations, **kw, **c)
         else:
             theta = per_target(*args, mode, a.iterations, **kw)
         J, R = evaluate(ev, theta, q)
+        varied = {k: v for k, v in c.items() if k in knobs}
         rows.append({'mode': mode, 'J': J, 'dJ': J - J0, 'reached': R,
-                     'seconds': time.perf_counter() - t0,
-                     **({'w_close': w} if tuned and w is not None else {})})
-        log(f"[study] {mode}{f' w_close {w:g}' if tuned and w is not None else ''}: J {J:.2f} "
+                     'seconds': time.perf_counter() - t0, **varied})
+        log(f"[study] {mode}{''.join(f' {k} {v:g}' for k, v in varied.items())}: J {J:.2f} "
             f"(dJ {J - J0:+.2f}), reached {R:.2f}")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -238,10 +246,11 @@ def main(argv=None) -> None:
              f"{len(EVAL_SEEDS)} fresh noise draws of the 121 test targets; leak {a.leak:g}, "
              f"w_dist {a.w_dist:g}, step0 {a.step0:g}.", '',
              '| mode | what | J | dJ | reached | s |', '|---|---|---|---|---|---|']
-    label = lambda r: what[r['mode']] + (f", w_close {r['w_close']:g}" if 'w_close' in r else '')
+    label = lambda r: what[r['mode']] + ''.join(f", {k} {r[k]:g}" for k in knobs if k in r)
     lines += [f"| {r['mode']} | {label(r)} | {r['J']:.2f} | {r['dJ']:+.2f} | "
               f"{r['reached']:.2f} | {r['seconds']:.0f} |" for r in rows]
-    tuning = f" --w-close {' '.join(f'{w:g}' for w in a.w_close)}" if tuned else ''
+    tuning = ''.join(f" --{k.replace('_', '-')} {' '.join(f'{w:g}' for w in v)}"
+                     for k, v in knobs.items())
     path = write_table(out, lines, f"python studies/gradient_local.py --population "
                        f"{Path(a.population).name} --iterations {a.iterations} --mode "
                        f"{' '.join(a.mode)}{tuning} --out {a.out}",
