@@ -353,6 +353,7 @@ class GradientAscent(_SearchBase):
                               self._trial['dirs'], steps[best], weight=w)
         self.direction = delta
         self.last.update({'trials_moved': int(np.sum(best > 0)),
+                          'trials_left_out': int(np.sum(tw == 0)),
                           'trial_gain': float(np.mean(score[best, np.arange(M)] - score[0])),
                           'distill_rows': info['rows'], 'distill_misfit': info['misfit'],
                           'delta_norm': float(np.linalg.norm(delta)),

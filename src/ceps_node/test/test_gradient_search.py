@@ -312,6 +312,7 @@ def test_missed_weight_0_leaves_their_states_out_of_the_distillation(population,
     ev, theta0 = evaluator(population, cfg)
     opt = run_search(cfg, theta0, ev, model=ev.policy.model)
     assert len(seen) == len(weights) == 2 and opt.iteration == 2
+    assert opt.last['trials_left_out'] == int(np.sum(weights[-1] == 0))
     for (trial, w), tw in zip(seen, weights):
         assert w is None and set(np.unique(trial)) == set(np.flatnonzero(tw > 0))
 
