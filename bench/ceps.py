@@ -349,12 +349,13 @@ def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
     from ceps_node.policies import XCSFVariantPolicy, load_population
     from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
     model, theta0 = load_population(population)
-    cfg = CEPSConfig(optimizer='gradient', T=3, M=121, H=h)
+    cfg = CEPSConfig(optimizer='gradient', step_rule='line', T=3, M=121, H=h)
     ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(121, target_set('test')),
                             horizon=h)
     warm = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(121, target_set('test')),
                               horizon=5)
-    run_search(CEPSConfig(optimizer='gradient', T=2, M=121, H=5), theta0, warm)   # compile
+    run_search(CEPSConfig(optimizer='gradient', step_rule='line', T=2, M=121, H=5), theta0,
+               warm)   # compile
     opt = run_search(cfg, theta0, ev, max_iterations=2)
     line = opt.ask()                    # the third iteration's: mu + 4 steps, differentiated
     t0 = time.perf_counter()
@@ -363,7 +364,7 @@ def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
     t0 = time.perf_counter()
     ev.gradient(line, 1)
     both = time.perf_counter() - t0
-    s = cl.run(1, optimizer='gradient', T=2, M=121, H=h)
+    s = cl.run(1, optimizer='gradient', step_rule='line', final='best', T=2, M=121, H=h)
     through = s['iteration_s'][1]
     res['ceps_gradient_iteration_s'] = {
         'through_processes': through, 'in_process_baseline': float(opt.iteration_s[1]),
@@ -372,7 +373,7 @@ def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
         'iteration': f'the second: mu + 4 line steps, M=121, H={h}', 'D': int(theta0.size)}
     dcfg = CEPSConfig(optimizer='gradient', step_rule='distill', T=3, M=121, H=h)
     dopt = run_search(dcfg, theta0, ev, max_iterations=2, model=model)
-    s = cl.run(1, optimizer='gradient', step_rule='distill', T=2, M=121, H=h)
+    s = cl.run(1, optimizer='gradient', step_rule='distill', final='best', T=2, M=121, H=h)
     through, base = s['iteration_s'][1], float(dopt.iteration_s[1])
     res['ceps_distill_iteration_s'] = {
         'through_processes': through, 'in_process_baseline': base, 'ratio': through / base,

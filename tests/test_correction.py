@@ -51,6 +51,9 @@ experiment:
 /**/ceps:
   ros__parameters:
     optimizer: gradient
+    step_rule: line          # dagger.yaml's search
+    w_close: 0.0
+    final: best
     T: 2
     M: 30
     H: 300

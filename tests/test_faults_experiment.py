@@ -104,21 +104,21 @@ def faulty(baseline, tmp_path, kill, *sets):
     out = run(cfg, tmp_path, *sets, f'experiment.kill={kill}')
     assert ' ...' in out.stdout and out.stdout.count('cached:') == 4   # CEPS and its eval ran
     rep = json.loads((tmp_path / 'faults' / 'report.json').read_text())
-    (summ,) = cache.glob('ceps-*/summary_best.json')
+    (summ,) = cache.glob('ceps-*/summary_*.json')
     return rep, json.loads(summ.read_text()), out.stdout + out.stderr, cache
 
 
 def assert_same_result(baseline, rep, summ, cache):
     _, base = baseline
     ref = json.loads((base / 'report.json').read_text())
-    (ref_summ,) = (base / 'cache').glob('ceps-*/summary_best.json')
+    (ref_summ,) = (base / 'cache').glob('ceps-*/summary_*.json')
     ref_summ = json.loads(ref_summ.read_text())
     for key in ('table1', 'per_target', 'per_target_reached', 'ceps_history'):
         assert rep[key] == ref[key], key                      # bit for bit (JSON floats)
     for key in ('curve', 'best_J', 'best_iteration', 'iterations'):
         assert summ[key] == ref_summ[key], key
-    (a,) = cache.glob('ceps-*/population_ceps_best.npz')     # the returned policy
-    (b,) = (base / 'cache').glob('ceps-*/population_ceps_best.npz')
+    (a,) = cache.glob('ceps-*/population_ceps_*.npz')     # the returned policy
+    (b,) = (base / 'cache').glob('ceps-*/population_ceps_*.npz')
     a, b = np.load(a), np.load(b)
     for k in b.files:
         np.testing.assert_array_equal(a[k], b[k])
@@ -156,8 +156,9 @@ def test_worker_killed_mid_iteration_same_report(baseline, tmp_path):
 
 
 def test_worker_killed_mid_gradient_iteration_same_report(gradient_baseline, tmp_path):
-    """Iteration 2 of the gradient search is its line generation: the re-queued share is
-    played and differentiated again by the live worker."""
+    """The gradient search with its defaults (the distill rule, final select): a share of
+    iteration 2 (the distilled step's scales, mu differentiated, each trial's own line) is
+    re-queued and played (and differentiated) again by the live worker."""
     rep, summ, log, cache = faulty(gradient_baseline, tmp_path, '/w1/xcsf_policy@2', GRADIENT)
     assert_same_result(gradient_baseline, rep, summ, cache)
     f = rep['faults']

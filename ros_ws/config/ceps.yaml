@@ -5,7 +5,7 @@
 # file) per namespace, e.g. /w0, /w1.
 ceps:
   ros__parameters:
-    optimizer: ceps        # ceps (Algorithm 1) | sep_cma (separable CMA-ES, `cma`)
+    optimizer: ceps        # ceps (Algorithm 1) | sep_cma (separable CMA-ES, `cma`) | gradient
     T: 40                  # iterations
     N: 100                 # parameter samples per iteration
     M: 121                 # trials per sample (one episode per test target)
@@ -14,7 +14,8 @@ ceps:
     sigma_bar_sq: 0.01     # added noise sigma_bar^2 (the new variance with one elite)
     elite_spread: std      # std (as printed) | var (noisy CE); equal for one elite
     common_noise: false    # true: every sample of an iteration meets the same noise
-    final: best            # policy saved: best (so far, the paper's) | mean (of the final distribution)
+    final: best            # policy saved: best (so far, the paper's) | mean (of the final
+                           # distribution) | select (replayed candidates) | auto (gradient: select)
     H: 1000                # horizon [steps], set on every worker's arm_sim
     noise_std: 0.02        # activation noise std, set on every worker's arm_sim
     seed: 0                # run seed: sample seeds and episode noise per iteration

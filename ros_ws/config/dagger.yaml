@@ -51,7 +51,10 @@ experiment:
     progress_every: 10000
 /**/ceps:
   ros__parameters:
-    optimizer: gradient      # the ceps section of results/paper_gradient (paper.yaml's)
+    optimizer: gradient      # the search results/dagger measured: the line rule, no closest
+    step_rule: line          # approach, the best policy (the gradient's defaults before the
+    w_close: 0.0             # distill rule's; docs/ceps_node.md has the distill rows)
+    final: best
     T: 40
     N: 100
     M: 121

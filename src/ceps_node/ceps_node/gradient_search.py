@@ -24,14 +24,15 @@ Local criterion, at the direction (criterion) and at the step (accept):
 criterion 'sum' takes g as it is; accept 'mean' (default) the best variant by mean J.
 
 Step rules:
-- 'line' (default): the variants are mu + a d for a in (0, s/4, s/2, s, 2s), d = g / |g| the
+- 'line': the variants are mu + a d for a in (0, s/4, s/2, s, 2s), d = g / |g| the
   normalised direction of the last iteration (common random numbers: every variant meets
   the same noise). The best variant by J becomes mu, and its own gradient the next
   direction; s becomes the winning a (2a when the longest step won), or s / 4 when mu
   itself won, never below step_min. s starts at step0 [weight-space norm]. 5 M episodes
   per iteration (M in the first), in one batch per worker: the lock-step cost per step is
   paid once.
-- 'distill': per-target steps distilled into one population (xcsf_policy_node.distill).
+- 'distill' (default): per-target steps distilled into one population
+  (xcsf_policy_node.distill).
   Each iteration plays three generations on one noise draw. (1) mu + c Delta for c in (0,
   DISTILL_SCALES), Delta the last iteration's shared step (skipped in the first), played
   only; the best by mean J becomes mu (accept 'protect': the best admissible one, as for
@@ -45,7 +46,7 @@ Step rules:
   reproduces, at the states each trial visited under its own step, that step's outputs
   (least squares; a trial with a_j = 0 asks to keep its outputs: the local criterion; the
   states of the trials mu reached weigh reached_weight, those of the trials mu missed whose
-  line kept a_j = 0 missed_weight, 0 leaving them out; 1 by default).
+  line kept a_j = 0 missed_weight, 0 (the default) leaving them out).
   9 M episodes per iteration, M of them differentiated.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M

@@ -67,9 +67,16 @@ ACCEPTS = ('mean', 'protect')
 STEP_RULES = ('line', 'adam', 'distill')
 LINE_STEPS = (0.25, 0.5, 1.0, 2.0)
 """Step multipliers of the gradient optimiser's line search (gradient_search.py)."""
-FINALS = ('best', 'mean', 'select')
+FINALS = ('auto', 'best', 'mean', 'select')
 SEED_LIMIT = 2 ** 53
 """Sample and noise seeds are drawn in [0, SEED_LIMIT): exact as float64 on the wire."""
+
+
+def default_final(optimizer: str) -> str:
+    """The policy `final: auto` returns: 'select' for the gradient optimiser (its best by J
+    on one draw is the luckiest of few noisy comparisons; measured, ceps README), 'best' (the
+    paper's) for the sampling searches."""
+    return 'select' if optimizer == 'gradient' else 'best'
 
 
 @dataclass
@@ -106,10 +113,11 @@ class CEPSConfig:
     """Common random numbers: every sample (and the mean) of an iteration meets the same
     activation noise on trial j, so their J differ by their parameters alone (the noise
     still changes from iteration to iteration). False: every episode has its own noise."""
-    final: str = 'best'
+    final: str = 'auto'
     """Policy the search returns: 'best' (the best evaluated policy so far, the paper's),
-    'mean' (the final sampling distribution's mean; see the module docstring) or 'select'
-    (the best of the candidates on select_draws fresh draws: selection.py)."""
+    'mean' (the final sampling distribution's mean; see the module docstring), 'select'
+    (the best of the candidates on select_draws fresh draws: selection.py) or 'auto' (set
+    to 'select' for the gradient optimiser, 'best' for the others, when the config is made)."""
     select_candidates: int = 5
     """Policies kept for `final: select`: each iteration's best, the best k by J on their
     own iteration's draw."""
@@ -120,9 +128,10 @@ class CEPSConfig:
     early stopping). It changes no sample: a search stopped this way returns the policy the
     full run held at that iteration."""
 
-    step_rule: str = 'line'
-    """gradient: 'line' (line search on J along the normalised gradient), 'distill' (each
-    target's own line search, distilled into one population) or 'adam'."""
+    step_rule: str = 'distill'
+    """gradient: 'distill' (each target's own line search, distilled into one population;
+    the best measured, ceps README), 'line' (line search on J along the normalised gradient)
+    or 'adam'."""
     step0: float = 0.1
     """gradient, line: first step length [norm in weight space]."""
     step_min: float = 0.0
@@ -132,9 +141,9 @@ class CEPSConfig:
     """gradient, adam: step size at iteration 0 (cosine decay to lr / 10 at T)."""
     w_dist: float = 1.0
     """gradient: weight of the surrogate's distance cost [J per m per step]."""
-    w_close: float = 0.0
+    w_close: float = 1000.0
     """gradient: weight of the surrogate's closest approach, -w_close min_t d(x_{t+1}) [J per
-    m] (policy_gradient; distill: also in the score of a trial that misses)."""
+    m] (policy_gradient; distill: also in the score of a trial that misses; 0: none)."""
     decay: float = 1.0
     """gradient: the adjoint is multiplied by this per step back (1: the exact gradient;
     below 1 the credit of a cost reaches back ~1 / (1 - decay) steps)."""
@@ -156,12 +165,14 @@ class CEPSConfig:
     """gradient, distill: weight of the states of the trials mu reached in the distillation's
     least squares (1: every state alike; above 1 their own steps, or their wish to keep
     their outputs, are reproduced more closely at the others' expense)."""
-    missed_weight: float = 1.0
+    missed_weight: float = 0.0
     """gradient, distill: weight of the states of the trials mu missed whose own line kept
     mu (a_j = 0): such a trial asks to keep outputs that miss its target anyway; 0 leaves
     its states out of the least squares, freeing the classifiers it shares for the others."""
 
     def __post_init__(self):
+        if self.final == 'auto':
+            self.final = default_final(self.optimizer)
         self.validate()
 
     def validate(self) -> None:

@@ -29,18 +29,19 @@ PARAMS: dict[str, Spec] = {
                       'it competes for the best policy so far, not for the elite'),
     'common_noise': Spec(False, 'every sample of an iteration meets the same activation '
                          'noise on trial j (common random numbers)'),
-    'final': Spec('best', "policy saved at the end: 'best' (best evaluated so far, the "
-                  "paper's), 'mean' (the final sampling distribution's mean) or 'select' (the "
-                  "best of select_candidates on select_draws fresh draws)", choices=FINALS),
+    'final': Spec('auto', "policy saved at the end: 'best' (best evaluated so far, the "
+                  "paper's), 'mean' (the final sampling distribution's mean), 'select' (the "
+                  "best of select_candidates on select_draws fresh draws) or 'auto' ('select' "
+                  "for the gradient optimizer, 'best' for the others)", choices=FINALS),
     'select_candidates': Spec(5, "policies kept for final 'select' (each iteration's best, "
                               'the best by J on their own draw)', 1, 100),
     'select_draws': Spec(5, "final 'select': noise draws of every trial each candidate "
                          'plays after the search', 1, 100),
     'patience': Spec(0, 'stop before T once this many iterations in a row found no new best '
                      'policy (0: never)', 0, 10_000),
-    'step_rule': Spec('line', "gradient: 'line' (line search on J along the normalised "
-                      "gradient, 4 steps), 'distill' (each target's own line search, the "
-                      "steps distilled into one population) or 'adam'", choices=STEP_RULES),
+    'step_rule': Spec('distill', "gradient: 'distill' (each target's own line search, the "
+                      "steps distilled into one population), 'line' (line search on J along "
+                      "the normalised gradient, 4 steps) or 'adam'", choices=STEP_RULES),
     'step0': Spec(0.1, 'gradient, line: first step length; distill: each target\'s step '
                   'along its own gradient, times 0.25-2 [weight-space norm]', 1e-9, 1e6),
     'step_min': Spec(0.0, 'gradient, line: floor of the step length (0: none; <= step0) '
@@ -48,8 +49,8 @@ PARAMS: dict[str, Spec] = {
     'lr': Spec(1e-3, "gradient, adam: step size at iteration 0 (cosine decay to lr/10 at T)",
                1e-12, 10.0),
     'w_dist': Spec(1.0, "gradient: the surrogate's distance cost [J per m per step]", 0.0, 1e6),
-    'w_close': Spec(0.0, "gradient: the surrogate's cost of the closest approach, "
-                    "w_close min_t d [J per m]", 0.0, 1e6),
+    'w_close': Spec(1000.0, "gradient: the surrogate's cost of the closest approach, "
+                    "w_close min_t d [J per m] (0: none)", 0.0, 1e6),
     'decay': Spec(1.0, 'gradient: adjoint decay per step back (1: the exact gradient; d < 1: '
                   'credit reaches back ~1/(1-d) steps)', 0.0, 1.0),
     'leak': Spec(0.1, 'gradient: pseudo-gradient through the activation clip at 0 and 1, this '
@@ -64,7 +65,7 @@ PARAMS: dict[str, Spec] = {
                         'lose in an accepted step [J]', 0.0, 1e6),
     'reached_weight': Spec(1.0, 'gradient, distill: weight of the states of the trials mu '
                            'reached in the distillation (1: all alike)', 1e-6, 1e6),
-    'missed_weight': Spec(1.0, 'gradient, distill: weight of the states of the trials mu '
+    'missed_weight': Spec(0.0, 'gradient, distill: weight of the states of the trials mu '
                           'missed whose own line kept mu (0: left out of the distillation)',
                           0.0, 1e6),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
@@ -94,6 +95,11 @@ PARAMS: dict[str, Spec] = {
     'configure_workers': Spec(True, "set H and noise_std on the workers' arm_sim nodes "
                               'before a run'),
 }
+
+
+def ceps_defaults() -> dict:
+    """{name: default} of every ceps parameter (a config's section lies over it)."""
+    return {name: spec.default for name, spec in PARAMS.items()}
 
 
 def validate(values: dict, only: list[str] | None = None) -> dict[str, str]:

@@ -93,6 +93,18 @@ def test_distill_raises_J_on_the_closed_loop(population):
     assert opt.best_J > opt.history_J[0, 0]
 
 
+def test_the_defaults_are_the_best_measured_search():
+    """optimizer gradient alone: the distill rule, the closest approach, the misses whose line
+    kept mu left out, the selected policy; final auto keeps the paper's 'best' for CEPS."""
+    cfg = CEPSConfig(optimizer='gradient')
+    assert (cfg.step_rule, cfg.w_close, cfg.missed_weight, cfg.final) == \
+        ('distill', 1000.0, 0.0, 'select')
+    assert CEPSConfig().final == 'best' and CEPSConfig(optimizer='sep_cma').final == 'best'
+    assert CEPSConfig(optimizer='gradient', final='best').final == 'best'
+    with pytest.raises(ValueError, match='needs the population'):
+        GradientAscent(cfg, np.zeros(84))
+
+
 def test_bad_gradient_settings_are_rejected():
     for kw in ({'lr': 0.0}, {'lr': float('nan')}, {'w_dist': -1.0}, {'w_close': -1.0},
                {'w_close': float('nan')}, {'criterion': 'none'},
@@ -108,8 +120,8 @@ def test_bad_gradient_settings_are_rejected():
 
 def test_gradient_and_line_generations_on_the_wire():
     from arm_sim_node.generation import Generation
-    cfg = CEPSConfig(optimizer='gradient', T=2, M=3, w_dist=2.5, decay=0.9, noise_std=0.01,
-                     leak=0.1, w_close=300.0)
+    cfg = CEPSConfig(optimizer='gradient', step_rule='line', T=2, M=3, w_dist=2.5, decay=0.9,
+                     noise_std=0.01, leak=0.1, w_close=300.0)
     opt = GradientAscent(cfg, np.linspace(0, 1, 84))
     gen = Generation.from_fields(*opt.ask().to_fields())
     assert gen.gradient and gen.N == 1
@@ -198,7 +210,7 @@ def test_line_step_accepted_by_criterion(accept, winner):
     """The longest step has the best mean J but loses a target mu reached: accept 'protect'
     takes the best admissible step, 'mean' the best mean."""
     M = 2
-    cfg = CEPSConfig(optimizer='gradient', T=3, M=M, accept=accept)
+    cfg = CEPSConfig(optimizer='gradient', step_rule='line', T=3, M=M, accept=accept)
     opt = GradientAscent(cfg, np.linspace(0, 1, 84))
     ones = EpisodeGradients(np.zeros(M), np.arange(M + 1), np.zeros(M, np.int64),
                             np.ones((M, 7, 6)))
@@ -243,7 +255,7 @@ def test_distill_scale_accepted_by_criterion(population, accept, winner):
 
 def test_step_length_never_drops_below_step_min():
     M = 2
-    cfg = CEPSConfig(optimizer='gradient', T=4, M=M, step0=0.1, step_min=0.02)
+    cfg = CEPSConfig(optimizer='gradient', step_rule='line', T=4, M=M, step0=0.1, step_min=0.02)
     opt = GradientAscent(cfg, np.linspace(0, 1, 84))
     for it in range(3):                  # mu wins every line: s / 4, floored
         gen = opt.ask()

@@ -71,7 +71,7 @@ def test_select_returns_the_best_candidate_on_fresh_draws(population, tmp_path):
     assert again.iteration == opt.iteration and again.selection == {**sel, 'seconds':
                                                                     again.selection['seconds']}
     # and a 'best' search's checkpoint can be asked for 'select'
-    best = run_search(CEPSConfig(**SMALL), theta0, ev, checkpoint=ck, model=model)
+    best = run_search(CEPSConfig(**SMALL, final='best'), theta0, ev, checkpoint=ck, model=model)
     assert best.selection is None and np.array_equal(best.result_theta, opt.best_theta)
 
 
@@ -81,7 +81,7 @@ def test_select_needs_the_candidates(population, tmp_path):
     ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(cfg.M, target_set('test')),
                             horizon=cfg.H)
     ck = tmp_path / 'ck.npz'
-    opt = run_search(CEPSConfig(**{**SMALL, 'T': 1}), theta0, ev, checkpoint=ck, model=model)
+    opt = run_search(CEPSConfig(**{**SMALL, 'T': 1}, final='best'), theta0, ev, checkpoint=ck, model=model)
     opt.candidates = Candidates(3)       # as a checkpoint from before candidates were kept
     save_checkpoint(ck, opt)
     assert len(load_checkpoint(ck, cfg, theta0, model).candidates) == 0
