@@ -52,8 +52,9 @@ experiment:
 /**/ceps:
   ros__parameters:
     optimizer: gradient      # the search results/dagger measured: the line rule, no closest
-    step_rule: line          # approach, the best policy (the gradient's defaults before the
-    w_close: 0.0             # distill rule's; docs/ceps_node.md has the distill rows)
+    step_rule: line          # approach, the best policy (the gradient's defaults before
+    w_close: 0.0             # 2026-12-25); results/dagger_distill sets ceps.step_rule=distill
+    missed_weight: 1.0       # over them (docs/ceps_node.md)
     final: best
     T: 40
     N: 100
