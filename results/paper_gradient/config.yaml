@@ -1,10 +1,10 @@
-# ros_ws/config/paper.yaml with --set ceps.optimizer=gradient experiment.name=paper_gradient experiment.seeds=1 experiment.ceps_seeds=1
+# ros_ws/config/paper.yaml with --set ceps.optimizer=gradient experiment.name=paper_gradient
 experiment:
   ros__parameters:
     name: paper_gradient
     workers: 1
-    seeds: 1
-    ceps_seeds: 1
+    seeds: 5
+    ceps_seeds: 3
     learning_seed: 0
     demo_seed: 0
     eval_seed: 7
