@@ -7,7 +7,7 @@ experiment:
     workers: 1               # CEPS evaluation workers /w0.. (arm_sim + xcsf_policy each; one
                              # pair with 2 numba threads beats two on 2 cores)
     seeds: 5                 # Table 1 over 5 XCSF training seeds (0-4): over_seeds
-    ceps_seeds: 3            # the search on the first 3 (18 min each here)
+    ceps_seeds: 3            # the search on the first 3 (12-30 min each here)
     learning_seed: 0         # seed of the 100 learning targets
     demo_seed: 0             # noise seed of the QOPS demonstration episodes
     eval_seed: 7             # noise seed of the policies' test episodes
