@@ -271,7 +271,7 @@ class Pipeline:
     def run_ceps(self, population: Path) -> SearchRun:
         """The ceps section's search from population through every worker (cached by its
         settings and the population's path in the cache); self.timings is left as it is."""
-        c = {**ceps_defaults(), **self.cfg.node('ceps')}   # the key holds every setting:
+        c = {**ceps_defaults(), **self.cfg.node('ceps')}   # defaults too: they key the cache
         chosen = c['final'] if c['final'] != 'auto' else default_final(c['optimizer'])
         search = {k: v for k, v in c.items() if k != 'final'}   # final changes no sample
         out = self.cache / self.cfg.key('ceps', search, str(population.relative_to(self.cache)),

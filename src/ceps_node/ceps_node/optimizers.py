@@ -81,7 +81,8 @@ def default_final(optimizer: str) -> str:
 
 @dataclass
 class CEPSConfig:
-    """Settings of a policy search; the defaults are the paper's preset (section 3.3)."""
+    """Settings of a policy search; the defaults are the paper's preset (section 3.3) and, for
+    the gradient optimiser's own settings, the best search measured (ceps README)."""
 
     optimizer: str = 'ceps'
     """'ceps' (Algorithm 1), 'sep_cma' (separable CMA-ES of the `cma` library) or 'gradient'
