@@ -39,7 +39,7 @@ from .experiment_config import Config, load_config, node_parameters
 from .faults import (SearchWatch, arm_in_node, disarm_in_node, parse_kill,
                      remember_search)
 from .launcher import Launcher, NodeDied, NodeSpec, workspace_root
-from .optimizers import default_final
+from .optimizers import resolve_final
 from .params import ceps_defaults
 from .provenance import commit, machine
 from .stage_outputs import (policy_trajectories, seed_run, training_line, training_seeds,
@@ -272,7 +272,7 @@ class Pipeline:
         """The ceps section's search from population through every worker (cached by its
         settings and the population's path in the cache); self.timings is left as it is."""
         c = {**ceps_defaults(), **self.cfg.node('ceps')}   # defaults too: they key the cache
-        chosen = c['final'] if c['final'] != 'auto' else default_final(c['optimizer'])
+        chosen = resolve_final(c['optimizer'], c['final'])
         search = {k: v for k, v in c.items() if k != 'final'}   # final changes no sample
         out = self.cache / self.cfg.key('ceps', search, str(population.relative_to(self.cache)),
                                         self.e.workers)

@@ -72,10 +72,12 @@ SEED_LIMIT = 2 ** 53
 """Sample and noise seeds are drawn in [0, SEED_LIMIT): exact as float64 on the wire."""
 
 
-def default_final(optimizer: str) -> str:
-    """The policy `final: auto` returns: 'select' for the gradient optimiser (its best by J
-    on one draw is the luckiest of few noisy comparisons; measured, ceps README), 'best' (the
-    paper's) for the sampling searches."""
+def resolve_final(optimizer: str, final: str) -> str:
+    """The policy a search returns: `final` as set, or for 'auto' 'select' with the gradient
+    optimiser (its best by J on one draw is the luckiest of few noisy comparisons; measured,
+    ceps README) and the paper's 'best' with the sampling searches."""
+    if final != 'auto':
+        return final
     return 'select' if optimizer == 'gradient' else 'best'
 
 
@@ -172,8 +174,7 @@ class CEPSConfig:
     its states out of the least squares, freeing the classifiers it shares for the others."""
 
     def __post_init__(self):
-        if self.final == 'auto':
-            self.final = default_final(self.optimizer)
+        self.final = resolve_final(self.optimizer, self.final)
         self.validate()
 
     def validate(self) -> None:

@@ -81,7 +81,8 @@ def test_select_needs_the_candidates(population, tmp_path):
     ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(cfg.M, target_set('test')),
                             horizon=cfg.H)
     ck = tmp_path / 'ck.npz'
-    opt = run_search(CEPSConfig(**{**SMALL, 'T': 1}, final='best'), theta0, ev, checkpoint=ck, model=model)
+    opt = run_search(CEPSConfig(**{**SMALL, 'T': 1}, final='best'), theta0, ev, checkpoint=ck,
+                     model=model)
     opt.candidates = Candidates(3)       # as a checkpoint from before candidates were kept
     save_checkpoint(ck, opt)
     assert len(load_checkpoint(ck, cfg, theta0, model).candidates) == 0
