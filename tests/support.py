@@ -44,11 +44,13 @@ def fifo_threads(pgid: int) -> list[str]:
 class NodeProcess:
     """A node started as its own process (own process group), stopped with SIGINT."""
 
-    def __init__(self, pkg: str, exe: str, *args: str, log: Path):
+    def __init__(self, pkg: str, exe: str, *args: str, log: Path, env: dict | None = None):
+        """`env` is added to the node's environment."""
         self.log_path = log
         self._log = open(log, 'wb')
         self.proc = subprocess.Popen([str(executable(pkg, exe)), *args], stdout=self._log,
-                                     stderr=subprocess.STDOUT, start_new_session=True)
+                                     stderr=subprocess.STDOUT, start_new_session=True,
+                                     env={**os.environ, **(env or {})})
 
     @classmethod
     def script(cls, path: Path, *args: str, log: Path, env: dict | None = None
