@@ -80,11 +80,12 @@ def _population(work: Path) -> tuple[str, str]:
 
 
 class Cluster:
-    """k worker pairs + one ceps node as processes, driven through their services."""
+    """k worker pairs + one ceps node as processes, driven through their services; env
+    (executable name -> variables) is added to those nodes' environment."""
 
-    def __init__(self, population: str, work: Path):
+    def __init__(self, population: str, work: Path, env: dict[str, dict] | None = None):
         from ceps_node.driver import SystemDriver
-        self.population, self.work = population, work
+        self.population, self.work, self.env = population, work, env or {}
         self.procs: dict[str, list] = {}
         self.ceps = None
         self.driver = SystemDriver('ceps_bench')
@@ -93,7 +94,8 @@ class Cluster:
     def _start(self, pkg, exe, *args):
         from tests.support import NodeProcess
         self.n_logs += 1
-        return NodeProcess(pkg, exe, *args, log=self.work / f'{exe}-{self.n_logs}.log')
+        return NodeProcess(pkg, exe, *args, log=self.work / f'{exe}-{self.n_logs}.log',
+                           env=self.env.get(exe))
 
     def workers(self, k: int) -> list[str]:
         for ns in [f'/w{i}' for i in range(k)]:

@@ -46,31 +46,23 @@ def in_process(population: str, T: int) -> dict:
     from ceps_node.policies import XCSFVariantPolicy, load_population
     from ceps_node.search import InProcessEvaluator, run_search, target_set, trial_targets
     model, theta0 = load_population(population)
-    cfg = CEPSConfig(T=T, final='best', **SEARCH)
-    ev = InProcessEvaluator(XCSFVariantPolicy(model), trial_targets(121, target_set('test')),
-                            horizon=cfg.H)
-    run_search(CEPSConfig(T=1, final='best', **{**SEARCH, 'H': 5}), theta0,
-               InProcessEvaluator(XCSFVariantPolicy(model),
-                                  trial_targets(121, target_set('test')), horizon=5),
-               model=model)   # the kernels compile before the timed search
-    opt = run_search(cfg, theta0, ev, model=model)
+    def search(H: int, T: int):
+        ev = InProcessEvaluator(XCSFVariantPolicy(model),
+                                trial_targets(SEARCH['M'], target_set('test')), horizon=H)
+        return run_search(CEPSConfig(T=T, final='best', **{**SEARCH, 'H': H}), theta0, ev,
+                          model=model)
+    search(5, 1)   # the kernels compile before the timed search
+    opt = search(SEARCH['H'], T)
     return {'iteration_s': [float(x) for x in opt.iteration_s], 'best_J': float(opt.best_J)}
 
 
 def through_pairs(population: str, T: int, mode: str) -> dict:
     """T iterations through the processes as PAIRS[mode] says."""
     from bench.ceps import Cluster
-    from tests.support import NodeProcess
     k, policy_env, every_env = PAIRS[mode]
-
-    class Tuned(Cluster):
-        def _start(self, pkg, exe, *args):
-            self.n_logs += 1
-            env = {**every_env, **(policy_env if exe == 'xcsf_policy' else {})}
-            return NodeProcess(pkg, exe, *args, log=self.work / f'{exe}-{self.n_logs}.log',
-                               env=env)
-
-    cl = Tuned(population, Path(tempfile.mkdtemp(prefix='gradient_threads_')))
+    env = {exe: {**every_env, **(policy_env if exe == 'xcsf_policy' else {})}
+           for exe in ('arm_sim', 'xcsf_policy', 'ceps')}
+    cl = Cluster(population, Path(tempfile.mkdtemp(prefix='gradient_threads_')), env)
     try:
         s = cl.run(k, T=T, final='best', **SEARCH)
     finally:
