@@ -60,7 +60,8 @@ def test_markers_match_the_joint_state_of_their_step(start_node, ros):
         assert d['goal'].scale.x == 0.02
     assert len({stamp(m.markers[0].header) for m in got}) > 5       # the arm moves on
     assert max(len(m.markers[3].points) for m in got) > 5           # the trail grows
-    assert stats()['marker_messages'] >= len(got)
+    received = len(got)     # before the call: the call spins, and more may arrive in it
+    assert stats()['marker_messages'] >= received
 
     def stops() -> bool:
         ros.spin(0.5)
