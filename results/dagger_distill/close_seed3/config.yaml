@@ -1,4 +1,4 @@
-# ros_ws/config/dagger.yaml with --set ceps.step_rule=distill ceps.w_close=1000.0 ceps.missed_weight=0.0 ceps.final=select ceps.patience=10 experiment.dagger_tune=false experiment.name=wide_close_s3 xcsf_policy.train_seed=3
+# ros_ws/config/dagger.yaml with --set ceps.step_rule=distill ceps.w_close=1000.0 ceps.missed_weight=0.0 ceps.final=select ceps.patience=10 experiment.dagger_tune=true experiment.name=wide_close_s3 xcsf_policy.train_seed=3
 experiment:
   ros__parameters:
     name: wide_close_s3
@@ -18,7 +18,7 @@ experiment:
     dagger_val_targets: 100
     dagger_seed: 0
     wide_demos: true
-    dagger_tune: false
+    dagger_tune: true
     wide_tune: true
 /**/arm_sim:
   ros__parameters:
