@@ -16,9 +16,10 @@ Scaling and linearity use H = CEPS_BENCH_H (default 300) to stay short.
 'gradient' times an iteration of the gradient optimiser (M = 121, H = CEPS_BENCH_H: mu and 4
 line steps played and differentiated by the worker) through one worker pair, beside the
 same iteration in this process (play and backward pass timed apart), and an iteration of its
-distill rule (mu + 3 scales of the distilled step, mu again differentiated, each trial's
-line of 4 steps: 9 M episodes, M differentiated; the least-squares solve in the ceps node)
-the same two ways.
+distill rule (mu + 3 scales of the distilled step, recorded; mu differentiated from the
+records; each trial's line of 4 steps: 8 M episodes, M differentiated; the least-squares
+solve in the ceps node) the same two ways, and through the processes beside the same
+iteration with the winner played again (record_winner false, 9 M episodes; ABBA).
 CEPS_BENCH_PARTS picks the parts (default probe,scaling,linearity,compare,sigma,hosts,
 gradient); the
 sigma sweep plays CEPS_BENCH_SIGMA_N (default 10) samples per sigma on the population.
@@ -375,14 +376,27 @@ def _gradient(cl: Cluster, res: dict, population: str, h: int) -> None:
         'iteration': f'the second: mu + 4 line steps, M=121, H={h}', 'D': int(theta0.size)}
     dcfg = CEPSConfig(optimizer='gradient', step_rule='distill', T=3, M=121, H=h)
     dopt = run_search(dcfg, theta0, ev, max_iterations=2, model=model)
-    s = cl.run(1, optimizer='gradient', step_rule='distill', final='best', T=2, M=121, H=h)
-    through, base = s['iteration_s'][1], float(dopt.iteration_s[1])
+    runs: dict[bool, list[float]] = {True: [], False: []}
+    for record in DISTILL_ORDER:   # the winner from its records, or played again
+        s = cl.run(1, optimizer='gradient', step_rule='distill', final='best', T=2, M=121, H=h,
+                   record_winner=record)
+        runs[record].append(float(s['iteration_s'][1]))
+    through, replayed = float(np.mean(runs[True])), float(np.mean(runs[False]))
+    base = float(dopt.iteration_s[1])
     res['ceps_distill_iteration_s'] = {
         'through_processes': through, 'in_process_baseline': base, 'ratio': through / base,
+        'through_processes_winner_replayed': replayed,
+        'recorded_over_replayed': through / replayed, 'runs': {
+            'recorded': runs[True], 'replayed': runs[False]},
         'in_process_distill_solve': float(dopt.last['distill_s']),
         'distill_rows': int(dopt.last['distill_rows']),
-        'iteration': f'the second: mu + 3 scales of the distilled step, mu differentiated, '
-                     f'4 steps along each trial\'s own direction (9 M episodes), M=121, H={h}'}
+        'iteration': f'the second: mu + 3 scales of the distilled step (recorded), mu '
+                     f'differentiated from the records, 4 steps along each trial\'s own '
+                     f'direction (8 M episodes; replayed: mu played again, 9 M), M=121, H={h}'}
+
+
+DISTILL_ORDER = (False, True, True, False)
+"""record_winner of the distill iterations through the processes, in turn (ABBA)."""
 
 
 HOSTS_T, HOSTS_SETTLE = 6, 3

@@ -11,6 +11,11 @@ line generation (the gradient optimiser's distill rule) has one direction per tr
 sparse over weight blocks: theta_(v, j) = mu + steps_v dir_j for the episodes of trial j.
 A gradient generation with states set (the distill rule's mu, differentiated) also gets the
 episodes' states back with their gradients; a trial line always does.
+A played-only generation with `record` set (the distill rule's first) is also kept by the
+policy nodes: each records the episodes it answered and their results. A gradient generation
+of mu alone with `recorded` = k >= 0 (the distill rule's winner, which is that generation's
+variant k: the same weights on the same common noise) is then answered from those records:
+episode j is the recorded episode k M + j, differentiated without being played again.
 
 Flat layout, labelled dims: 'header' (HEADER_FIELDS), 'seeds' (N), 'mu' (D), 'sigma' (D or 1),
 'steps' (N) for a line generation, and for a trial line 'doff' (M+1), 'dcls' (K), 'dval'
@@ -26,9 +31,10 @@ import numpy as np
 
 from .noise import gaussian_vector
 
-VERSION = 5
+VERSION = 6
 HEADER_FIELDS = ('version', 'iteration', 'M', 'N', 'D', 'sigma_size', 'gradient',
-                 'w_dist', 'noise_std', 'decay', 'leak', 'states', 'w_close')
+                 'w_dist', 'noise_std', 'decay', 'leak', 'states', 'w_close', 'record',
+                 'recorded')
 
 
 LABELS = ['header', 'seeds', 'mu', 'sigma', 'steps', 'doff', 'dcls', 'dval']
@@ -63,7 +69,9 @@ class Generation:
     weight w_dist [J per m per step], the activation noise std the sims apply, the
     adjoint's decay per step (1: the exact gradient) and the leak through the clip (0: the
     exact gradient); states: the gradient answers carry the episodes' states too; w_close
-    the surrogate's weight of the closest approach [J per m]."""
+    the surrogate's weight of the closest approach [J per m]; record: the policy nodes keep
+    this played-only generation's episodes; recorded = k >= 0: this gradient generation of
+    mu alone is variant k of the iteration's recorded generation (-1: played anew)."""
 
     iteration: int
     M: int
@@ -80,6 +88,8 @@ class Generation:
     """(off (M+1,), blocks (K,), values (K, B)) of a trial line generation, else None."""
     states: bool = False
     w_close: float = 0.0
+    record: bool = False
+    recorded: int = -1
 
     def __post_init__(self):
         self.seeds = np.asarray(self.seeds, dtype=np.int64).ravel()
@@ -101,6 +111,13 @@ class Generation:
             self.trial_dirs = _check_dirs(*self.trial_dirs, self.M, self.D)
             if self.steps is None:
                 raise ValueError("a trial line generation needs steps")
+        self.recorded = int(self.recorded)
+        if self.recorded < -1:
+            raise ValueError(f"recorded must be a variant index >= 0 (or -1), got {self.recorded}")
+        if self.recorded >= 0 and not (self.gradient and self.N == 1 and self.steps is None):
+            raise ValueError("a recorded generation is mu alone, differentiated")
+        if self.record and (self.gradient or self.recorded >= 0):
+            raise ValueError("record is for a played-only generation")
 
     @property
     def N(self) -> int:
@@ -145,7 +162,8 @@ class Generation:
     def to_fields(self) -> tuple[list[tuple[str, int, int]], array.array]:
         head = np.array([VERSION, self.iteration, self.M, self.N, self.D, self.sigma.size,
                          float(self.gradient), self.w_dist, self.noise_std,
-                         self.decay, self.leak, float(self.states), self.w_close], float)
+                         self.decay, self.leak, float(self.states), self.w_close,
+                         float(self.record), float(self.recorded)], float)
         parts = [('header', head), ('seeds', self.seeds.astype(float)), ('mu', self.mu),
                  ('sigma', self.sigma)] + ([] if self.steps is None else [('steps', self.steps)])
         if self.trial_dirs is not None:
@@ -184,7 +202,8 @@ class Generation:
                    buf[o[3]:o[4]].copy(), bool(h['gradient']),
                    *(float(h[k]) for k in ('w_dist', 'noise_std', 'decay', 'leak')),
                    steps=buf[o[4]:o[5]].copy() if len(sizes) > 4 else None, trial_dirs=dirs,
-                   states=bool(h['states']), w_close=float(h['w_close']))
+                   states=bool(h['states']), w_close=float(h['w_close']),
+                   record=bool(h['record']), recorded=int(h['recorded']))
 
     def to_msg(self, msg_type):
         from std_msgs.msg import MultiArrayDimension

@@ -10,6 +10,11 @@ failed worker for a row still missing is accepted (it is the same value). A work
 join mid-iteration (`join`: a restarted one, or a new one): it takes orphaned rows. With no
 live worker left the rows wait (`live` is empty); the evaluator decides how long.
 
+Recorded episodes. A worker can be expected to answer rows without being sent them
+(`expect`: the policy node answers a recorded generation from the episodes it kept); they
+count as its share, failing or timing out as one does, and `release` puts back the ones
+its answer did not cover, to be played. Such a share teaches TrialCosts nothing.
+
 Balance. The initial split is contiguous (the rows come sorted by target) and, given
 per-row weights (seconds, `TrialCosts`: what each target's rows cost in the last
 iteration), cut at equal weight sums instead of equal row counts: a costly region of
@@ -91,6 +96,9 @@ class Dispatcher:
                 self.owner[part] = k
         self.played: list[tuple[str, np.ndarray, float]] = []  # (worker, ids, seconds) of
         # the shares answered in full, for TrialCosts
+        self.answered_by = np.full(len(self.rows), None, dtype=object)  # worker of each result
+        self.expected: set[str] = set()   # workers whose held share is recorded episodes
+        self.recalled = np.zeros(len(self.rows), dtype=bool)   # answered from records
         self.failed: dict[str, str] = {}
         self.held: dict[str, tuple[np.ndarray, float]] = {}  # worker -> (row positions, sent at)
         self.requeued = 0                 # rows put back in the queue (failures)
@@ -134,6 +142,31 @@ class Dispatcher:
         self.held[w] = (pos, now)
         return self.rows[pos]
 
+    def expect(self, worker: str, ids: np.ndarray) -> int:
+        """Hold the rows of episode ids (those still free) for a live, idle worker that
+        answers them without being sent them (recorded episodes). Returns their number."""
+        with self.lock:
+            if worker not in self.live or worker in self.held:
+                return 0
+            pos = np.array([self._pos[int(e)] for e in ids if int(e) in self._pos], np.int64)
+            pos = pos[self.queued[pos] & ~self.done[pos]]
+            if pos.size:
+                self._hand(worker, pos, self.clock())
+                self.expected.add(worker)
+            return int(pos.size)
+
+    def release(self, worker: str) -> int:
+        """A worker answered what it could of its expected rows: the rest go back to the
+        queue (its own part stays its own). Returns their number."""
+        with self.lock:
+            if worker not in self.expected:
+                return 0
+            self.expected.discard(worker)
+            pos, _ = self.held.pop(worker, (np.zeros(0, dtype=np.int64), 0.0))
+            back = pos[~self.done[pos]]
+            self.queued[back] = True
+            return int(back.size)
+
     def on_result(self, worker: str, table: np.ndarray) -> int:
         """Record result rows (R, 5) from a worker; returns how many were new."""
         with self.lock:
@@ -143,9 +176,15 @@ class Dispatcher:
             fresh[ok] = ~self.done[pos[ok]]
             self.results[pos[fresh]] = table[fresh]
             self.done[pos[fresh]] = True
+            self.answered_by[pos[fresh]] = worker
+            if worker in self.expected:
+                self.recalled[pos[fresh]] = True
             if worker in self.held and self.done[self.held[worker][0]].all():
                 held, sent = self.held.pop(worker)
-                self.played.append((worker, self.ids[held], self.clock() - sent))
+                if worker in self.expected:
+                    self.expected.discard(worker)
+                else:
+                    self.played.append((worker, self.ids[held], self.clock() - sent))
             return int(fresh.sum())
 
     def fail(self, worker: str, reason: str) -> int:
@@ -155,6 +194,7 @@ class Dispatcher:
                 return 0
             self.live.remove(worker)
             self.failed[worker] = reason
+            self.expected.discard(worker)
             pos, _ = self.held.pop(worker, (np.zeros(0, dtype=np.int64), 0.0))
             back = np.union1d(pos[~self.done[pos]], np.flatnonzero(
                 (self.owner == self.live_index[worker]) & ~self.done))
@@ -187,6 +227,7 @@ class Dispatcher:
             pos, _ = self.held.pop(worker, (np.zeros(0, dtype=np.int64), 0.0))
             back = pos[~self.done[pos]]
             self.queued[back] = True
+            self.expected.discard(worker)
             self.timeouts[worker] = self.timeouts.get(worker, 0) + 1
             return int(back.size)
 

@@ -273,7 +273,8 @@ class Pipeline:
         settings and the population's path in the cache); self.timings is left as it is."""
         c = {**ceps_defaults(), **self.cfg.node('ceps')}   # defaults too: they key the cache
         chosen = resolve_final(c['optimizer'], c['final'])
-        search = {k: v for k, v in c.items() if k != 'final'}   # final changes no sample
+        search = {k: v for k, v in c.items()                    # neither changes a sample
+                  if k not in ('final', 'record_winner')}
         out = self.cache / self.cfg.key('ceps', search, str(population.relative_to(self.cache)),
                                         self.e.workers)
         final = out / f'population_ceps_{chosen}.npz'    # one search, either policy: a

@@ -38,7 +38,9 @@ Step rules:
   only; the best by mean J becomes mu (accept 'protect': the best admissible one, as for
   the line rule). (2) mu alone again, differentiated, its states back:
   the same episodes bit for bit (common noise), so the backward pass, the costly part, runs
-  for the winner only; each trial's own gradient there, normalised, is its direction dir_j.
+  for the winner only; with record_winner (default) they are not played again: (1) is
+  recorded (Generation.record) and (2) asks for its winner's records (Generation.recorded).
+  Each trial's own gradient there, normalised, is its direction dir_j.
   (3) A trial line: every trial j plays mu + a dir_j for a in step0 LINE_STEPS, its own line
   search (a = 0 is mu's episode of (2)), and its states come back; trial j keeps its best
   a_j, by J if one of its variants reached the target, else by J minus the surrogate's
@@ -47,7 +49,7 @@ Step rules:
   (least squares; a trial with a_j = 0 asks to keep its outputs: the local criterion; the
   states of the trials mu reached weigh reached_weight, those of the trials mu missed whose
   line kept a_j = 0 missed_weight, 0 (the default) leaving them out).
-  9 M episodes per iteration, M of them differentiated.
+  9 M episodes per iteration (8 M with record_winner), M of them differentiated.
 - 'adam': Adam (beta1 0.9, beta2 0.999, eps 1e-8) on g / M, step size decaying by a cosine
   from lr at iteration 0 to lr / 10 at T: lr_t = lr (0.1 + 0.45 (1 + cos(pi t / T))); M
   episodes per iteration. Adam's per-coordinate scaling turns the few large components of
@@ -173,6 +175,7 @@ class GradientAscent(_SearchBase):
         self.model = model
         self._trial: dict | None = None   # distill: the iteration's trial line, when asked
         self._replay = False   # distill: mu (the winner of (1)) to differentiate next
+        self._winner = 0       # distill: its variant in (1)
         self._step = 0.0       # distill: the scale of Delta that won (1)
         self.mu = self.theta0.copy()
         self.m = np.zeros_like(self.mu)
@@ -209,11 +212,13 @@ class GradientAscent(_SearchBase):
             else:                        # mu and the line along the last direction
                 steps = self.s * np.array((0.0,) + LINE_STEPS)
                 seeds, sigma = np.zeros(len(steps), np.int64), self.direction
+            record = distill and not gradient and self.cfg.record_winner   # (1), kept
+            recorded = self._winner if self._replay and self.cfg.record_winner else -1  # (2)
             self._pending = Generation(
                 self.iteration, self.cfg.M, seeds, self.mu, sigma, gradient=gradient,
                 w_dist=self.cfg.w_dist, noise_std=self.cfg.noise_std, decay=self.cfg.decay,
                 leak=self.cfg.leak, steps=steps, states=distill and gradient,
-                w_close=self.cfg.w_close)
+                w_close=self.cfg.w_close, record=record, recorded=recorded)
         return self._pending
 
     def tell_gradient(self, results: np.ndarray, grads) -> None:
@@ -292,7 +297,7 @@ class GradientAscent(_SearchBase):
         self._episodes += gen.N * M
         ok, k = self._accept(gen, results, J)
         self.J_mu = float(J[0])
-        self.mu, self._step = gen.theta(k), float(gen.steps[k])
+        self.mu, self._step, self._winner = gen.theta(k), float(gen.steps[k]), k
         self.last = {'line_J': J.tolist(), 'admissible': ok.tolist(), 'step': self._step}
         self._replay, self._pending = True, None
 
@@ -300,7 +305,7 @@ class GradientAscent(_SearchBase):
         """The distill rule's mu, differentiated (the first iteration: its only evaluation):
         the trial line's directions and its step 0."""
         M = self.cfg.M
-        self._episodes += M
+        self._episodes += M if gen.recorded < 0 else 0   # recorded: not played again
         if not self._replay:   # the first iteration
             self.J_mu, self._step, self.last = float(results[:, 1].mean()), 0.0, {}
             self._consider(gen.theta(0), self.J_mu, gen.iteration)

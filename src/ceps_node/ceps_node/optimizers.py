@@ -172,6 +172,11 @@ class CEPSConfig:
     """gradient, distill: weight of the states of the trials mu missed whose own line kept
     mu (a_j = 0): such a trial asks to keep outputs that miss its target anyway; 0 leaves
     its states out of the least squares, freeing the classifiers it shares for the others."""
+    record_winner: bool = True
+    """gradient, distill: the first generation of an iteration is recorded (Generation.record)
+    and its winner differentiated from the records (Generation.recorded) instead of played
+    again: the same search bit for bit, M fewer episodes and one lock-step generation fewer
+    an iteration. False: the winner is played again (the rule as it ran until 2026-12-25)."""
 
     def __post_init__(self):
         self.final = resolve_final(self.optimizer, self.final)
@@ -265,10 +270,11 @@ class CEPSConfig:
 
     def same_search(self, other: 'CEPSConfig') -> bool:
         """Do both draw the same samples and updates (every setting but `final`,
-        `patience` and the selection's equal)?"""
+        `patience`, the selection's and `record_winner` equal)?"""
         return replace(self, final=other.final, patience=other.patience,
                        select_candidates=other.select_candidates,
-                       select_draws=other.select_draws) == other
+                       select_draws=other.select_draws,
+                       record_winner=other.record_winner) == other
 
 
 def paper() -> CEPSConfig:

@@ -68,6 +68,9 @@ PARAMS: dict[str, Spec] = {
     'missed_weight': Spec(0.0, 'gradient, distill: weight of the states of the trials mu '
                           'missed whose own line kept mu (0: left out of the distillation)',
                           0.0, 1e6),
+    'record_winner': Spec(True, 'gradient, distill: differentiate the winner of the first '
+                          'generation of an iteration from its recorded episodes instead of '
+                          'playing it again (the same search, M fewer episodes an iteration)'),
     'H': Spec(1000, "horizon [steps]; set on every worker's arm_sim (parameter horizon)",
               1, 1_000_000),
     'noise_std': Spec(0.02, "activation noise std; set on every worker's arm_sim", 0.0, 1.0),

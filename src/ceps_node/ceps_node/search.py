@@ -101,6 +101,7 @@ class InProcessEvaluator:
         self.common_noise = bool(common_noise)
         self.horizon, self.noise_std, self.max_batch = int(horizon), float(noise_std), max_batch
         self.timings = {'simulation': 0.0, 'policy': 0.0, 'steps': 0}
+        self.kept = None   # a recorded generation's episodes (episode_records.KeptGeneration)
 
     def play(self, rows: np.ndarray, gen: Generation, thetas: np.ndarray | None = None,
              recorder=None) -> np.ndarray:
@@ -140,8 +141,20 @@ class InProcessEvaluator:
                              noise_seed, self.common_noise)
         thetas = gen.thetas(np.arange(gen.N))
         step = self.max_batch or len(rows)
-        return np.concatenate([self.play(rows[a:a + step], gen, thetas)
-                               for a in range(0, len(rows), step)])
+        kept = None
+        if gen.record:   # kept for the recorded generation after it (the policy node's way)
+            from xcsf_policy_node.episode_records import KeptGeneration
+            kept = KeptGeneration()
+            kept.start(gen.iteration, gen.M)
+            kept.keys.update(zip(rows[:, 0].astype(np.int64).tolist(),
+                                 request_keys(rows).tolist()))
+        res = np.concatenate([self.play(rows[a:a + step], gen, thetas,
+                                        recorder=None if kept is None else kept.recorder)
+                              for a in range(0, len(rows), step)])
+        if kept is not None:
+            kept.add_results(res)
+        self.kept = kept
+        return res
 
     def __call__(self, gen: Generation, noise_seed: int) -> np.ndarray:
         res = self.results(gen, noise_seed)
@@ -150,7 +163,13 @@ class InProcessEvaluator:
     def gradient(self, gen: Generation, noise_seed: int) -> tuple:
         """(results (N M, 5) in episode order, their EpisodeGradients) of a gradient
         generation; the policy must be an XCSFVariantPolicy."""
-        from xcsf_policy_node.policy_gradient import EpisodeRecorder, generation_gradients
+        from xcsf_policy_node.policy_gradient import (EpisodeRecorder, generation_gradients,
+                                                      kept_gradients)
+        if gen.recorded >= 0 and self.kept is not None:   # the winner's kept episodes
+            res, grads = kept_gradients(self.policy.model, gen, self.kept)
+            self.kept = None
+            if len(res) == gen.M:
+                return res, grads
         rows = request_table(gen, self.q_trials, noise_seed, self.common_noise)
         rec = EpisodeRecorder()
         res = self.play(rows, gen, None, recorder=rec)

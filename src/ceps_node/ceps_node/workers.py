@@ -18,6 +18,11 @@ The sim and the policy play the share between themselves on <ns>/arm/batch/state
 A gradient generation (gen.gradient, the gradient optimiser) is played the same way, but an
 episode counts as done when its gradient arrives on <ns>/xcsf_policy/gradient (the policy
 node's backward pass over the share, with the sim's result rows), not on the sim's result.
+A recorded generation (gen.recorded = k: the distill rule's winner of the generation before,
+gen.record) is not sent: each worker whose processes are the ones that played that
+generation is expected to answer, from the episodes its policy node kept, the variant-k
+episodes its sim played there (Dispatcher.expect); what its answer leaves out, and the
+episodes of a worker that failed or was restarted since, are played as usual.
 """
 from __future__ import annotations
 
@@ -179,6 +184,7 @@ class DistributedEvaluator:
         self.disp: Dispatcher | None = None
         self.grad_iteration: int | None = None   # set while a gradient generation plays
         self.grad_parts: list[tuple] = []   # (episode ids, EpisodeGradients) per message
+        self.kept: dict | None = None   # the last recorded generation: who played what
         self._costs: tuple[bytes, TrialCosts] | None = None   # (targets, their costs)
         self.stats = fresh_stats()
         self.log = node.get_logger()
@@ -198,6 +204,7 @@ class DistributedEvaluator:
         self.timeout_s, self.ready_timeout_s = float(timeout_s), float(ready_timeout_s)
         self.no_worker_timeout_s = float(no_worker_timeout_s)
         self.stats = fresh_stats()
+        self.kept = None
 
     # -- callbacks (executor thread)
     def _on_result(self, link: WorkerLink, msg) -> None:
@@ -227,6 +234,10 @@ class DistributedEvaluator:
                 return   # a late answer of an earlier iteration
             self.grad_parts.append((res[:, 0].astype(np.int64), grads))
             self.disp.on_result(link.ns, res)
+            back = self.disp.release(link.ns)   # a recorded answer: the rest are played
+            if back:
+                self.log.info(f"worker {link.ns} answered {len(res)} recorded episodes of "
+                              f"iteration {it}; {back} more are played")
             self.cv.notify_all()
 
     def _on_ready(self, link: WorkerLink, msg) -> None:
@@ -370,6 +381,8 @@ class DistributedEvaluator:
             for lk in self.links.values():  # only a ready sent after this generation counts
                 lk.ready_iteration = -1     # (see settle); a worker down now may come back
         self.incarnations = {lk.ns: lk.incarnation() for lk in live}
+        if gen.recorded >= 0:
+            self._expect_kept(disp, gen)
         self.pub_gen.publish(gen.to_msg(Float64MultiArray))
         t_gen = time.monotonic()
         try:
@@ -380,14 +393,34 @@ class DistributedEvaluator:
             for ns in list(disp.held):  # stopped or failed mid-iteration: free the sims
                 self.links[ns].cancel_batch()
         res = disp.table()
+        if gen.record:
+            self.kept = {'iteration': gen.iteration, 'M': gen.M,
+                         'incarnations': dict(self.incarnations),
+                         'ids': {ns: disp.ids[disp.answered_by == ns] for ns in disp.live}}
         for _, ids, seconds in disp.played:
             costs.update(ids, seconds)
         history = self.stats.setdefault('share_history', [])   # [episodes, seconds] per
         history.append({w: [int(ids.size), round(s, 3)] for w, ids, s in disp.played})
         del history[:-SHARE_HISTORY]                             # worker, recent iterations
-        self.stats['plant_steps'] = self.stats.get('plant_steps', 0) + int(res[:, 3].sum())
-        self.stats['episodes'] = self.stats.get('episodes', 0) + len(res)
+        played = ~disp.recalled
+        self.stats['plant_steps'] = self.stats.get('plant_steps', 0) + int(res[played, 3].sum())
+        self.stats['episodes'] = self.stats.get('episodes', 0) + int(played.sum())
+        self.stats['recalled_episodes'] = self.stats.get('recalled_episodes', 0) + \
+            int(disp.recalled.sum())
         return res
+
+    def _expect_kept(self, disp: Dispatcher, gen: Generation) -> None:
+        """A recorded generation: each live worker whose processes played the kept
+        generation answers its variant-k episodes from its records (Dispatcher.expect)."""
+        kept, k, M = self.kept, gen.recorded, gen.M
+        if kept is None or kept['iteration'] != gen.iteration or kept['M'] != M:
+            return
+        for ns in disp.live:
+            before = kept['incarnations'].get(ns)
+            if before is None or restarted(before, self.incarnations[ns]):
+                continue   # a new process keeps nothing
+            ids = kept['ids'].get(ns, np.zeros(0, np.int64))
+            disp.expect(ns, ids[ids // M == k] - k * M)
 
     def _fail(self, disp: Dispatcher, ns: str, why: str) -> None:
         n = disp.fail(ns, why)

@@ -189,3 +189,39 @@ def test_trial_costs_converge_to_equal_share_times(speed):
             costs.update(e_share, times[-1])
         spread.append(max(times) / min(times))
     assert spread[0] > 1.5 and spread[-1] < 1.05
+
+
+def test_expected_rows_answered_in_part_the_rest_played():
+    """A worker expected to answer rows from its records (a recorded generation) is not sent
+    them; what its answer leaves out goes back to the queue (its own part) and is played; a
+    failed expected worker's rows go to the others; such shares teach TrialCosts nothing."""
+    gen, ev, rows, J = setup()
+    all_res = ev.play(rows, gen)
+    d = Dispatcher(rows, ['/w0', '/w1'], timeout_s=5)
+    assert d.expect('/w0', np.arange(0, 8)) == 8 and d.expect('/w0', [9]) == 0   # one share
+    assert d.expect('/w2', [9]) == 0                                           # not live
+    sent = d.assign()
+    assert [w for w, _ in sent] == ['/w1']           # /w0 holds its expected rows
+    assert not set(sent[0][1][:, 0].astype(int)) & set(range(8))
+    d.on_result('/w0', all_res[:5])                  # the records covered 5 of the 8
+    assert d.release('/w0') == 3 and d.release('/w0') == 0
+    (w, s), = d.assign(ready={'/w0'})
+    assert w == '/w0' and sorted(s[:, 0].astype(int)) == [5, 6, 7, 8, 9]   # all its part
+    d.on_result('/w0', ev.play(s, gen))
+    d.on_result('/w1', ev.play(sent[0][1], gen))
+    for w, s in d.assign():
+        d.on_result(w, ev.play(s, gen))
+    res = d.table()
+    assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
+    assert d.recalled.sum() == 5 and set(d.answered_by) == {'/w0', '/w1'}
+    assert all(not set(ids.tolist()) & set(range(5)) for _, ids, _ in d.played)
+
+    d = Dispatcher(rows, ['/w0', '/w1'], timeout_s=5)
+    d.expect('/w1', np.arange(10, 20))
+    assert d.fail('/w1', 'restarted') == 10 and not d.expected
+    for _ in range(3):
+        for w, s in d.assign():
+            d.on_result(w, ev.play(s, gen))
+    res = d.table()
+    assert np.array_equal(sample_means(res[:, 0], res[:, 1], gen.N, gen.M), J)
+    assert not d.recalled.any()

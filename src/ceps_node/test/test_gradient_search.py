@@ -87,10 +87,50 @@ def test_distill_raises_J_on_the_closed_loop(population):
     cfg = CEPSConfig(**{**SMALL, 'M': 8, 'T': 3}, step_rule='distill', leak=0.1)
     ev, theta0 = evaluator(population, cfg)
     opt = run_search(cfg, theta0, ev, model=ev.policy.model)
-    assert opt.episodes == (1 + 4 + 2 * (4 + 1 + 4)) * 8
+    assert opt.episodes == (1 + 4 + 2 * (4 + 4)) * 8   # the winner from its records
     assert opt.last['trials_moved'] > 0 and opt.last['trial_gain'] > 0
     assert opt.history_step[1:].any()            # a distilled step was taken
     assert opt.best_J > opt.history_J[0, 0]
+
+
+def test_the_winner_from_its_records_is_the_replayed_search(population):
+    """record_winner (default): the distill rule's first generation is recorded and its
+    winner differentiated from the records; played again instead (False), the search is the
+    same bit for bit, with M more episodes an iteration after the first."""
+    from xcsf_policy_node.episode_records import KeptGeneration
+    from xcsf_policy_node.policy_gradient import kept_gradients
+    runs = {}
+    for record in (True, False):
+        cfg = CEPSConfig(**{**SMALL, 'M': 6, 'T': 3}, step_rule='distill', leak=0.1,
+                         record_winner=record)
+        ev, theta0 = evaluator(population, cfg)
+        runs[record] = run_search(cfg, theta0, ev, model=ev.policy.model)
+    a, b = runs[True], runs[False]
+    assert np.array_equal(a.mu, b.mu) and np.array_equal(a.history_J, b.history_J)
+    assert np.array_equal(a.history_step, b.history_step) and a.best_J == b.best_J
+    assert b.episodes - a.episodes == 2 * 6
+    assert CEPSConfig(optimizer='gradient').same_search(CEPSConfig(optimizer='gradient',
+                                                                   record_winner=False))
+    # on the wire: (1) asks to be recorded, (2) names its winner; a kept generation of
+    # another iteration answers nothing
+    cfg = CEPSConfig(**{**SMALL, 'M': 6, 'T': 3}, step_rule='distill')
+    ev, theta0 = evaluator(population, cfg)
+    opt = run_search(cfg, theta0, ev, model=ev.policy.model, max_iterations=1)
+    first = opt.ask()
+    assert first.record and first.recorded == -1 and not first.gradient
+    opt.tell_results(ev.results(first, opt.noise_seed))
+    second = Generation.from_fields(*opt.ask().to_fields())
+    assert second.recorded == opt._winner and second.gradient and not second.record
+    res, grads = kept_gradients(ev.policy.model, second, KeptGeneration())
+    assert res.shape == (0, 5) and grads.episodes == 0 and grads.states.shape == (0, 6)
+    res, grads = ev.gradient(second, opt.noise_seed)
+    assert np.array_equal(res[:, 0], np.arange(6)) and grads.episodes == 6
+    for bad in (dict(recorded=-2), dict(recorded=0, gradient=False),
+                dict(recorded=1, gradient=True, seeds=np.zeros(2, np.int64)),
+                dict(record=True, gradient=True)):
+        kw = {'seeds': np.array([-1]), **bad}
+        with pytest.raises(ValueError, match='record'):
+            Generation(0, 3, kw.pop('seeds'), np.zeros(4), np.zeros(1), **kw)
 
 
 def test_the_defaults_are_the_best_measured_search():

@@ -181,8 +181,9 @@ def test_gradient_search_through_processes_equals_in_process(start_node, client,
     ref = expected(population, **kw)
     assert ok and summ['optimizer'] == 'gradient' and summ['iterations'] == 2
     # line: mu alone, then mu + 4 steps; distill: mu alone differentiated and 4 steps per
-    # trial, then the scales of the distilled step, the winner differentiated, 4 steps
-    assert summ['episodes'] == (6 if rule == 'line' else 1 + 4 + 4 + 1 + 4) * SMALL['M']
+    # trial, then the scales of the distilled step (recorded), the winner differentiated from
+    # the policy nodes' records (not played again), 4 steps
+    assert summ['episodes'] == (6 if rule == 'line' else 1 + 4 + 4 + 4) * SMALL['M']
     assert np.allclose(summ['curve']['mean_J'], ref.history_J[:, 0], rtol=0, atol=1e-9)
     _, theta = load_population(summ['population_file'])
     assert np.allclose(theta, ref.result_theta, rtol=0, atol=1e-9)
@@ -199,10 +200,13 @@ def test_gradient_search_through_processes_equals_in_process(start_node, client,
     else:
         assert np.allclose(theta, ref.mu, rtol=0, atol=1e-9)
         assert not np.allclose(theta, ref.theta0)
+    recorded = 0
     for ns in ('/w0', '/w1'):
         ok, info = trigger(client, f'{ns}/xcsf_policy/info')
         assert info['gradient']['gradient_errors'] == 0
         assert info['gradient']['gradient_episodes'] > 0
+        recorded += info['gradient']['recorded_episodes']
+    assert recorded == (0 if rule == 'line' else SMALL['M'])   # every trial from a record
 
 
 @needs_policy_node

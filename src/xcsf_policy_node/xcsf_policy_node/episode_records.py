@@ -94,3 +94,40 @@ class EpisodeRecorder:
         last = off[1:] - 1
         final = final_states(S[last], U[last], keys, T[last], noise_std, params)
         return Recorded(S, off, final, np.asarray(keys, np.uint64))
+
+
+class KeptGeneration:
+    """The episodes one policy answered in a recorded generation (Generation.record): their
+    rows, noise keys and result rows, kept until the recorded generation after it
+    (Generation.recorded = k) asks for variant k's (`variant`), which are then differentiated
+    without being played again."""
+
+    def __init__(self):
+        self.recorder = EpisodeRecorder()
+        self.iteration: int | None = None
+        self.M = 0
+        self.keys: dict[int, int] = {}
+        self.results: dict[int, np.ndarray] = {}
+
+    def start(self, iteration: int | None, M: int = 0) -> None:
+        """Forget what was kept; keep the episodes of generation `iteration` (None: none)."""
+        self.recorder.clear()
+        self.keys.clear()
+        self.results.clear()
+        self.iteration, self.M = iteration, int(M)
+
+    def add_results(self, rows: np.ndarray) -> None:
+        """Result rows (R, 5) (episode id first) of finished episodes."""
+        for r in np.asarray(rows, np.float64):
+            self.results[int(r[0])] = r.copy()
+
+    def variant(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Variant k's finished episodes (a result and a noise key kept), by trial:
+        (recorded ids k M + j (E,), noise keys (E,) uint64, result rows (E, 5) renumbered j)."""
+        lo, hi = k * self.M, (k + 1) * self.M
+        ids = np.array(sorted(e for e in self.results if lo <= e < hi and e in self.keys),
+                       np.int64)
+        keys = np.array([self.keys[int(e)] for e in ids], np.uint64)
+        res = np.array([self.results[int(e)] for e in ids]).reshape(len(ids), 5)
+        res[:, 0] -= lo
+        return ids, keys, res

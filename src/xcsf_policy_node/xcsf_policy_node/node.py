@@ -253,13 +253,14 @@ class XCSFPolicyNode(Node):
             return
         with self.lock:
             err = self.variants.set_generation(gen)
-            self.gradients.reset()
+            self.gradients.reset(None if err else gen)
         if err:
             self.count['rejected_generations'] += 1
             self.get_logger().error(f"/ceps/generation {gen.iteration} rejected: {err}")
             return
         self.pub_ready.publish(Int64(data=int(gen.iteration)))
         self.get_logger().info(f"generation {gen.iteration} loaded (N={gen.N}, M={gen.M})")
+        self.gradients.answer_kept()   # a recorded generation: its kept episodes' gradients
 
     # ------------------------------------------------------------ services
     def srv_active(self, req, resp):

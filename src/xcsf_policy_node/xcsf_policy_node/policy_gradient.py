@@ -43,7 +43,7 @@ from arm_sim_node.plant import DEFAULT, ArmParams, forward_kinematics
 from arm_sim_node.plant_derivatives import f_step, fk_jac
 from arm_sim_node.task import TASK, TaskParams
 
-from .episode_records import EpisodeRecorder, Recorded
+from .episode_records import EpisodeRecorder, KeptGeneration, Recorded
 from .match_sets import match_sets
 from .policy import VELOCITY_BOUND, normalise_states
 from .xcsf import XCSF
@@ -343,6 +343,17 @@ def played_states(rec: Recorded, n1: int = 7, m: int = 6) -> EpisodeGradients:
                             np.zeros((0, n1, m)), soff, states)
 
 
+def _differentiate(model: XCSF, gen, theta: np.ndarray, rec: Recorded) -> EpisodeGradients:
+    """The gradients of rec's episodes played with theta (D,) under gen's surrogate (its
+    states too where gen.states)."""
+    g = episode_gradients(model, theta, rec, noise_std=gen.noise_std, w_dist=gen.w_dist,
+                          decay=gen.decay, leak=gen.leak, w_close=gen.w_close)
+    if gen.states:
+        played = played_states(rec)
+        g.soff, g.states = played.soff, played.states
+    return g
+
+
 def generation_gradients(model: XCSF, gen, recorder: EpisodeRecorder, ids: np.ndarray,
                          keys: np.ndarray) -> EpisodeGradients:
     """Gradients of the finished episodes ids (E,) (noise keys (E,)) of a gradient generation
@@ -358,13 +369,28 @@ def generation_gradients(model: XCSF, gen, recorder: EpisodeRecorder, ids: np.nd
     for v in np.unique(var):
         sel = np.flatnonzero(var == v)
         rec = recorder.take(ids[sel], keys[sel], gen.noise_std)
-        g = episode_gradients(model, gen.theta(int(v)), rec, noise_std=gen.noise_std,
-                              w_dist=gen.w_dist, decay=gen.decay, leak=gen.leak,
-                              w_close=gen.w_close)
-        if gen.states:
-            played = played_states(rec)
-            g.soff, g.states = played.soff, played.states
-        parts.append(g)
+        parts.append(_differentiate(model, gen, gen.theta(int(v)), rec))
         order.append(sel)
     grads = EpisodeGradients.concatenate(parts)
     return grads.subset(np.argsort(np.concatenate(order)))
+
+
+def kept_gradients(model: XCSF, gen, kept: KeptGeneration
+                   ) -> tuple[np.ndarray, EpisodeGradients]:
+    """The answer to a recorded generation gen (gen.recorded = k: mu alone, which is variant
+    k of the kept generation, on the same noise) from the kept episodes, not played again:
+    (result rows (E, 5) with ids j, their EpisodeGradients) for the E episodes of variant k
+    the policy answered and saw finish, by trial (E = 0 when it kept none of this
+    iteration). Their rows leave the recorder."""
+    n1, m = model.n_in + 1, model.n_out
+    ids = np.zeros(0, np.int64)
+    if kept.iteration == gen.iteration and kept.M == gen.M:
+        ids, keys, res = kept.variant(gen.recorded)
+    if not ids.size:
+        empty = EpisodeGradients(np.zeros(0), np.zeros(1, np.int64), np.zeros(0, np.int64),
+                                 np.zeros((0, n1, m)))
+        if gen.states:
+            empty.soff, empty.states = np.zeros(1, np.int64), np.zeros((0, 6))
+        return np.zeros((0, 5)), empty
+    rec = kept.recorder.take(ids, keys, gen.noise_std)
+    return res, _differentiate(model, gen, gen.theta(0), rec)
