@@ -159,13 +159,16 @@ class Dispatcher:
         """A worker answered what it could of its expected rows: the rest go back to the
         queue (its own part stays its own). Returns their number."""
         with self.lock:
-            if worker not in self.expected:
-                return 0
-            self.expected.discard(worker)
-            pos, _ = self.held.pop(worker, (np.zeros(0, dtype=np.int64), 0.0))
-            back = pos[~self.done[pos]]
-            self.queued[back] = True
-            return int(back.size)
+            return self._unhold(worker) if worker in self.expected else 0
+
+    def _unhold(self, worker: str) -> int:
+        """Its held share's unanswered rows back in the queue (its own part stays its own);
+        the lock held. Returns their number."""
+        pos, _ = self.held.pop(worker, (np.zeros(0, dtype=np.int64), 0.0))
+        back = pos[~self.done[pos]]
+        self.queued[back] = True
+        self.expected.discard(worker)
+        return int(back.size)
 
     def on_result(self, worker: str, table: np.ndarray) -> int:
         """Record result rows (R, 5) from a worker; returns how many were new."""
@@ -224,12 +227,8 @@ class Dispatcher:
         the queue (it is handed them again when idle) and count the timeout. Returns the
         number of rows."""
         with self.lock:
-            pos, _ = self.held.pop(worker, (np.zeros(0, dtype=np.int64), 0.0))
-            back = pos[~self.done[pos]]
-            self.queued[back] = True
-            self.expected.discard(worker)
             self.timeouts[worker] = self.timeouts.get(worker, 0) + 1
-            return int(back.size)
+            return self._unhold(worker)
 
     def overdue(self) -> list[str]:
         """Workers whose share has been out longer than timeout_s."""

@@ -146,8 +146,7 @@ class InProcessEvaluator:
             from xcsf_policy_node.episode_records import KeptGeneration
             kept = KeptGeneration()
             kept.start(gen.iteration, gen.M)
-            kept.keys.update(zip(rows[:, 0].astype(np.int64).tolist(),
-                                 request_keys(rows).tolist()))
+            kept.add_requests(rows)
         res = np.concatenate([self.play(rows[a:a + step], gen, thetas,
                                         recorder=None if kept is None else kept.recorder)
                               for a in range(0, len(rows), step)])

@@ -116,6 +116,12 @@ class KeptGeneration:
         self.results.clear()
         self.iteration, self.M = iteration, int(M)
 
+    def add_requests(self, rows: np.ndarray) -> None:
+        """Batch request rows (batch_protocol.REQUEST_FIELDS): each episode's noise key."""
+        from arm_sim_node.batch_protocol import request_keys
+        self.keys.update(zip(np.asarray(rows[:, 0], np.int64).tolist(),
+                             request_keys(rows).tolist()))
+
     def add_results(self, rows: np.ndarray) -> None:
         """Result rows (R, 5) (episode id first) of finished episodes."""
         for r in np.asarray(rows, np.float64):

@@ -24,7 +24,7 @@ from arm_sim_node import batch_protocol as bp
 
 from . import gradient_msg
 from .episode_records import KeptGeneration
-from .policy_gradient import EpisodeRecorder, generation_gradients, kept_gradients
+from .policy_gradient import EpisodeRecorder, generation_gradients, kept_gradients, no_gradients
 
 
 class GradientEndpoint:
@@ -62,9 +62,12 @@ class GradientEndpoint:
         from now on. What a recorded generation after it needs stays until `answer_kept`."""
         self.recorder.clear()
         self.keys.clear()
-        if gen is None or gen.recorded < 0:
-            self.kept.start(gen.iteration if gen is not None and gen.record else None,
-                            gen.M if gen is not None else 0)
+        if gen is not None and gen.recorded >= 0:
+            return   # answer_kept needs what the generation before it kept
+        if gen is not None and gen.record:
+            self.kept.start(gen.iteration, gen.M)
+        else:
+            self.kept.start(None)
 
     def record(self, tab: np.ndarray, u: np.ndarray) -> None:
         """Batch state rows answered (episode, t, q*, x) (A, 8) and the activations (A, 6)."""
@@ -74,15 +77,18 @@ class GradientEndpoint:
             self.kept.recorder.add(tab[:, 0], tab[:, 1], tab[:, 2:8], u)
 
     def on_request(self, msg) -> None:
-        keys = self.keys if self.generation() is not None else \
-            self.kept.keys if self.recording() is not None else None
-        if keys is None:
+        gradient, recording = self.generation() is not None, self.recording() is not None
+        if not (gradient or recording):
             return
         try:
             rows = bp.from_msg(msg, bp.REQUEST_FIELDS, bp.REQUEST_MIN_FIELDS)
         except ValueError:
             return   # the sim rejects it and says why
-        keys.update(zip(rows[:, 0].astype(np.int64).tolist(), bp.request_keys(rows).tolist()))
+        if recording:
+            self.kept.add_requests(rows)
+        else:
+            self.keys.update(zip(rows[:, 0].astype(np.int64).tolist(),
+                                 bp.request_keys(rows).tolist()))
 
     def on_result(self, msg) -> None:
         if self.recording() is not None:
@@ -127,7 +133,7 @@ class GradientEndpoint:
             self.count['gradient_errors'] += 1
             self.node.get_logger().error(f"xcsf_policy/gradient: the kept episodes of "
                                          f"iteration {gen.iteration} not differentiated: {e}")
-            res, grads = kept_gradients(self.node.model, gen, KeptGeneration())   # none
+            res, grads = no_gradients(self.node.model, gen)
         finally:
             self.kept.start(None)
         self.seconds += time.perf_counter() - t0

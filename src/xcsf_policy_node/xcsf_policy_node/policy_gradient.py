@@ -382,15 +382,20 @@ def kept_gradients(model: XCSF, gen, kept: KeptGeneration
     (result rows (E, 5) with ids j, their EpisodeGradients) for the E episodes of variant k
     the policy answered and saw finish, by trial (E = 0 when it kept none of this
     iteration). Their rows leave the recorder."""
-    n1, m = model.n_in + 1, model.n_out
     ids = np.zeros(0, np.int64)
     if kept.iteration == gen.iteration and kept.M == gen.M:
         ids, keys, res = kept.variant(gen.recorded)
     if not ids.size:
-        empty = EpisodeGradients(np.zeros(0), np.zeros(1, np.int64), np.zeros(0, np.int64),
-                                 np.zeros((0, n1, m)))
-        if gen.states:
-            empty.soff, empty.states = np.zeros(1, np.int64), np.zeros((0, 6))
-        return np.zeros((0, 5)), empty
+        return no_gradients(model, gen)
     rec = kept.recorder.take(ids, keys, gen.noise_std)
     return res, _differentiate(model, gen, gen.theta(0), rec)
+
+
+def no_gradients(model: XCSF, gen) -> tuple[np.ndarray, EpisodeGradients]:
+    """The answer of no episode to gen: result rows (0, 5) and empty EpisodeGradients (with
+    empty states where gen.states)."""
+    empty = EpisodeGradients(np.zeros(0), np.zeros(1, np.int64), np.zeros(0, np.int64),
+                             np.zeros((0, model.n_in + 1, model.n_out)))
+    if gen.states:
+        empty.soff, empty.states = np.zeros(1, np.int64), np.zeros((0, 6))
+    return np.zeros((0, 5)), empty
